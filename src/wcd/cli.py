@@ -1,0 +1,57 @@
+"""The `wcd` command: one entry point with verbs.
+
+Each verb lives in its own module under `wcd.commands` with two functions,
+``add_arguments(parser)`` and ``run(args) -> int``. Modules are imported only when their verb
+runs, so ``wcd --help`` stays fast and a verb's optional dependencies (MuJoCo, websockets) are
+needed only by that verb.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# verb -> (module, one-line help)
+VERBS: dict[str, tuple[str, str]] = {
+    "demo": ("wcd.commands.demo", "run WCD against the base policy and print a small table"),
+    "bench": ("wcd.commands.bench", "benchmarks that print ratios measured in one run"),
+}
+
+
+class UserError(Exception):
+    """An error caused by the user's input; printed as one line, without a traceback."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="wcd",
+        description="World-Coherent Decoding: self-verifying test-time planning for WAMs.",
+    )
+    sub = parser.add_subparsers(dest="verb", metavar="VERB")
+    sub.required = True
+    for verb, (_, help_text) in VERBS.items():
+        sub.add_parser(verb, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if not argv or argv[0] not in VERBS:
+        parser.parse_args(argv)  # prints help or the unknown-verb error, then exits
+        return 2
+    verb, rest = argv[0], argv[1:]
+    module = importlib.import_module(VERBS[verb][0])
+    verb_parser = argparse.ArgumentParser(prog=f"wcd {verb}", description=VERBS[verb][1])
+    module.add_arguments(verb_parser)
+    args = verb_parser.parse_args(rest)
+    try:
+        return int(module.run(args) or 0)
+    except UserError as exc:
+        print(f"wcd {verb}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
