@@ -13,6 +13,7 @@ import ast
 import dataclasses
 import functools
 import inspect
+import itertools
 import textwrap
 import types
 import typing
@@ -33,7 +34,7 @@ def field_docs(cls: type) -> dict[str, str]:
         except (OSError, TypeError):
             continue
         body = tree.body[0].body  # type: ignore[attr-defined]
-        for node, nxt in zip(body, body[1:], strict=False):
+        for node, nxt in itertools.pairwise(body):
             if (
                 isinstance(node, ast.AnnAssign)
                 and isinstance(node.target, ast.Name)
@@ -107,7 +108,9 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str) -> 
         )
 
 
-def config_from_args(cls: type[T], args: argparse.Namespace, prefix: str, base: T | None = None) -> T:
+def config_from_args(
+    cls: type[T], args: argparse.Namespace, prefix: str, base: T | None = None
+) -> T:
     """Build `cls` from parsed options, starting from `base` (or the class defaults)."""
     hints = _resolved_hints(cls)
     current = base if base is not None else cls()

@@ -1,0 +1,434 @@
+"""The WCD planner: propose -> score -> select -> execute -> audit -> learn.
+
+    planner = Planner(model, PlannerConfig(n_candidates=8, selector="wcd"))
+    planner.reset("drawer-close", seed=0)
+    decision = planner.act(Observation(frames=first_frame[None]))
+    while not done:
+        key_frames = execute(decision.actions)            # the robot or simulator
+        record = planner.observe(Observation(frames=key_frames))
+        decision = planner.act()
+
+`act` samples N candidates from the frozen backbone, computes the scores the selector needs,
+and returns the chosen action chunk with a `StepRecord` of the decision. `observe` takes the K
+real key frames observed while the chunk ran, audits the chosen imagination (per-frame backward
+error), updates the episode's fusion weight, adds the label to the task's replay buffer, trains
+the predictor, and commits the real frames and executed actions to the backbone cache.
+
+Seeds: an episode seed fixes everything random in the episode (candidate noise, probes,
+exploration, random choices). Candidate n is drawn from its own seed, so the candidates of an
+N = 1 run are candidate 0 of every N > 1 run with the same episode seed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from wcd.online.audit import FusionWeight, frame_errors
+from wcd.online.predictor import PredictorConfig
+from wcd.online.state import TaskState, TaskStateStore
+from wcd.scores.effort import path_effort
+from wcd.scores.features import Features, candidate_features
+from wcd.scores.surprisal import (
+    Surprisal,
+    SurprisalAccumulator,
+    SurprisalConfig,
+    draw_probes,
+    replay_surprisal,
+)
+from wcd.select import Choice, SelectorName, StepScores, make_selector
+from wcd.wam.protocol import Candidates, Observation, WorldActionModel
+from wcd.wam.sampling import candidate_noise, derive_seed, propose
+
+HindsightFn = Callable[[Candidates], Tensor]
+"""Privileged hook: the hindsight error of every candidate ([N]), e.g. by branching a simulator."""
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Everything that decides how the planner chooses."""
+
+    n_candidates: int = 8
+    """N, candidates sampled per decision step."""
+    selector: SelectorName = "wcd"
+    """random, action, surprisal, predictor, wcd or oracle."""
+    lambda_base: float = 0.5
+    """lambda_base, the fusion weight of the video score at the start of each episode."""
+    z_eps: float = 1e-6
+    """eps_s in the per-step z-score normalization."""
+    backward_eps: float = 1e-8
+    """eps_b in the fusion-weight update."""
+    effort_eps: float = 1e-8
+    """eps in the path-effort denominator."""
+    exploration: float = 0.0
+    """Probability of executing a uniformly random candidate instead of the selector's choice
+    (so the buffer is not fed only the predictor's favourites). Off by default."""
+    score_all: bool = False
+    """Compute every score at every step (for analysis), not only those the selector uses."""
+    seed: int = 0
+    """Seeds episodes whose seed is not given to `reset`, and the predictor's initial weights."""
+    surprisal: SurprisalConfig = field(default_factory=SurprisalConfig)
+    """Video flow surprisal."""
+    predictor: PredictorConfig = field(default_factory=PredictorConfig)
+    """Online predictor and replay buffer."""
+
+    def __post_init__(self) -> None:
+        if self.n_candidates < 1:
+            raise ValueError(f"n_candidates must be >= 1, got {self.n_candidates}")
+        if not 0.0 <= self.exploration <= 1.0:
+            raise ValueError(f"exploration must be in [0, 1], got {self.exploration}")
+        if not 0.0 <= self.lambda_base <= 1.0:
+            raise ValueError(f"lambda_base must be in [0, 1], got {self.lambda_base}")
+        make_selector(self.selector)  # validates the name
+
+
+def _list(x: Tensor | None) -> list[float] | None:
+    return None if x is None else [float(v) for v in x.detach().to(torch.float64).flatten()]
+
+
+@dataclass
+class StepRecord:
+    """What happened at one decision step, ready for a JSON line."""
+
+    step: int
+    n: int
+    selector: str
+    phase: str
+    """pre-warm (video score = surprisal) or post-warm (video score = predictor)."""
+    lam: float
+    chosen: int
+    explored: bool
+    scores: dict[str, list[float] | None]
+    """Raw scores per candidate: surprisal, surprisal_stderr, effort, predictor, hindsight, fused."""
+    timings: dict[str, float]
+    """Seconds spent per phase of the step."""
+    frame_errors: list[float] | None = None
+    """After `observe`: per-frame backward errors e_1..e_K of the executed candidate."""
+    backward_error: float | None = None
+    """After `observe`: b_m."""
+    all_frame_errors: list[list[float]] | None = None
+    """After `observe`: every candidate's imagined future against the realized one [N][K]."""
+    train_loss: float | None = None
+    """After `observe`: the predictor's last training loss."""
+    next_lam: float | None = None
+    """After `observe`: lambda for the next step."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items()}
+
+
+@dataclass
+class Decision:
+    """The chosen action chunk and how it was chosen."""
+
+    actions: np.ndarray
+    """[L, A] the action chunk to execute."""
+    record: StepRecord
+    candidates: Candidates
+    """All N candidates (imagined latents, actions, traces) for inspection or logging."""
+
+
+@dataclass
+class _Pending:
+    """A decision waiting for its real outcome."""
+
+    record: StepRecord
+    candidates: Candidates
+    features: Features
+
+
+class Planner:
+    """WCD over any `WorldActionModel`.
+
+    Args:
+        model: the frozen backbone.
+        config: planner settings.
+        store: where per-task online state lives; shared between planners to share what they
+            learn about a task. Default: a private in-memory store.
+    """
+
+    def __init__(
+        self,
+        model: WorldActionModel,
+        config: PlannerConfig | None = None,
+        store: TaskStateStore | None = None,
+    ) -> None:
+        self.model = model
+        self.config = config or PlannerConfig()
+        self.selector = make_selector(self.config.selector)
+        spec = model.spec
+        k, c = spec.latent_shape[:2]
+        self.dims = (spec.video_schedule.steps, 2 * k * c, k)
+        if store is not None and store.dims != self.dims:
+            raise ValueError(
+                f"the state store expects feature sizes {store.dims}, the backbone gives {self.dims}"
+            )
+        self.store = store or TaskStateStore(
+            self.config.predictor, self.dims, seed=self.config.seed
+        )
+        self.task: str | None = None
+        self.state: TaskState | None = None
+        self.episodes = 0
+        self._cache: Any = None
+        self._last_real: Tensor | None = None
+        self._step = 0
+        self._episode_seed = 0
+        self._generator = torch.Generator()
+        self._fusion = FusionWeight(self.config.lambda_base, self.config.backward_eps)
+        self._pending: _Pending | None = None
+
+    # -- episode ----------------------------------------------------------------------------
+    def reset(self, task: str, seed: int | None = None) -> None:
+        """Start an episode of `task`: fresh cache and fusion weight; the task's predictor and
+        buffer carry over. `seed` fixes the episode's randomness (default: derived from the
+        planner seed and the episode count)."""
+        if not isinstance(task, str) or not task:
+            raise ValueError("task must be a non-empty string")
+        self.task = task
+        self.state = self.store.get(task)
+        self.state.episodes += 1
+        self.episodes += 1
+        self._episode_seed = (
+            derive_seed(self.config.seed, "episode", self.episodes) if seed is None else int(seed)
+        )
+        self._generator = torch.Generator().manual_seed(
+            derive_seed(self._episode_seed, "selection")
+        )
+        self._cache = self.model.reset(task)
+        self._last_real = None
+        self._step = 0
+        self._fusion.reset()
+        self._pending = None
+
+    @property
+    def warm(self) -> bool:
+        return self.state is not None and self.state.warm
+
+    @property
+    def lam(self) -> float:
+        return self._fusion.value
+
+    def _commit(self, observation: Observation, executed: Tensor | None) -> None:
+        if len(observation.frames) < 1:
+            raise ValueError("an observation needs at least one frame")
+        self._commit_latents(self.model.encode(observation.frames), observation, executed)
+
+    def _commit_latents(
+        self, latents: Tensor, observation: Observation, executed: Tensor | None
+    ) -> None:
+        state = None
+        if observation.state is not None:
+            state = torch.as_tensor(np.asarray(observation.state), dtype=torch.float32)
+            if state.shape[0] != latents.shape[0]:
+                raise ValueError(
+                    f"observation has {latents.shape[0]} frames but {state.shape[0]} states"
+                )
+        self._cache = self.model.commit(self._cache, latents, state, executed)
+        self._last_real = latents[-1].detach()
+
+    # -- decide -------------------------------------------------------------------------------
+    def act(
+        self, observation: Observation | None = None, hindsight: HindsightFn | None = None
+    ) -> Decision:
+        """Choose the next action chunk.
+
+        Args:
+            observation: the first frame(s) of the episode; required at the first step and not
+                accepted later (later frames arrive through `observe`).
+            hindsight: privileged hindsight errors of every candidate (Oracle-N, analysis).
+        """
+        if self.task is None or self.state is None:
+            raise RuntimeError("call reset(task) before act()")
+        if self._pending is not None:
+            raise RuntimeError("observe() the outcome of the previous decision before acting again")
+        if self._step == 0:
+            if observation is None:
+                raise ValueError("the first act() of an episode needs the initial observation")
+            self._commit(observation, None)
+        elif observation is not None:
+            raise ValueError(
+                "only the first act() of an episode takes an observation; pass later frames to observe()"
+            )
+
+        cfg, spec = self.config, self.model.spec
+        timings: dict[str, float] = {}
+        t_start = time.perf_counter()
+        warm = self.state.warm
+        needs = self.selector.needs(warm)
+        if cfg.score_all:
+            needs = needs | {"surprisal", "effort"} | ({"predictor"} if warm else set())
+            if hindsight is not None:
+                needs.add("hindsight")
+        if "hindsight" in needs and hindsight is None:
+            raise ValueError(f"selector {cfg.selector!r} needs the privileged hindsight hook")
+
+        n = cfg.n_candidates
+        video_noise = candidate_noise(self._episode_seed, self._step, n, spec.latent_shape, "video")
+        action_noise = candidate_noise(
+            self._episode_seed, self._step, n, spec.action_shape, "action"
+        )
+        want_surprisal = "surprisal" in needs
+        probes = None
+        if want_surprisal and cfg.surprisal.mode != "exact":
+            g = torch.Generator().manual_seed(derive_seed(self._episode_seed, self._step, "probes"))
+            probes = draw_probes(n, spec.latent_shape, cfg.surprisal, g)
+        fused_acc = (
+            SurprisalAccumulator(cfg.surprisal, probes)
+            if want_surprisal and cfg.surprisal.mode != "replay"
+            else None
+        )
+
+        t0 = time.perf_counter()
+        candidates = propose(
+            self.model,
+            self._cache,
+            video_noise,
+            action_noise,
+            keep_video_states=want_surprisal and cfg.surprisal.mode == "replay",
+            video_hook=fused_acc,
+            video_grad=fused_acc is not None,
+        )
+        timings["sampling"] = time.perf_counter() - t0
+
+        scores = StepScores(n=n)
+        surprisal: Surprisal | None = None
+        if want_surprisal:
+            t0 = time.perf_counter()
+            if fused_acc is not None:
+                surprisal = fused_acc.result(video_noise, candidates.video_trace.sigmas)
+            else:
+                surprisal = replay_surprisal(
+                    lambda x, s: self.model.video_velocity(self._cache, x, s),
+                    candidates.video_trace,
+                    cfg.surprisal,
+                    probes,
+                )
+            scores.surprisal = surprisal.total
+            # fused surprisal runs inside sampling: report its share there, not twice
+            timings["surprisal"] = time.perf_counter() - t0
+        if "effort" in needs:
+            t0 = time.perf_counter()
+            scores.effort = path_effort(candidates.action_trace, cfg.effort_eps)
+            timings["effort"] = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        features = candidate_features(candidates, self._last_real)
+        timings["features"] = time.perf_counter() - t0
+        if "predictor" in needs:
+            t0 = time.perf_counter()
+            scores.predictor = self.state.predictor.score(features)
+            timings["predictor_score"] = time.perf_counter() - t0
+        if "hindsight" in needs and hindsight is not None:
+            t0 = time.perf_counter()
+            h = torch.as_tensor(hindsight(candidates), dtype=torch.float64).flatten()
+            if h.numel() != n:
+                raise ValueError(
+                    f"the hindsight hook returned {h.numel()} errors for {n} candidates"
+                )
+            scores.hindsight = h
+            timings["hindsight"] = time.perf_counter() - t0
+
+        lam = self._fusion.value
+        choice: Choice = self.selector.choose(scores, lam, warm, self._generator, cfg.z_eps)
+        explored = False
+        if (
+            cfg.exploration > 0
+            and float(torch.rand((), generator=self._generator)) < cfg.exploration
+        ):
+            choice = Choice(
+                index=int(torch.randint(0, n, (1,), generator=self._generator)), fused=choice.fused
+            )
+            explored = True
+        timings["total"] = time.perf_counter() - t_start
+
+        record = StepRecord(
+            step=self._step,
+            n=n,
+            selector=cfg.selector,
+            phase="post-warm" if warm else "pre-warm",
+            lam=lam,
+            chosen=choice.index,
+            explored=explored,
+            scores={
+                "surprisal": _list(scores.surprisal),
+                "surprisal_stderr": _list(surprisal.stderr) if surprisal is not None else None,
+                "effort": _list(scores.effort),
+                "predictor": _list(scores.predictor),
+                "hindsight": _list(scores.hindsight),
+                "fused": _list(choice.fused),
+            },
+            timings=timings,
+        )
+        self._pending = _Pending(record=record, candidates=candidates, features=features)
+        actions = candidates.actions[choice.index].detach().to(torch.float32).numpy()
+        return Decision(actions=actions, record=record, candidates=candidates)
+
+    # -- audit and learn ------------------------------------------------------------------------
+    def observe(
+        self, observation: Observation, executed_actions: np.ndarray | Tensor | None = None
+    ) -> StepRecord:
+        """Audit the last decision against the real key frames it produced, and learn from it.
+
+        Args:
+            observation: the K real key frames observed while the chunk ran (fewer if the
+                episode ended early), with their proprioception if the backbone takes it.
+            executed_actions: [L', A] the actions actually executed (default: the whole chosen
+                chunk).
+
+        Returns:
+            The decision's record, completed with the backward errors and training loss.
+        """
+        if self._pending is None:
+            raise RuntimeError("observe() needs a decision from act() first")
+        pending = self._pending
+        record = pending.record
+        chosen = pending.candidates.actions[record.chosen]
+        if executed_actions is None:
+            executed = chosen.detach().to(torch.float32)
+        else:
+            executed = torch.as_tensor(np.asarray(executed_actions), dtype=torch.float32)
+            if (
+                executed.ndim != 2
+                or executed.shape[1] != chosen.shape[1]
+                or not 1 <= executed.shape[0] <= chosen.shape[0]
+            ):
+                raise ValueError(
+                    f"executed_actions must be [L', {chosen.shape[1]}] with 1 <= L' <= {chosen.shape[0]}, "
+                    f"got {tuple(executed.shape)}"
+                )
+        t0 = time.perf_counter()
+        latents = self.model.encode(observation.frames)
+        errors = frame_errors(pending.candidates.video.detach(), latents.detach())  # [N, K]
+        mine = errors[record.chosen]
+        b = float(torch.nanmean(mine))
+        next_lam = self._fusion.update(b)
+        timings = record.timings
+        timings["audit"] = time.perf_counter() - t0
+
+        assert self.state is not None
+        t0 = time.perf_counter()
+        if self.config.predictor.label_all_candidates:
+            loss = self.state.learn(pending.features, errors)
+        else:
+            loss = self.state.learn(pending.features.select(record.chosen), mine.unsqueeze(0))
+        timings["predictor_train"] = time.perf_counter() - t0
+
+        self._commit_latents(latents, observation, executed)
+        self._pending = None
+        self._step += 1
+        record.frame_errors = _list(mine)
+        record.all_frame_errors = [_list(row) for row in errors]  # type: ignore[misc]
+        record.backward_error = b
+        record.train_loss = loss
+        record.next_lam = next_lam
+        return record
+
+    def save_state(self) -> None:
+        """Persist the online state of every task this planner's store holds (if it has a directory)."""
+        self.store.save()

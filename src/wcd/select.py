@@ -1,0 +1,185 @@
+"""Selectors: which of the N candidates to execute, given the step's scores.
+
+The paper's ablation (Table 4) plus the privileged upper bound:
+
+| selector    | video score                          | action score | online predictor |
+|-------------|--------------------------------------|--------------|------------------|
+| random      | -                                    | -            | -                |
+| action      | -                                    | path effort  | -                |
+| surprisal   | flow surprisal                       | -            | -                |
+| predictor   | predictor (random before warm-up)    | -            | yes              |
+| wcd         | surprisal -> predictor after warm-up | path effort  | yes              |
+| oracle      | hindsight error from the simulator (privileged: branch and execute all) |
+
+Each selector says which scores it needs at a step (`needs`), so the planner computes only those:
+after warm-up, WCD no longer asks for surprisal and the divergence replay is skipped.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar, Literal
+
+import torch
+from torch import Tensor
+
+from wcd.scores.normalize import argmin_choice, fuse, zscore
+
+SelectorName = Literal["random", "action", "surprisal", "predictor", "wcd", "oracle"]
+Score = Literal["surprisal", "effort", "predictor", "hindsight"]
+
+
+@dataclass
+class StepScores:
+    """Raw scores of the N candidates of one step (lower is better); None if not computed."""
+
+    n: int
+    surprisal: Tensor | None = None
+    effort: Tensor | None = None
+    predictor: Tensor | None = None
+    hindsight: Tensor | None = None
+
+    def get(self, name: Score) -> Tensor:
+        value = getattr(self, name)
+        if value is None:
+            raise ValueError(f"the selector needs the {name} score, which was not computed")
+        return value
+
+
+@dataclass
+class Choice:
+    """A selector's decision."""
+
+    index: int
+    """The chosen candidate."""
+    fused: Tensor | None = None
+    """[N] the fused score c_n the choice minimized, where one exists."""
+    video_score: str | None = None
+    """Which score stood for the video side (surprisal or predictor), if any."""
+
+
+class Selector:
+    """Base class: `needs` the scores for this step, then `choose`."""
+
+    name: ClassVar[str]
+
+    def needs(self, warm: bool) -> set[Score]:
+        raise NotImplementedError
+
+    def choose(
+        self,
+        scores: StepScores,
+        lam: float,
+        warm: bool,
+        generator: torch.Generator,
+        z_eps: float = 1e-6,
+    ) -> Choice:
+        raise NotImplementedError
+
+
+def _random(n: int, generator: torch.Generator) -> int:
+    return int(torch.randint(0, n, (1,), generator=generator).item())
+
+
+def _argmin_of(scores: StepScores, name: Score, z_eps: float) -> Choice:
+    z = zscore(scores.get(name), z_eps, name)
+    return Choice(
+        index=argmin_choice(z),
+        fused=z,
+        video_score=name if name in ("surprisal", "predictor") else None,
+    )
+
+
+class RandomN(Selector):
+    """Uniformly random among the N candidates (with N = 1: the base policy)."""
+
+    name = "random"
+
+    def needs(self, warm: bool) -> set[Score]:
+        return set()
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        return Choice(index=_random(scores.n, generator))
+
+
+class ActionOnly(Selector):
+    """Lowest action path effort."""
+
+    name = "action"
+
+    def needs(self, warm):
+        return {"effort"}
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        return _argmin_of(scores, "effort", z_eps)
+
+
+class SurprisalOnly(Selector):
+    """Lowest video flow surprisal, throughout (no warm-up switch)."""
+
+    name = "surprisal"
+
+    def needs(self, warm):
+        return {"surprisal"}
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        return _argmin_of(scores, "surprisal", z_eps)
+
+
+class PredictorOnly(Selector):
+    """Lowest predicted backward error once warm; uniformly random before (no labels yet)."""
+
+    name = "predictor"
+
+    def needs(self, warm):
+        return {"predictor"} if warm else set()
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        if not warm:
+            return Choice(index=_random(scores.n, generator))
+        return _argmin_of(scores, "predictor", z_eps)
+
+
+class WCD(Selector):
+    """c_n = lambda z(video)_n + (1 - lambda) z(effort)_n; video = surprisal, predictor once warm."""
+
+    name = "wcd"
+
+    def needs(self, warm):
+        return {"effort", "predictor" if warm else "surprisal"}
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        video_name: Score = "predictor" if warm else "surprisal"
+        video = zscore(scores.get(video_name), z_eps, video_name)
+        action = zscore(scores.get("effort"), z_eps, "effort")
+        fused = fuse(video, action, lam)
+        return Choice(index=argmin_choice(fused), fused=fused, video_score=video_name)
+
+
+class OracleN(Selector):
+    """Lowest hindsight error, supplied by a simulator that executed every candidate (privileged)."""
+
+    name = "oracle"
+
+    def needs(self, warm):
+        return {"hindsight"}
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        h = torch.as_tensor(scores.get("hindsight"), dtype=torch.float64)
+        ranked = torch.where(
+            torch.isfinite(h), h, torch.full_like(h, float(torch.finfo(h.dtype).max))
+        )
+        return Choice(index=argmin_choice(ranked), fused=h)
+
+
+SELECTORS: dict[str, type[Selector]] = {
+    cls.name: cls for cls in (RandomN, ActionOnly, SurprisalOnly, PredictorOnly, WCD, OracleN)
+}
+
+
+def make_selector(name: str) -> Selector:
+    """The selector registered under `name` (see SELECTORS)."""
+    try:
+        return SELECTORS[name]()
+    except KeyError:
+        raise ValueError(f"unknown selector {name!r}; choose one of {sorted(SELECTORS)}") from None

@@ -1,0 +1,81 @@
+"""Sampling N candidates from a backbone: video flow, then the action flow conditioned on it.
+
+The candidates of one decision step are one batch: the cache is shared, only the denoisers are
+widened to N. Noise is an explicit argument; `candidate_noise` derives it per candidate from a
+seed, so candidate n of an N-candidate step is the same sample as candidate n of any larger N
+(paired comparisons across N and across selectors).
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import torch
+from torch import Tensor
+
+from wcd.flow import StepHook, sample
+from wcd.wam.protocol import Cache, Candidates, WorldActionModel, check_latents
+
+
+def derive_seed(*parts: int | str) -> int:
+    """A 63-bit seed from any tuple of ints and strings (stable across runs and platforms)."""
+    digest = hashlib.blake2b(repr(parts).encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "little") & ((1 << 63) - 1)
+
+
+def candidate_noise(seed: int, step: int, n: int, shape: tuple[int, ...], stream: str) -> Tensor:
+    """[n, *shape] standard normal noise, candidate i drawn from derive_seed(seed, step, i, stream)."""
+    if n < 1:
+        raise ValueError(f"the number of candidates must be >= 1, got {n}")
+    rows = []
+    for i in range(n):
+        g = torch.Generator().manual_seed(derive_seed(seed, step, i, stream))
+        rows.append(torch.randn(shape, generator=g))
+    return torch.stack(rows)
+
+
+def propose(
+    model: WorldActionModel,
+    cache: Cache,
+    video_noise: Tensor,
+    action_noise: Tensor,
+    *,
+    keep_video_states: bool = True,
+    video_hook: StepHook | None = None,
+    video_grad: bool = False,
+) -> Candidates:
+    """Sample the candidates of one decision step.
+
+    Args:
+        model: the backbone.
+        cache: its causal cache C_m, shared by all candidates.
+        video_noise: [N, K, C, H, W] initial video noise.
+        action_noise: [N, L, A] initial action noise.
+        keep_video_states: keep x_r of the video flow (needed by replayed surprisal).
+        video_hook, video_grad: passed to `wcd.flow.sample` for the video flow (fused surprisal).
+    """
+    spec = model.spec
+    check_latents("video_noise", video_noise, spec.latent_shape)
+    check_latents("action_noise", action_noise, spec.action_shape)
+    if video_noise.shape[0] != action_noise.shape[0]:
+        raise ValueError(
+            f"video_noise and action_noise disagree on N: {video_noise.shape[0]} vs {action_noise.shape[0]}"
+        )
+    video, video_trace = sample(
+        lambda x, s: model.video_velocity(cache, x, s),
+        video_noise,
+        spec.video_schedule,
+        keep_states=keep_video_states,
+        hook=video_hook,
+        grad=video_grad,
+    )
+    condition = model.prepare_actions(cache, video)
+    actions, action_trace = sample(
+        lambda x, s: model.action_velocity(condition, x, s),
+        action_noise,
+        spec.action_schedule,
+        keep_states=True,
+    )
+    return Candidates(
+        video=video, actions=actions, video_trace=video_trace, action_trace=action_trace
+    )
