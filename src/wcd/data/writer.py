@@ -1,0 +1,274 @@
+"""Writing a demonstrations dataset: staged episodes, then the LeRobotDataset v3.0 files.
+
+Collection writes each finished episode to its own staging file, ``staging/<task>/<slot>.parquet``
+(frame rows with PNG frames, the episode's metadata in the parquet schema metadata), by writing a
+temporary file and renaming it: a staged episode is either complete or absent, which is what makes
+an interrupted collection resumable without duplicated or lost episodes. `finalize` then writes
+the v3.0 layout (see `wcd.data.format`) from the staged episodes in a fixed order (task order, then
+slot), so the result does not depend on which worker finished first, and removes the staging.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from wcd.data import format as fmt
+
+if TYPE_CHECKING:
+    from wcd.data.rollout import EpisodeData
+
+STAGING = "staging"
+_META_KEY = b"wcd.episode"
+
+
+def staged_path(root: Path, task: str, slot: int) -> Path:
+    """Where the episode of `task`'s slot `slot` is staged."""
+    return root / STAGING / task / f"{slot:06d}.parquet"
+
+
+def _moments(x: np.ndarray) -> dict[str, list[float]]:
+    """Sums for dataset statistics over the first axis: [N, D] -> per-feature partial sums."""
+    x = x.astype(np.float64)
+    return {
+        "sum": x.sum(0).tolist(),
+        "sumsq": (x**2).sum(0).tolist(),
+        "min": x.min(0).tolist(),
+        "max": x.max(0).tolist(),
+        "count": [float(len(x))],
+    }
+
+
+def episode_table(ep: EpisodeData, camera: str) -> pa.Table:
+    """Frame rows of one episode (global indices left at 0, set by `finalize`)."""
+    n = ep.length + 1
+    pad = np.zeros((1, 4), np.float32)
+    images = [{"bytes": fmt.encode_png(f), "path": None} for f in ep.frames]
+    final = np.zeros(n, bool)
+    final[-1] = True
+    cols = {
+        fmt.image_key(camera): pa.array(images, type=fmt.frame_schema(camera).field(0).type),
+        "observation.state": fmt.vec_column(ep.states),
+        "action": fmt.vec_column(np.concatenate([ep.actions, pad])),
+        "expert_action": fmt.vec_column(np.concatenate([ep.expert_actions, pad])),
+        "next.reward": pa.array(np.append(ep.rewards, 0.0).astype(np.float32)),
+        "next.success": pa.array(np.append(ep.successes, False)),
+        "wcd.final_frame": pa.array(final),
+        "timestamp": pa.array((np.arange(n) / fmt.FPS).astype(np.float32)),
+        "frame_index": pa.array(np.arange(n, dtype=np.int64)),
+        "episode_index": pa.array(np.zeros(n, np.int64)),
+        "index": pa.array(np.zeros(n, np.int64)),
+        "task_index": pa.array(np.zeros(n, np.int64)),
+    }
+    return pa.Table.from_pydict(cols, schema=fmt.frame_schema(camera))
+
+
+def write_staged(
+    root: Path, slot: int, ep: EpisodeData, camera: str, attempts: int, failures: int
+) -> Path:
+    """Stage one successful episode atomically; returns its path."""
+    table = episode_table(ep, camera)
+    pixels = ep.frames.reshape(-1, 3).astype(np.float64) / 255.0
+    meta = {
+        "task": ep.task,
+        "instruction": ep.instruction,
+        "scene": ep.scene,
+        "seed": ep.seed,
+        "slot": slot,
+        "length": ep.length + 1,
+        "attempts": attempts,
+        "failures": failures,
+        "randomization": ep.randomization,
+        "stats": {
+            fmt.image_key(camera): _moments(pixels),
+            "observation.state": _moments(ep.states),
+            "action": _moments(ep.actions),
+            "expert_action": _moments(ep.expert_actions),
+        },
+    }
+    table = table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()})
+    path = staged_path(root, ep.task, slot)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    pq.write_table(table, tmp)
+    tmp.replace(path)  # atomic: the episode appears complete or not at all
+    return path
+
+
+def read_staged_meta(path: Path) -> dict[str, Any]:
+    """The metadata of a staged episode (without reading its frames)."""
+    try:
+        raw = pq.read_schema(path).metadata or {}
+        return json.loads(raw[_META_KEY])
+    except (OSError, KeyError, pa.ArrowInvalid, json.JSONDecodeError) as exc:
+        raise fmt.DatasetError(f"staged episode {path} is corrupt ({exc})") from None
+
+
+def clean_partial(root: Path) -> int:
+    """Remove temporary files left by interrupted workers; returns how many."""
+    n = 0
+    staging = root / STAGING
+    if staging.is_dir():
+        for tmp in staging.rglob(".*.tmp"):
+            tmp.unlink(missing_ok=True)
+            n += 1
+    return n
+
+
+def _merge_stats(parts: list[dict[str, list[float]]]) -> dict[str, list[float]]:
+    total = {k: np.sum([np.asarray(p[k]) for p in parts], axis=0) for k in ("sum", "sumsq")}
+    count = float(sum(p["count"][0] for p in parts))
+    mean = total["sum"] / count
+    var = np.maximum(total["sumsq"] / count - mean**2, 0.0)
+    return {
+        "mean": mean.tolist(),
+        "std": np.sqrt(var).tolist(),
+        "min": np.min([p["min"] for p in parts], axis=0).tolist(),
+        "max": np.max([p["max"] for p in parts], axis=0).tolist(),
+        "count": [int(count)],
+    }
+
+
+@dataclass(frozen=True)
+class DatasetSummary:
+    """What `finalize` wrote."""
+
+    episodes: int
+    frames: int
+    tasks: int
+    attempts: dict[str, int]
+    failures: dict[str, int]
+
+
+def finalize(
+    root: Path,
+    tasks: list[str],
+    slots: int,
+    camera: str,
+    height: int,
+    width: int,
+    extra_info: dict[str, Any] | None = None,
+) -> DatasetSummary:
+    """Write the LeRobot v3.0 files from the staged episodes and remove the staging folder.
+
+    Expects exactly `slots` staged episodes per task; raises DatasetError otherwise.
+    """
+    from wcd.envs.tasks import instruction
+
+    paths = [[staged_path(root, t, s) for s in range(slots)] for t in tasks]
+    missing = [str(p) for row in paths for p in row if not p.exists()]
+    if missing:
+        raise fmt.DatasetError(f"{len(missing)} staged episodes are missing, e.g. {missing[0]}")
+    instructions = [instruction(t) for t in tasks]
+    unique_instr = list(dict.fromkeys(instructions))
+    task_index = {t: unique_instr.index(instruction(t)) for t in tasks}
+
+    schema = fmt.frame_schema(camera)
+    cap = fmt.DATA_FILES_SIZE_MB * 1024 * 1024
+    chunk, file, file_bytes, writer = 0, 0, 0, None
+    ep_rows: list[dict[str, Any]] = []
+    stats_parts: dict[str, list[dict[str, list[float]]]] = {}
+    attempts: dict[str, int] = {}
+    failures: dict[str, int] = {}
+    index = 0
+    ep_index = 0
+    try:
+        for task, row in zip(tasks, paths, strict=True):
+            for path in row:
+                meta = read_staged_meta(path)
+                table = pq.read_table(path)
+                n = table.num_rows
+                if writer is not None and file_bytes > cap:
+                    writer.close()
+                    writer, file_bytes = None, 0
+                    file += 1
+                    if file >= fmt.CHUNKS_SIZE:
+                        chunk, file = chunk + 1, 0
+                if writer is None:
+                    out = root / fmt.DATA_PATH.format(chunk_index=chunk, file_index=file)
+                    out.parent.mkdir(parents=True, exist_ok=True)
+                    writer = pq.ParquetWriter(out, schema)
+                table = table.replace_schema_metadata(None)
+                for name, values in (
+                    ("episode_index", np.full(n, ep_index, np.int64)),
+                    ("index", np.arange(index, index + n, dtype=np.int64)),
+                    ("task_index", np.full(n, task_index[task], np.int64)),
+                ):
+                    table = table.set_column(
+                        table.schema.get_field_index(name), name, pa.array(values)
+                    )
+                writer.write_table(table)
+                file_bytes += table.nbytes
+                ep_rows.append(
+                    {
+                        "episode_index": ep_index,
+                        "tasks": [meta["instruction"]],
+                        "length": n,
+                        "data/chunk_index": chunk,
+                        "data/file_index": file,
+                        "dataset_from_index": index,
+                        "dataset_to_index": index + n,
+                        "wcd.task": task,
+                        "wcd.scene": meta["scene"],
+                        "wcd.seed": int(meta["seed"]),
+                        "wcd.slot": int(meta["slot"]),
+                        "wcd.randomization": json.dumps(meta["randomization"]),
+                    }
+                )
+                for key, part in meta["stats"].items():
+                    stats_parts.setdefault(key, []).append(part)
+                attempts[task] = attempts.get(task, 0) + int(meta["attempts"])
+                failures[task] = failures.get(task, 0) + int(meta["failures"])
+                index += n
+                ep_index += 1
+    finally:
+        if writer is not None:
+            writer.close()
+
+    ep_path = root / fmt.EPISODES_PATH.format(chunk_index=0, file_index=0)
+    ep_path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(pa.Table.from_pylist(ep_rows), ep_path)
+    pq.write_table(
+        pa.table(
+            {
+                "task_index": pa.array(range(len(unique_instr)), pa.int64()),
+                "task": unique_instr,
+                "wcd.task_name": [tasks[instructions.index(i)] for i in unique_instr],
+            }
+        ),
+        root / "meta" / "tasks.parquet",
+    )
+    stats = {key: _merge_stats(parts) for key, parts in stats_parts.items()}
+    img = fmt.image_key(camera)
+    # LeRobot keeps image statistics per channel with shape (3, 1, 1)
+    stats[img] = {
+        k: [[[v]] for v in vals] if k != "count" else vals for k, vals in stats[img].items()
+    }
+    fmt.write_json(root / "meta" / "stats.json", stats)
+    info = {
+        "codebase_version": fmt.CODEBASE_VERSION,
+        "robot_type": "sawyer",
+        "fps": fmt.FPS,
+        "total_episodes": ep_index,
+        "total_frames": index,
+        "total_tasks": len(unique_instr),
+        "chunks_size": fmt.CHUNKS_SIZE,
+        "data_files_size_in_mb": fmt.DATA_FILES_SIZE_MB,
+        "video_files_size_in_mb": 200,
+        "data_path": fmt.DATA_PATH,
+        "video_path": None,
+        "features": fmt.features(camera, height, width),
+        "splits": {"train": f"0:{ep_index}"},
+        "wcd": {"camera": camera, **(extra_info or {})},
+    }
+    fmt.write_json(root / "meta" / "info.json", info)  # written last: marks the dataset complete
+    shutil.rmtree(root / STAGING, ignore_errors=True)
+    return DatasetSummary(ep_index, index, len(unique_instr), attempts, failures)
