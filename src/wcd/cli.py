@@ -17,6 +17,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "demo": ("wcd.commands.demo", "run WCD against the base policy and print a small table"),
     "bench": ("wcd.commands.bench", "benchmarks that print ratios measured in one run"),
     "collect": ("wcd.commands.collect", "record scripted-expert demonstrations (Meta-World)"),
+    "train": ("wcd.commands.train", "train the built-in World Action Model from demonstrations"),
 }
 
 

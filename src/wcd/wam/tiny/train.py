@@ -79,6 +79,9 @@ class TrainConfig:
     """limited-randomization: share of each stage's steps trained on clean scenes only."""
     hard_fraction: float = 0.3
     """limited-randomization: share of hard scenes in the mixture after the clean phase."""
+    action_target: Literal["expert", "executed"] = "expert"
+    """What the action flow imitates: the expert's clean action at each visited state (DART
+    labels, where the dataset has them) or the executed, noise-perturbed action."""
     action_cond_noise: float = 0.1
     """Std of the noise added to the future latents the action flow is conditioned on."""
     val_episodes: float = 0.05
@@ -120,7 +123,9 @@ class DemoArrays:
     states: np.ndarray
     """float32 [F, S]."""
     actions: list[np.ndarray]
-    """Per episode float32 [T_e, A]."""
+    """Per episode float32 [T_e, A], the executed actions (the history the model is fed)."""
+    targets: list[np.ndarray]
+    """Per episode float32 [T_e, A], the labels the action flow learns (see `load_demos`)."""
     offsets: np.ndarray
     """int64 [E] first frame row of each episode."""
     lengths: np.ndarray
@@ -137,14 +142,26 @@ class DemoArrays:
         return len(self.offsets)
 
 
-def load_demos(dataset: DatasetLike, tasks: Sequence[str] | None = None) -> DemoArrays:
-    """Read every episode of `dataset` (or those of `tasks`) into memory."""
-    eps = [dataset.episode(i) for i in range(len(dataset))]
+def load_demos(
+    dataset: DatasetLike,
+    tasks: Sequence[str] | None = None,
+    action_target: Literal["expert", "executed"] = "expert",
+    progress: bool = False,
+) -> DemoArrays:
+    """Read every episode of `dataset` (or those of `tasks`) into memory.
+
+    `action_target` picks the labels of `DemoArrays.targets`: ``expert`` uses an episode's
+    `expert_actions` when it has them (else its executed actions), ``executed`` the executed ones.
+    """
+    eps = [
+        dataset.episode(i)
+        for i in tqdm(range(len(dataset)), desc="load", disable=not progress, dynamic_ncols=True)
+    ]
     names = tuple(tasks) if tasks is not None else tuple(sorted({e.task for e in eps}))
     eps = [e for e in eps if e.task in names]
     if not eps:
         raise ValueError("no episodes to train on")
-    frames, states, actions, offsets, lengths = [], [], [], [], []
+    frames, states, actions, targets, offsets, lengths = [], [], [], [], [], []
     row = 0
     for e in eps:
         f = np.asarray(e.frames, dtype=np.uint8)
@@ -156,6 +173,9 @@ def load_demos(dataset: DatasetLike, tasks: Sequence[str] | None = None) -> Demo
         frames.append(f)
         states.append(np.asarray(e.states, dtype=np.float32))
         actions.append(a)
+        expert = np.asarray(getattr(e, "expert_actions", np.zeros((0, 4))), dtype=np.float32)
+        use_expert = action_target == "expert" and expert.shape == a.shape
+        targets.append(expert if use_expert else a)
         offsets.append(row)
         lengths.append(len(a))
         row += len(f)
@@ -163,6 +183,7 @@ def load_demos(dataset: DatasetLike, tasks: Sequence[str] | None = None) -> Demo
         frames=np.concatenate(frames),
         states=np.concatenate(states),
         actions=actions,
+        targets=targets,
         offsets=np.asarray(offsets, dtype=np.int64),
         lengths=np.asarray(lengths, dtype=np.int64),
         task_index=np.asarray([names.index(e.task) for e in eps], dtype=np.int64),
@@ -274,10 +295,9 @@ def window_batch(
     past = np.zeros((len(episodes), chunk, a), dtype=np.float32)
     act = np.zeros((len(episodes), chunk, a), dtype=np.float32)
     for i, (e, ti) in enumerate(zip(episodes, t, strict=True)):
-        ep_actions = demos.actions[e]
         lo = max(ti - chunk, 0)
-        past[i, chunk - (ti - lo) :] = ep_actions[lo:ti]
-        seg = ep_actions[ti : ti + chunk]
+        past[i, chunk - (ti - lo) :] = demos.actions[e][lo:ti]
+        seg = demos.targets[e][ti : ti + chunk]
         act[i, : len(seg)] = seg
     return Windows(
         task=torch.from_numpy(demos.task_index[episodes]),

@@ -1,0 +1,212 @@
+"""``wcd demo``: WCD against the base policy on the built-in World Action Model, in Meta-World.
+
+    wcd demo                                   # 2 tasks x (easy, hard) x 1 seed, a few minutes
+    wcd demo --tasks drawer-close --seeds 0,1,2 --out outputs/demo
+
+For every (task, scene, seed) both planners run the same episode (same environment seed, same
+candidate noise seed): Base samples one candidate per decision step and executes it (selector
+``random``, N = 1), WCD samples N = 8 and selects with its fused score. It prints a table of
+success and steps, and writes one PNG per episode: for each decision step the last real frame,
+then per latent frame the executed candidate's imagination (decoded) beside the real frame that
+arrived, and the candidates' scores with the executed one marked (WCD), against each
+candidate's error once the real future was known.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+from wcd.cli import UserError
+
+DEFAULT_TASKS = "drawer-close,button-press-topdown"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``wcd demo``."""
+    parser.add_argument(
+        "--tasks", default=DEFAULT_TASKS, help="comma-separated tasks [default: %(default)s]"
+    )
+    parser.add_argument("--scenes", default="easy,hard", help="[default: %(default)s]")
+    parser.add_argument("--seeds", default="1000", help="episode seeds [default: %(default)s]")
+    parser.add_argument("--n", type=int, default=8, help="WCD's candidates [default: %(default)s]")
+    parser.add_argument(
+        "--checkpoint",
+        default=None,
+        help="a TinyWAM folder (model.safetensors + config.json) [default: the reference]",
+    )
+    parser.add_argument(
+        "--max-steps", type=int, default=None, help="environment step budget [default: the env's]"
+    )
+    parser.add_argument(
+        "--out", default="outputs/demo", help="folder for the pictures [default: %(default)s]"
+    )
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads [default: %(default)s]"
+    )
+    parser.add_argument("--no-pictures", action="store_true", help="only print the table")
+
+
+def _split(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from wcd.planner import Planner, PlannerConfig
+    from wcd.wam.tiny import load_model
+    from wcd.wam.tiny.evaluate import run_episode
+
+    torch.set_num_threads(max(1, args.threads))
+    try:
+        wam = load_model(args.checkpoint)
+    except FileNotFoundError as exc:
+        raise UserError(str(exc)) from None
+    tasks = _split(args.tasks)
+    unknown = [t for t in tasks if t.removesuffix("-v3") not in wam.tasks]
+    if unknown:
+        raise UserError(
+            f"the checkpoint was trained on {', '.join(wam.tasks)}; not on {', '.join(unknown)}"
+        )
+    scenes = _split(args.scenes)
+    if not scenes or any(s not in ("easy", "hard") for s in scenes):
+        raise UserError(f"--scenes takes easy and/or hard, got {args.scenes!r}")
+    try:
+        seeds = [int(s) for s in _split(args.seeds)]
+    except ValueError:
+        raise UserError(f"--seeds takes comma-separated integers, got {args.seeds!r}") from None
+    if args.n < 1:
+        raise UserError(f"--n must be >= 1, got {args.n}")
+
+    from wcd.envs import MetaWorldEnv
+
+    out = Path(args.out)
+    if not args.no_pictures:
+        out.mkdir(parents=True, exist_ok=True)
+    planners = {
+        "base": Planner(wam, PlannerConfig(n_candidates=1, selector="random")),
+        "wcd": Planner(wam, PlannerConfig(n_candidates=args.n, selector="wcd")),
+    }
+    rows: list[dict[str, Any]] = []
+    t_start = time.perf_counter()
+    print(f"{wam.spec.name}: WCD (N = {args.n}) against Base (N = 1)")
+    for task in tasks:
+        env = MetaWorldEnv(task)
+        for scene in scenes:
+            for seed in seeds:
+                row: dict[str, Any] = {"task": task, "scene": scene, "seed": seed}
+                for name, planner in planners.items():
+                    res = run_episode(
+                        planner,
+                        env,
+                        seed,
+                        scene,
+                        keep=not args.no_pictures,
+                        max_steps=args.max_steps,
+                    )
+                    row[name] = res
+                    if not args.no_pictures:
+                        path = out / f"{task}-{scene}-{seed}-{name}.png"
+                        episode_picture(wam, res, path, title=f"{name.upper()}  ")
+                rows.append(row)
+                b, w = row["base"], row["wcd"]
+                print(
+                    f"  {task:<22} {scene:<5} seed {seed:<5} base: {_outcome(b)}   wcd: {_outcome(w)}",
+                    flush=True,
+                )
+        env.close()
+    _table(rows, args.n)
+    print(f"{time.perf_counter() - t_start:.0f} s", end="")
+    print(f"; pictures in {out}/" if not args.no_pictures else "")
+    return 0
+
+
+def _outcome(res: Any) -> str:
+    return f"{'success' if res.success else 'failure'} in {res.steps:>3} steps"
+
+
+def _table(rows: list[dict[str, Any]], n: int) -> None:
+    print()
+    print(
+        f"{'scene':<6} {'episodes':>8} {'base success':>13} {f'wcd (N={n}) success':>19} "
+        f"{'base s/decision':>16} {'wcd s/decision':>15}"
+    )
+    for scene in sorted({r["scene"] for r in rows}):
+        sel = [r for r in rows if r["scene"] == scene]
+        cells = []
+        for name in ("base", "wcd"):
+            succ = sum(r[name].success for r in sel)
+            cells.append(f"{succ}/{len(sel)}")
+        lat = []
+        for name in ("base", "wcd"):
+            times = [t for r in sel for t in r[name].decision_seconds]
+            lat.append(sum(times) / max(len(times), 1))
+        print(
+            f"{scene:<6} {len(sel):>8} {cells[0]:>13} {cells[1]:>19} {lat[0]:>16.3f} {lat[1]:>15.3f}"
+        )
+    print()
+
+
+def episode_picture(wam: Any, res: Any, path: Path, title: str = "", max_rows: int = 10) -> None:
+    """One PNG per episode: imagined versus real frames per decision step, and the scores."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    steps = res.decisions
+    if len(steps) > max_rows:  # evenly spaced steps, first and last included
+        pick = np.unique(np.linspace(0, len(steps) - 1, max_rows).round().astype(int))
+        steps = [steps[i] for i in pick]
+    k = wam.spec.frames_per_chunk
+    cols = 1 + 2 * k + 1
+    fig, axes = plt.subplots(
+        len(steps),
+        cols,
+        figsize=(1.5 * cols + 2.0, 1.55 * len(steps) + 0.6),
+        squeeze=False,
+        gridspec_kw={"width_ratios": [1] * (cols - 1) + [2.2]},
+    )
+    for row, d in enumerate(steps):
+        rec = d.record
+        imagined = wam.decode(d.imagined[rec.chosen])  # [K, H, W, 3]
+        panels = [(d.before, f"real t (step {rec.step})")]
+        for j in range(k):
+            panels.append((imagined[j], f"imagined +{j + 1}"))
+            real = d.real_frames[j] if j < len(d.real_frames) else None
+            panels.append((real, f"real +{j + 1}"))
+        for c, (img, label) in enumerate(panels):
+            ax = axes[row, c]
+            if img is not None:
+                ax.imshow(img)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if row == 0 or c > 0:
+                ax.set_title(label, fontsize=7)
+        ax = axes[row, -1]
+        err = np.asarray([np.nanmean(e) for e in rec.all_frame_errors or []], dtype=float)
+        xs = np.arange(rec.n)
+        fused = rec.scores.get("fused")
+        if fused is not None and rec.n > 1:
+            ax.bar(xs, fused, color=["tab:green" if i == rec.chosen else "tab:gray" for i in xs])
+            ax.set_ylabel("fused score", fontsize=6)
+        ax.tick_params(labelsize=6)
+        if len(err):
+            ax2 = ax.twinx()
+            ax2.plot(xs, err, "o", color="tab:red", markersize=3)
+            ax2.tick_params(labelsize=6, colors="tab:red")
+            if row == 0:
+                ax2.set_ylabel("error vs real", fontsize=6, color="tab:red")
+        ax.set_title(f"candidates (chosen {rec.chosen}), b = {rec.backward_error:.3f}", fontsize=7)
+    outcome = "success" if res.success else "failure"
+    fig.suptitle(
+        f"{title}{res.task} ({res.scene}, seed {res.seed}): {outcome} in {res.steps} steps",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

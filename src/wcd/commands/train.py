@@ -1,0 +1,91 @@
+"""``wcd train``: train the built-in World Action Model (TinyWAM) from a demonstrations folder.
+
+Example (the reference checkpoint; see docs/model-card.md)::
+
+    wcd train --data data/mt10 --out runs/tiny-mt10 --export src/wcd/wam/tiny/reference
+
+Stages: the autoencoder, then the video and action flows. The run folder holds the resumable
+state (``train_state.safetensors`` + ``.json``, written every ``--train.checkpoint_every``
+steps), ``log.jsonl`` (training and validation losses) and, at the end, the model
+(``model.safetensors`` + ``config.json``). ``--resume`` continues an interrupted run from its
+last saved state and gives the same model as an uninterrupted run. Every ``--train.*`` option is
+a field of `wcd.wam.tiny.train.TrainConfig`, every ``--model.*`` one of `TinyWAMConfig`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
+import time
+from pathlib import Path
+
+from wcd.cli import UserError
+from wcd.config import add_config_args, config_from_args
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``wcd train``."""
+    from wcd.wam.tiny.model import TinyWAMConfig
+    from wcd.wam.tiny.train import TrainConfig
+
+    parser.add_argument("--data", required=True, help="dataset folder written by `wcd collect`")
+    parser.add_argument("--out", default="runs/tiny-wam", help="run folder [default: %(default)s]")
+    parser.add_argument(
+        "--resume", action="store_true", help="continue from the run folder's last saved state"
+    )
+    parser.add_argument(
+        "--export",
+        default=None,
+        help="also copy the final model (weights and config only) into this folder",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    add_config_args(parser, TrainConfig, "train")
+    add_config_args(parser, TinyWAMConfig, "model")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train; prints the final validation losses and where the model is."""
+    import torch
+
+    from wcd.wam.tiny.model import CONFIG_FILE, WEIGHTS_FILE, TinyWAMConfig
+    from wcd.wam.tiny.train import STATE_META, TrainConfig, load_demos, train
+
+    try:
+        cfg = config_from_args(TrainConfig, args, "train")
+        model_cfg = config_from_args(TinyWAMConfig, args, "model")
+    except (TypeError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    torch.set_num_threads(cfg.threads)
+    out = Path(args.out)
+    if not args.resume and (out / STATE_META).exists():
+        raise UserError(
+            f"{out} already holds a run: pass --resume to continue it, or another --out"
+        )
+    try:
+        from wcd.data import DemoDataset
+
+        dataset = DemoDataset(args.data)
+    except Exception as exc:  # a missing or malformed folder: one line, not a traceback
+        raise UserError(f"cannot read the dataset {args.data}: {exc}") from None
+    tasks = model_cfg.tasks if getattr(args, "model.tasks", None) is not None else None
+    t0 = time.perf_counter()
+    demos = load_demos(dataset, tasks, cfg.action_target, progress=not args.no_progress)
+    print(
+        f"loaded {demos.n_episodes} episodes ({int(demos.hard.sum())} hard), "
+        f"{len(demos.frames)} frames, tasks: {', '.join(demos.tasks)} "
+        f"in {time.perf_counter() - t0:.0f} s"
+    )
+    model_cfg = dataclasses.replace(model_cfg, tasks=demos.tasks)
+    try:
+        train(demos, cfg, out, model_cfg, resume=args.resume, progress=not args.no_progress)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    print(f"model written to {out / WEIGHTS_FILE} and {out / CONFIG_FILE}")
+    if args.export:
+        dest = Path(args.export)
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in (WEIGHTS_FILE, CONFIG_FILE):
+            shutil.copyfile(out / name, dest / name)
+        print(f"exported to {dest}")
+    return 0
