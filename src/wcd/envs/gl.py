@@ -7,7 +7,8 @@ candidate in a short child process, EGL first and OSMesa second, and sets ``MUJO
 first that renders. It must run before anything imports mujoco; ``import wcd.envs`` does it.
 
 The probe result is stored in the environment, so worker processes inherit it without probing
-again. If the user already set ``MUJOCO_GL``, it is respected and nothing is probed.
+again. If the user already set ``MUJOCO_GL``, it is respected and nothing is probed;
+``WCD_GL_BACKENDS`` (default ``egl,osmesa``) sets which backends are tried, in order.
 """
 
 from __future__ import annotations
@@ -77,7 +78,8 @@ def select_backend() -> str | None:
         )
         return None
     reasons = []
-    for backend in BACKEND_PACKAGES:
+    candidates = os.environ.get("WCD_GL_BACKENDS", ",".join(BACKEND_PACKAGES))
+    for backend in (b.strip().lower() for b in candidates.split(",") if b.strip()):
         why = _probe(backend)
         if why is None:
             os.environ["MUJOCO_GL"] = backend
