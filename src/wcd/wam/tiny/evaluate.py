@@ -131,3 +131,105 @@ def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+# ---------------------------------------------------------------------- branching at a prefix
+
+
+@dataclass
+class BranchResult:
+    """The N candidates of one prefix, each executed from the same simulator state."""
+
+    task: str
+    scene: str
+    seed: int
+    prefix: int
+    """Decision steps run by the base policy before the branch point."""
+    hindsight: list[float]
+    """[N] each candidate's imagined chunk against the real key frames it produced (mean MSE)."""
+    success: list[bool]
+    """[N] whether the episode, finished by the base policy from that branch, succeeded."""
+    steps: list[int]
+    """[N] environment steps of each finished branch."""
+    action_spread: float
+    """Mean over action entries of the std across the N candidates' action chunks."""
+
+
+def _base_chunk(wam: Any, cache: Any, seed: int, step: int, n: int = 1) -> Any:
+    """The base policy's candidates: the planner's noise streams, so candidate 0 is Base's."""
+    from wcd.wam.sampling import candidate_noise, propose
+
+    spec = wam.spec
+    return propose(
+        wam,
+        cache,
+        candidate_noise(seed, step, n, spec.latent_shape, "video"),
+        candidate_noise(seed, step, n, spec.action_shape, "action"),
+        keep_video_states=False,
+    )
+
+
+def _execute(wam: Any, env: Any, cache: Any, actions: np.ndarray) -> tuple[Any, Any, torch.Tensor]:
+    """Run a chunk; commit what was seen. Returns (chunk result, new cache, real key latents)."""
+    spec = wam.spec
+    stride = spec.chunk_length // spec.frames_per_chunk
+    chunk = env.step_chunk(actions)
+    idx = key_frame_indices(chunk.n, stride, spec.frames_per_chunk)
+    latents = wam.encode(chunk.frames[idx])
+    cache = wam.commit(
+        cache, latents, torch.as_tensor(chunk.states[idx]), torch.as_tensor(actions[: chunk.n])
+    )
+    return chunk, cache, latents
+
+
+def branch_prefix(
+    wam: Any, env: Any, seed: int, scene: str, prefix: int, n: int = 8, max_steps: int | None = None
+) -> BranchResult | None:
+    """Run Base for `prefix` decision steps, then execute each of `n` candidates from the same
+    simulator state (snapshot/restore), measure its hindsight error, and finish every branch with
+    Base. None if the episode ended before the prefix."""
+    from wcd.online.audit import frame_errors
+
+    obs, _ = env.reset(seed=int(seed), options={"scene": scene})
+    cache = wam.commit(
+        wam.reset(env.task),
+        wam.encode(obs["image"][None]),
+        torch.as_tensor(obs["state"][None]),
+        None,
+    )
+    budget = max_steps if max_steps is not None else env.config.max_steps
+    steps = 0
+    for m in range(prefix):
+        c = _base_chunk(wam, cache, seed, m)
+        chunk, cache, _ = _execute(wam, env, cache, c.actions[0].numpy())
+        steps += chunk.n
+        if chunk.done or chunk.successes.any():
+            return None
+    cands = _base_chunk(wam, cache, seed, prefix, n)
+    snap = env.snapshot()
+    hindsight, success, lengths = [], [], []
+    for i in range(n):
+        env.restore(snap)
+        chunk, branch_cache, real = _execute(wam, env, cache, cands.actions[i].numpy())
+        err = frame_errors(cands.video[i], real)
+        hindsight.append(float(torch.nanmean(err)))
+        done, ok, t = chunk.done, bool(chunk.successes.any()), steps + chunk.n
+        m = prefix + 1
+        while not (done or ok) and t < budget:
+            # Base continues from the branch with the episode's own noise stream
+            c = _base_chunk(wam, branch_cache, seed, m)
+            chunk, branch_cache, _ = _execute(wam, env, branch_cache, c.actions[0].numpy())
+            done, ok, t, m = chunk.done, bool(chunk.successes.any()), t + chunk.n, m + 1
+        success.append(ok)
+        lengths.append(t)
+    spread = float(cands.actions.std(dim=0).mean())
+    return BranchResult(
+        task=env.task,
+        scene=scene,
+        seed=int(seed),
+        prefix=prefix,
+        hindsight=hindsight,
+        success=success,
+        steps=lengths,
+        action_spread=spread,
+    )
