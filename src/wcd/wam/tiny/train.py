@@ -79,9 +79,10 @@ class TrainConfig:
     """limited-randomization: share of each stage's steps trained on clean scenes only."""
     hard_fraction: float = 0.3
     """limited-randomization: share of hard scenes in the mixture after the clean phase."""
-    action_target: Literal["expert", "executed"] = "expert"
-    """What the action flow imitates: the expert's clean action at each visited state (DART
-    labels, where the dataset has them) or the executed, noise-perturbed action."""
+    action_target: Literal["expert", "executed"] = "executed"
+    """What the action flow learns: the executed (noise-perturbed) action, i.e. true inverse
+    dynamics of the future it is conditioned on, or the expert's clean action at each visited
+    state (DART labels, where the dataset has them)."""
     action_cond_noise: float = 0.1
     """Std of the noise added to the future latents the action flow is conditioned on."""
     val_episodes: float = 0.05
@@ -92,8 +93,9 @@ class TrainConfig:
     """Fixed batches per validation."""
     checkpoint_every: int = 500
     """Write the resumable training state every this many steps."""
-    threads: int = 2
-    """torch.set_num_threads for training."""
+    threads: int = 1
+    """torch.set_num_threads for training. On a busy 2-core machine one thread measured 5-7x
+    faster per step than two (the threads wait on each other when a core is taken)."""
 
 
 # ------------------------------------------------------------------------------------- data
@@ -145,7 +147,7 @@ class DemoArrays:
 def load_demos(
     dataset: DatasetLike,
     tasks: Sequence[str] | None = None,
-    action_target: Literal["expert", "executed"] = "expert",
+    action_target: Literal["expert", "executed"] = "executed",
     progress: bool = False,
 ) -> DemoArrays:
     """Read every episode of `dataset` (or those of `tasks`) into memory.
