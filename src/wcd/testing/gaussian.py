@@ -140,6 +140,8 @@ class GaussianFlowWAM:
         la = action_shape[0] * action_shape[1]
         self.action_map = torch.randn(la, d, generator=g, dtype=torch.float64) / math.sqrt(d)
         self.action_bias = 0.1 * torch.randn(la, generator=g, dtype=torch.float64)
+        # computed once: a solver per call can differ in the last bits between calls
+        self._action_pinv = torch.linalg.pinv(self.action_map)
 
     @property
     def spec(self) -> WAMSpec:
@@ -212,7 +214,7 @@ class GaussianFlowWAM:
     def actions_to_latents(self, actions: Tensor) -> Tensor:
         """The latent chunk whose mean action is `actions` (least squares): [N, L, A] -> [N, K, C, 1, 1]."""
         target = actions.flatten(1).to(torch.float64) - self.action_bias
-        z = torch.linalg.lstsq(self.action_map, target.T).solution.T
+        z = target @ self._action_pinv.T
         return z.view(-1, *self.spec.latent_shape)
 
 

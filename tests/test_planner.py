@@ -1,0 +1,242 @@
+"""The planner in closed loop with the closed-form backbone and its linear world."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import mixture_backbone
+from wcd.online import PredictorConfig, TaskStateStore
+from wcd.planner import Planner, PlannerConfig
+from wcd.scores import SurprisalConfig
+from wcd.testing import LinearWorld
+from wcd.wam import Observation
+
+
+def make(selector="wcd", n=4, steps=10, **kw):
+    model = mixture_backbone(steps=steps, history_gain=0.2)
+    predictor = kw.pop("predictor", PredictorConfig(warmup=6, train_steps=3))
+    return model, PlannerConfig(n_candidates=n, selector=selector, predictor=predictor, **kw)
+
+
+def run_episode(planner, world, task="t", seed=0, chunks=5, hindsight=None):
+    planner.reset(task, seed=seed)
+    decision = planner.act(Observation(frames=world.initial_frames()), hindsight=hindsight)
+    records = []
+    for _ in range(chunks):
+        real = world.execute(torch.as_tensor(decision.actions))
+        records.append(planner.observe(Observation(frames=real)))
+        decision = planner.act(hindsight=hindsight)
+    planner._pending = None  # the last decision is never executed
+    return records
+
+
+def test_same_seed_same_selections_different_seed_different_candidates():
+    model, cfg = make()
+    runs = []
+    for _ in range(2):
+        planner = Planner(model, cfg)
+        runs.append(
+            [run_episode(planner, LinearWorld(model, noise=0.05, seed=1), seed=s) for s in (0, 1)]
+        )
+    dump = lambda r: json.dumps([[x.to_dict() | {"timings": None} for x in ep] for ep in r])
+    assert dump(runs[0]) == dump(runs[1])
+    first, second = runs[0]
+    assert [r.scores["surprisal"] for r in first] != [r.scores["surprisal"] for r in second]
+
+
+def test_base_n1_is_candidate_zero_of_every_larger_n():
+    model, cfg1 = make(selector="random", n=1)
+    _, cfg8 = make(selector="random", n=8)
+    p1, p8 = Planner(model, cfg1), Planner(model, cfg8)
+    world = LinearWorld(model, seed=0)
+    p1.reset("t", seed=3)
+    p8.reset("t", seed=3)
+    obs = Observation(frames=world.initial_frames())
+    d1, d8 = p1.act(obs), p8.act(obs)
+    assert np.allclose(d1.actions, d8.candidates.actions[0].numpy())
+
+
+def test_warm_up_switches_the_video_score_and_turns_surprisal_off():
+    model, cfg = make(predictor=PredictorConfig(warmup=4, train_steps=2))
+    planner = Planner(model, cfg)
+    world = LinearWorld(model, noise=0.05, seed=2)
+    records = run_episode(planner, world, chunks=7)
+    phases = [r.phase for r in records]
+    assert phases == ["pre-warm"] * 4 + ["post-warm"] * 3
+    for r in records:
+        if r.phase == "pre-warm":
+            assert r.scores["surprisal"] is not None and r.scores["predictor"] is None
+            assert "surprisal" in r.timings
+        else:
+            assert r.scores["surprisal"] is None and r.scores["predictor"] is not None
+            assert "surprisal" not in r.timings and "predictor_score" in r.timings
+
+
+def test_cache_and_lambda_reset_per_episode_while_the_task_state_persists():
+    model, cfg = make(lambda_base=0.8)
+    planner = Planner(model, cfg)
+    world = LinearWorld(model, noise=0.2, seed=3)
+    first = run_episode(planner, world, seed=0, chunks=4)
+    assert len(planner.state.buffer) == 4
+    assert any(r.next_lam < 0.8 for r in first)  # lambda moved within the episode
+    second = run_episode(planner, world, seed=1, chunks=2)
+    assert second[0].lam == 0.8  # reset to lambda_base
+    assert len(planner.state.buffer) == 6  # the buffer carried over
+    assert planner.state.episodes == 2
+    assert len(planner._cache.latents) == 1 + 2 * 2  # initial frame + 2 chunks of K = 2 frames
+
+
+def test_exploration_sometimes_overrides_the_choice_and_is_recorded():
+    model, cfg = make(selector="action", exploration=0.5, n=6)
+    explored = [
+        r
+        for s in range(3)
+        for r in run_episode(Planner(model, cfg), LinearWorld(model, seed=s), seed=s, chunks=6)
+    ]
+    assert 0 < sum(r.explored for r in explored) < len(explored)
+    model, cfg = make(selector="action", exploration=0.0, n=6)
+    plain = run_episode(Planner(model, cfg), LinearWorld(model, seed=0), chunks=6)
+    assert not any(r.explored for r in plain)
+    assert all(r.chosen == int(np.argmin(r.scores["effort"])) for r in plain)
+
+
+def test_oracle_uses_the_hindsight_hook_and_records_it():
+    model, cfg = make(selector="oracle", n=5)
+    world = LinearWorld(model, seed=0)
+
+    def hindsight(candidates):
+        # privileged: execute every candidate in the (deterministic) world and compare
+        real = model.actions_to_latents(candidates.actions)
+        return (candidates.video - real).pow(2).flatten(1).mean(1)
+
+    records = run_episode(Planner(model, cfg), world, chunks=4, hindsight=hindsight)
+    for r in records:
+        assert r.chosen == int(np.argmin(r.scores["hindsight"]))
+        # the audited error of the chosen candidate is its hindsight error (a noiseless world)
+        assert r.backward_error == pytest.approx(r.scores["hindsight"][r.chosen], rel=1e-6)
+    with pytest.raises(ValueError, match="hindsight"):
+        run_episode(Planner(model, cfg), world, chunks=1)
+
+
+def test_restart_restores_predictor_and_buffer(tmp_path):
+    model, cfg = make(predictor=PredictorConfig(warmup=3, train_steps=2))
+    store = TaskStateStore(cfg.predictor, Planner(model, cfg).dims, directory=tmp_path)
+    planner = Planner(model, cfg, store=store)
+    run_episode(planner, LinearWorld(model, seed=0), chunks=4)
+    planner.save_state()
+    before = run_episode(planner, LinearWorld(model, seed=9), seed=5, chunks=3)
+    # a new process: a fresh store reading the same folder, then the same episode
+    restored = Planner(
+        model, cfg, store=TaskStateStore(cfg.predictor, planner.dims, directory=tmp_path)
+    )
+    after = run_episode(restored, LinearWorld(model, seed=9), seed=5, chunks=3)
+    assert [r.chosen for r in before] == [r.chosen for r in after]
+    assert [r.scores["predictor"] for r in before] == [r.scores["predictor"] for r in after]
+    assert after[0].phase == "post-warm"
+
+
+def test_records_are_complete_and_json_ready():
+    model, cfg = make(score_all=True)
+    r = run_episode(Planner(model, cfg), LinearWorld(model, seed=0), chunks=1)[0]
+    d = json.loads(json.dumps(r.to_dict()))
+    assert d["n"] == 4 and d["selector"] == "wcd" and 0 <= d["chosen"] < 4
+    assert (
+        len(d["scores"]["surprisal"])
+        == len(d["scores"]["effort"])
+        == len(d["scores"]["fused"])
+        == 4
+    )
+    assert len(d["frame_errors"]) == 2 and len(d["all_frame_errors"]) == 4
+    assert d["backward_error"] == pytest.approx(np.mean(d["frame_errors"]))
+    assert {
+        "sampling",
+        "surprisal",
+        "effort",
+        "features",
+        "total",
+        "audit",
+        "predictor_train",
+    } <= set(d["timings"])
+
+
+def test_surprisal_modes_choose_identically():
+    chosen = {}
+    for mode in ("fused", "replay"):
+        model, cfg = make(selector="surprisal", surprisal=SurprisalConfig(mode=mode, probes=2))
+        chosen[mode] = [
+            (r.chosen, r.scores["surprisal"])
+            for r in run_episode(Planner(model, cfg), LinearWorld(model, seed=0), chunks=3)
+        ]
+    assert [c for c, _ in chosen["fused"]] == [c for c, _ in chosen["replay"]]
+    assert np.allclose([s for _, s in chosen["fused"]], [s for _, s in chosen["replay"]], atol=1e-6)
+
+
+class NaNCandidate:
+    """Wraps a backbone so that candidate 1's video velocity is NaN (a broken sample)."""
+
+    def __init__(self, model):
+        self.model = model
+        self.spec = model.spec
+
+    def __getattr__(self, name):
+        return getattr(self.model, name)
+
+    def video_velocity(self, cache, x, sigma):
+        v = self.model.video_velocity(cache, x, sigma)
+        mask = torch.zeros_like(v)
+        mask[1] = float("nan")
+        return v + mask
+
+
+def test_a_nan_candidate_is_never_chosen():
+    model, cfg = make(selector="surprisal", n=3)
+    planner = Planner(NaNCandidate(model), cfg)
+    planner.reset("t", seed=0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        d = planner.act(Observation(frames=LinearWorld(model).initial_frames()))
+    assert d.record.chosen != 1
+    assert np.isfinite(d.actions).all()
+    assert any("non-finite" in str(w.message) for w in caught)
+
+
+def test_bad_use_raises_clear_errors():
+    model, cfg = make()
+    planner = Planner(model, cfg)
+    world = LinearWorld(model)
+    with pytest.raises(RuntimeError, match="reset"):
+        planner.act()
+    planner.reset("t")
+    with pytest.raises(RuntimeError, match="act"):
+        planner.observe(Observation(frames=world.initial_frames()))
+    with pytest.raises(ValueError, match="initial observation"):
+        planner.act()
+    with pytest.raises(ValueError, match="frames must be"):
+        planner.act(Observation(frames=np.zeros((1, 3))))
+    d = planner.act(Observation(frames=world.initial_frames()))
+    with pytest.raises(RuntimeError, match="observe"):
+        planner.act()
+    with pytest.raises(ValueError, match="executed_actions"):
+        planner.observe(
+            Observation(frames=world.execute(torch.as_tensor(d.actions))),
+            executed_actions=np.zeros((9, 2)),
+        )
+    with pytest.raises(ValueError, match="non-finite"):
+        planner.observe(Observation(frames=np.full((2, 4), np.nan)))
+    # the failed calls lost nothing: the decision can still be observed
+    rec = planner.observe(
+        Observation(frames=world.execute(torch.as_tensor(d.actions))[:1]),
+        executed_actions=d.actions[:3],
+    )
+    assert len(rec.frame_errors) == 2 and np.isnan(rec.frame_errors[1])
+    with pytest.raises(ValueError, match="only the first"):
+        planner.act(Observation(frames=world.initial_frames()))
+    with pytest.raises(ValueError, match="n_candidates"):
+        PlannerConfig(n_candidates=0)
+    with pytest.raises(ValueError, match="unknown selector"):
+        PlannerConfig(selector="nope")
+    with pytest.raises(ValueError, match="task"):
+        planner.reset("")

@@ -1,0 +1,82 @@
+import pytest
+import torch
+
+from wcd.select import SELECTORS, StepScores, make_selector
+
+
+def scores(**kw):
+    return StepScores(n=4, **{k: torch.tensor(v, dtype=torch.float64) for k, v in kw.items()})
+
+
+S = dict(
+    surprisal=[3.0, 1.0, 2.0, 4.0],
+    effort=[0.2, 0.9, 0.1, 0.5],
+    predictor=[0.5, 0.4, 0.3, 0.1],
+    hindsight=[0.7, 0.2, 0.9, 0.8],
+)
+
+
+def g():
+    return torch.Generator().manual_seed(0)
+
+
+@pytest.mark.parametrize(
+    ("name", "warm", "expected"),
+    [
+        ("action", False, 2),
+        ("surprisal", False, 1),
+        ("surprisal", True, 1),
+        ("predictor", True, 3),
+        ("oracle", False, 1),
+    ],
+)
+def test_single_signal_selectors_take_the_argmin(name, warm, expected):
+    assert make_selector(name).choose(scores(**S), 0.5, warm, g()).index == expected
+
+
+def test_wcd_fuses_surprisal_before_and_predictor_after_warm_up():
+    wcd = make_selector("wcd")
+    assert wcd.needs(False) == {"surprisal", "effort"}
+    assert wcd.needs(True) == {"predictor", "effort"}  # no surprisal: no divergence replay
+    # lambda = 1: the video score alone decides
+    assert wcd.choose(scores(**S), 1.0, False, g()).index == 1
+    assert wcd.choose(scores(**S), 1.0, True, g()).index == 3
+    # lambda = 0: effort alone
+    assert wcd.choose(scores(**S), 0.0, True, g()).index == 2
+    # lambda = 0.5 pre-warm: z(surp) + z(effort), candidate 2 has the lowest sum
+    c = wcd.choose(scores(**S), 0.5, False, g())
+    assert c.index == 2 and c.video_score == "surprisal"
+    assert torch.isfinite(c.fused).all()
+
+
+def test_predictor_only_is_random_before_warm_up_and_random_is_seeded():
+    pred = make_selector("predictor")
+    assert pred.needs(False) == set() and pred.needs(True) == {"predictor"}
+    picks = [
+        make_selector("random")
+        .choose(StepScores(n=8), 0.5, False, torch.Generator().manual_seed(s))
+        .index
+        for s in range(30)
+    ]
+    assert len(set(picks)) > 3
+    again = [
+        make_selector("random")
+        .choose(StepScores(n=8), 0.5, False, torch.Generator().manual_seed(s))
+        .index
+        for s in range(30)
+    ]
+    assert picks == again
+    assert make_selector("random").choose(StepScores(n=1), 0.5, False, g()).index == 0
+
+
+def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
+    with pytest.raises(ValueError, match="effort"):
+        make_selector("action").choose(StepScores(n=2), 0.5, False, g())
+    with pytest.raises(ValueError, match="unknown selector"):
+        make_selector("best")
+    assert set(SELECTORS) == {"random", "action", "surprisal", "predictor", "wcd", "oracle"}
+
+
+def test_oracle_ignores_non_finite_hindsight():
+    s = scores(hindsight=[float("nan"), 0.5, 0.1, float("inf")])
+    assert make_selector("oracle").choose(s, 0.5, False, g()).index == 2
