@@ -3,8 +3,9 @@
     python benchmarks/tiny_wam_eval.py success   --episodes 20 --workers 2 --out runs/eval/success.jsonl
     python benchmarks/tiny_wam_eval.py branching --prefix 2 --seeds 3 --workers 2 --out runs/eval/branching.jsonl
 
-success: Base (selector ``random``, N = 1) on every training task, Easy and Hard scenes, episode
-seeds 100000 + i (the demonstrations use other seeds). Prints per-task success with 95 % Wilson
+success: Base (N = 1; `run_base_episode`, the planner's Base actions without its bookkeeping) on
+every training task, Easy and Hard scenes, episode seeds 100000 + i (the demonstrations' seeds are
+drawn from a 31-bit hash of other inputs). Prints per-task success with 95 % Wilson
 intervals and the averages.
 
 branching: Base runs `prefix` decision steps, then the 8 candidates of the next step are each
@@ -55,12 +56,10 @@ def _env(task: str):
 
 
 def _success_job(job: tuple[str, str, int]) -> dict:
-    from wcd.planner import Planner, PlannerConfig
-    from wcd.wam.tiny.evaluate import run_episode
+    from wcd.wam.tiny.evaluate import run_base_episode
 
     task, scene, seed = job
-    planner = Planner(_STATE["wam"], PlannerConfig(n_candidates=1, selector="random"))
-    res = run_episode(planner, _env(task), seed, scene)
+    res = run_base_episode(_STATE["wam"], _env(task), seed, scene)
     return {
         "task": task,
         "scene": scene,
@@ -68,7 +67,7 @@ def _success_job(job: tuple[str, str, int]) -> dict:
         "success": res.success,
         "steps": res.steps,
         "seconds": round(res.seconds, 2),
-        "decision_seconds": round(float(np.mean(res.decision_seconds)), 4),
+        "sampling_seconds": round(float(np.mean(res.sampling_seconds)), 4),
     }
 
 
@@ -136,8 +135,8 @@ def report_success(results: list[dict]) -> None:
             f"mean over tasks, {scene}: {np.mean(means[scene]):.1%} "
             f"(pooled {k}/{n}, Wilson 95 % [{lo:.3f}, {hi:.3f}])"
         )
-    lat = [r["decision_seconds"] for r in results]
-    print(f"mean decision step (N = 1, incl. audit and predictor update): {np.mean(lat):.3f} s")
+    lat = [r["sampling_seconds"] for r in results]
+    print(f"mean sampling time per decision step (N = 1): {np.mean(lat):.3f} s")
 
 
 def report_branching(results: list[dict]) -> None:

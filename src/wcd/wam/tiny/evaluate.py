@@ -51,6 +51,8 @@ class EpisodeResult:
     """Environment steps executed."""
     seconds: float
     decisions: list[DecisionLog] = field(default_factory=list)
+    sampling_seconds: list[float] = field(default_factory=list)
+    """Seconds of candidate sampling per decision step (`run_base_episode` only)."""
 
     @property
     def decision_seconds(self) -> list[float]:
@@ -233,3 +235,37 @@ def branch_prefix(
         steps=lengths,
         action_spread=spread,
     )
+
+
+def run_base_episode(
+    wam: Any, env: Any, seed: int, scene: str = "easy", max_steps: int | None = None
+) -> EpisodeResult:
+    """Base (N = 1) without the planner's bookkeeping: the same actions as `run_episode` with
+    `PlannerConfig(n_candidates=1, selector="random")` (same noise streams, candidate 0), minus
+    the audit, features and predictor updates that Base does not use. For long measurements."""
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=int(seed), options={"scene": scene})
+    cache = wam.commit(
+        wam.reset(env.task),
+        wam.encode(obs["image"][None]),
+        torch.as_tensor(obs["state"][None]),
+        None,
+    )
+    budget = max_steps if max_steps is not None else env.config.max_steps
+    steps, m, success = 0, 0, False
+    seconds = []
+    while steps < budget:
+        t1 = time.perf_counter()
+        actions = _base_chunk(wam, cache, seed, m).actions[0].numpy()[: budget - steps]
+        seconds.append(time.perf_counter() - t1)
+        chunk, cache, _ = _execute(wam, env, cache, actions)
+        steps, m = steps + chunk.n, m + 1
+        success = success or bool(chunk.successes.any())
+        if chunk.done or success:
+            break
+    res = EpisodeResult(
+        task=env.task, scene=scene, seed=int(seed), success=success, steps=steps, seconds=0.0
+    )
+    res.seconds = time.perf_counter() - t0
+    res.sampling_seconds = seconds
+    return res
