@@ -214,8 +214,10 @@ def test_bad_use_raises_clear_errors():
         planner.observe(Observation(frames=world.initial_frames()))
     with pytest.raises(ValueError, match="initial observation"):
         planner.act()
-    with pytest.raises(ValueError, match="frames must be"):
+    with pytest.raises(ValueError, match=r"frames must be \[T >= 1, 4\], got \(1, 3\)"):
         planner.act(Observation(frames=np.zeros((1, 3))))
+    with pytest.raises(ValueError, match="non-finite"):
+        planner.act(Observation(frames=np.full((1, 4), np.nan)))
     d = planner.act(Observation(frames=world.initial_frames()))
     with pytest.raises(RuntimeError, match="observe"):
         planner.act()

@@ -214,10 +214,26 @@ class Planner:
     def lam(self) -> float:
         return self._fusion.value
 
+    def _encode(self, observation: Observation) -> Tensor:
+        """E(o) of an observation's frames, after checking them against the backbone's spec."""
+        frames, spec = observation.frames, self.model.spec
+        shape = tuple(getattr(frames, "shape", ()))
+        if (
+            len(shape) != len(spec.frame_shape) + 1
+            or shape[1:] != tuple(spec.frame_shape)
+            or shape[0] < 1
+        ):
+            expected = ", ".join(map(str, spec.frame_shape))
+            raise ValueError(f"observation frames must be [T >= 1, {expected}], got {shape}")
+        latents = self.model.encode(frames)
+        if not torch.isfinite(latents).all():
+            raise ValueError(
+                "the observation's frames encode to non-finite latents (NaN or inf in the frames?)"
+            )
+        return latents
+
     def _commit(self, observation: Observation, executed: Tensor | None) -> None:
-        if len(observation.frames) < 1:
-            raise ValueError("an observation needs at least one frame")
-        self._commit_latents(self.model.encode(observation.frames), observation, executed)
+        self._commit_latents(self._encode(observation), observation, executed)
 
     def _commit_latents(
         self, latents: Tensor, observation: Observation, executed: Tensor | None
@@ -403,7 +419,7 @@ class Planner:
                     f"got {tuple(executed.shape)}"
                 )
         t0 = time.perf_counter()
-        latents = self.model.encode(observation.frames)
+        latents = self._encode(observation)
         errors = frame_errors(pending.candidates.video.detach(), latents.detach())  # [N, K]
         mine = errors[record.chosen]
         b = float(torch.nanmean(mine))
