@@ -1,0 +1,78 @@
+import argparse
+import subprocess
+import sys
+from dataclasses import dataclass, field
+
+import pytest
+
+from wcd.cli import VERBS, main
+from wcd.config import add_config_args, config_from_args, field_docs, from_dict, to_dict
+from wcd.planner import PlannerConfig
+
+
+def test_wcd_help_lists_every_verb():
+    out = subprocess.run([sys.executable, "-m", "wcd.cli", "--help"], capture_output=True, text=True, check=True).stdout
+    for verb in VERBS:
+        assert verb in out
+
+
+def test_unknown_verb_exits_with_usage(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["frobnicate"])
+    assert exc.value.code == 2
+    assert "invalid choice" in capsys.readouterr().err
+
+
+@dataclass(frozen=True)
+class Inner:
+    depth: int = 3
+    """How deep."""
+
+
+@dataclass(frozen=True)
+class Outer:
+    rate: float = 0.5
+    """A rate in [0, 1]."""
+    on: bool = False
+    """Switch it on."""
+    mode: str = "a"
+    """Which mode."""
+    sizes: tuple[int, ...] = (1, 2)
+    """Sizes, comma separated."""
+    inner: Inner = field(default_factory=Inner)
+    """Nested settings."""
+
+
+def parse(argv):
+    parser = argparse.ArgumentParser()
+    add_config_args(parser, Outer, "cfg")
+    return config_from_args(Outer, parser.parse_args(argv), "cfg"), parser
+
+
+def test_config_overrides_from_the_command_line():
+    cfg, _ = parse(["--cfg.rate", "0.25", "--cfg.on", "true", "--cfg.sizes", "4,5,6", "--cfg.inner.depth", "7"])
+    assert cfg == Outer(rate=0.25, on=True, sizes=(4, 5, 6), inner=Inner(depth=7))
+    assert parse([])[0] == Outer()  # nothing given: the dataclass defaults
+
+
+def test_field_docstrings_become_help_and_bad_values_are_rejected(capsys):
+    assert field_docs(Outer)["rate"] == "A rate in [0, 1]."
+    _, parser = parse([])
+    assert "Switch it on." in parser.format_help()
+    with pytest.raises(SystemExit):
+        parse(["--cfg.on", "maybe"])
+    assert "expected a boolean" in capsys.readouterr().err
+
+
+def test_planner_config_round_trips_and_literals_are_choices(capsys):
+    cfg = PlannerConfig(n_candidates=3, selector="action")
+    assert from_dict(PlannerConfig, to_dict(cfg)) == cfg
+    parser = argparse.ArgumentParser()
+    add_config_args(parser, PlannerConfig, "planner")
+    args = parser.parse_args(["--planner.surprisal.mode", "replay", "--planner.predictor.warmup", "4"])
+    built = config_from_args(PlannerConfig, args, "planner")
+    assert built.surprisal.mode == "replay" and built.predictor.warmup == 4
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--planner.selector", "best"])
+    with pytest.raises(ValueError, match="unknown PlannerConfig fields"):
+        from_dict(PlannerConfig, {"n": 3})
