@@ -1,0 +1,101 @@
+"""The robot-side loop: query a chunk, execute it, capture the key frames, send them back, repeat.
+
+    with PolicyClient(port=8000) as client:
+        result = run_remote_episode(client, MetaWorldEnv("drawer-close"), seed=0, scene="hard")
+
+Any environment with ``reset(seed=, options=)`` returning ``({"image", "state"}, info)``, a
+``task`` and ``step_chunk(actions)`` returning a `wcd.envs.ChunkResult` works (the Meta-World
+environment does). The key frames are the frames observed after actions ``stride - 1,
+2 stride - 1, ...`` of the chunk, ``stride = chunk_length / frames_per_chunk`` from the server's
+metadata, exactly as the in-process runner `wcd.wam.tiny.evaluate.run_episode` takes them, so
+the same seeds give the same episode through the socket.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from wcd.serve.client import PolicyClient
+
+
+@dataclass
+class RemoteEpisode:
+    """The outcome of one episode run through the server."""
+
+    task: str
+    seed: int
+    success: bool
+    steps: int
+    """Environment steps executed."""
+    chosen: list[int] = field(default_factory=list)
+    """The candidate index the server executed at each decision step."""
+    records: list[dict[str, Any]] = field(default_factory=list)
+    """The server's audited step records (scores, backward errors, timings)."""
+    seconds: float = 0.0
+    round_trip_ms: list[float] = field(default_factory=list)
+    """Client-side milliseconds of every infer and feedback request."""
+
+
+def key_frame_indices(n: int, stride: int, frames: int) -> list[int]:
+    """Indices, among the n frames seen along a chunk, of the latent frames' real frames (the
+    last frame stands in when the episode ended before the first key frame)."""
+    idx = [k * stride - 1 for k in range(1, frames + 1) if k * stride - 1 < n]
+    return idx or [n - 1]
+
+
+def run_remote_episode(
+    client: PolicyClient,
+    env: Any,
+    seed: int,
+    scene: str = "easy",
+    *,
+    task: str | None = None,
+    max_steps: int | None = None,
+) -> RemoteEpisode:
+    """Run one closed-loop episode of `env` with the server's planner.
+
+    Args:
+        client: a connected client (one session).
+        env: the environment (see the module docstring).
+        seed: the episode seed of the environment and of the server's planner.
+        scene: passed to ``env.reset(options={"scene": scene})``.
+        task: the task name sent in the reset (default: ``env.task``).
+        max_steps: stop after this many environment steps (default: the environment's budget).
+    """
+    meta = client.metadata
+    k = int(meta["frames_per_chunk"])
+    stride = int(meta["chunk_length"]) // k
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=int(seed), options={"scene": scene})
+    name = task or env.task
+    client.reset(name, seed=int(seed))
+    t1 = time.perf_counter()
+    reply = client.infer(image=obs["image"], state=obs["state"])
+    result = RemoteEpisode(task=name, seed=int(seed), success=False, steps=0)
+    result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
+    steps, success = 0, False
+    while True:
+        actions = reply["actions"]
+        if max_steps is not None:
+            actions = actions[: max(max_steps - steps, 1)]
+        result.chosen.append(int(reply["chosen"]))
+        chunk = env.step_chunk(actions)
+        steps += chunk.n
+        success = success or bool(chunk.successes.any())
+        idx = key_frame_indices(chunk.n, stride, k)
+        t1 = time.perf_counter()
+        record = client.feedback(
+            images=chunk.frames[idx], states=chunk.states[idx], executed=actions[: chunk.n]
+        )
+        result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
+        result.records.append(record)
+        if chunk.done or success or (max_steps is not None and steps >= max_steps):
+            break
+        t1 = time.perf_counter()
+        reply = client.infer()
+        result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
+    result.success, result.steps = success, steps
+    result.seconds = time.perf_counter() - t0
+    return result
