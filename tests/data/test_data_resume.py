@@ -84,3 +84,44 @@ def test_killed_worker_then_rerun_gives_exactly_the_requested_episodes(tmp_path:
     # a third run has nothing left to do
     again = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert again.returncode == 0 and "already complete" in again.stdout
+
+
+def test_ctrl_c_stops_promptly_and_the_rerun_completes(tmp_path: Path) -> None:
+    root = tmp_path / "ds"
+    cmd = [
+        sys.executable,
+        "-m",
+        "wcd.cli",
+        "collect",
+        "--root",
+        str(root),
+        "--collect.tasks",
+        "reach,button-press-topdown",
+        "--collect.episodes",
+        "3",
+        "--workers",
+        "2",
+        "--no-progress",
+    ]
+    # a session of its own, so that SIGINT can go to the whole group, as Ctrl-C in a terminal
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not list((root / "staging").glob("*/*.parquet")):
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        sent = time.monotonic()
+        out, _ = proc.communicate(timeout=60)
+        assert time.monotonic() - sent < 20, "Ctrl-C waited for the queue to drain"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 130 and "run the same command again to resume" in out, out
+    assert len(list((root / "staging").glob("*/*.parquet"))) < 6
+
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert len(DemoDataset(root)) == 6

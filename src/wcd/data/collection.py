@@ -191,6 +191,38 @@ def check_root(root: Path, cfg: CollectConfig) -> str:
     return "resume"
 
 
+def _run_pool(
+    todo: list[tuple[str, int]],
+    root: str,
+    cfg: CollectConfig,
+    workers: int,
+    record: Callable[[SlotResult], None],
+    report: CollectReport,
+    total: int,
+) -> None:
+    """Run the slots in `todo` on `workers` spawned processes, calling `record` per result."""
+    ctx = mp.get_context("spawn")  # GL contexts do not survive fork
+    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    futures = [pool.submit(collect_slot, root, cfg, t, s) for t, s in todo]
+    clean = False
+    try:
+        for fut in cf.as_completed(futures):
+            record(fut.result())
+        clean = True
+    except cf.process.BrokenProcessPool:
+        raise CollectError(
+            f"a worker process died; {report.resumed_episodes + report.new_episodes} of {total} "
+            f"episodes are staged in {root}. Run the same command again to resume"
+        ) from None
+    finally:
+        if not clean:
+            # interrupted (Ctrl-C, a dead worker, an error): stop now rather than finishing the
+            # queue; episodes being written are lost whole, never half (atomic staging)
+            for proc in list(getattr(pool, "_processes", {}).values()):
+                proc.terminate()
+        pool.shutdown(wait=clean, cancel_futures=not clean)
+
+
 def collect(
     cfg: CollectConfig,
     root: str | Path,
@@ -257,20 +289,7 @@ def collect(
             for task, slot in todo:
                 record(collect_slot(str(root), cfg, task, slot))
         elif todo:
-            ctx = mp.get_context("spawn")  # GL contexts do not survive fork
-            with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-                futures = [pool.submit(collect_slot, str(root), cfg, t, s) for t, s in todo]
-                try:
-                    for fut in cf.as_completed(futures):
-                        record(fut.result())
-                except cf.process.BrokenProcessPool:
-                    for f in futures:
-                        f.cancel()
-                    raise CollectError(
-                        f"a worker process died; {report.resumed_episodes + report.new_episodes}"
-                        f" of {len(tasks) * cfg.episodes} episodes are staged in {root}. "
-                        "Run the same command again to resume"
-                    ) from None
+            _run_pool(todo, str(root), cfg, workers, record, report, len(tasks) * cfg.episodes)
     finally:
         report.seconds = time.perf_counter() - start
         bar.close()

@@ -220,6 +220,7 @@ def finalize(
                         "wcd.scene": meta["scene"],
                         "wcd.seed": int(meta["seed"]),
                         "wcd.slot": int(meta["slot"]),
+                        "wcd.attempts": int(meta["attempts"]),
                         "wcd.randomization": json.dumps(meta["randomization"]),
                     }
                 )
