@@ -60,7 +60,7 @@ class PolicyClient:
                     max_size=max_size,
                     additional_headers=headers,
                     open_timeout=max(1.0, connect_timeout),
-                )
+                ).__enter__()  # entered by hand: the connection lives as long as this client
                 break
             except InvalidStatus:
                 raise  # e.g. 401: retrying will not help

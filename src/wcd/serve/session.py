@@ -498,7 +498,10 @@ class Session:
         state = None
         raw = next((obs[n] for n in (self.config.state_key, *STATE_ALIASES) if n in obs), None)
         if self.spec.state_dim and raw is not None:
-            st = self._array(raw, "state", float_only=True).astype(np.float32)
+            try:
+                st = self._array(raw, "state", float_only=True).astype(np.float32)
+            except ProtocolError as exc:
+                raise ProtocolError("bad_observation", exc.message) from None
             if st.ndim == 1:
                 st = st[None]
             if st.shape != (frames.shape[0], self.spec.state_dim):

@@ -1,0 +1,304 @@
+"""The policy server over a real socket on loopback: handshake, episodes equal to the in-process
+planner (our messages and LingBot-VA's), error replies, concurrent sessions, restart."""
+
+from __future__ import annotations
+
+import threading
+import urllib.request
+
+import msgpack
+import numpy as np
+import pytest
+from websockets.exceptions import InvalidStatus
+
+from tests.serve.conftest import TASK, planner_config
+from wcd.envs import MetaWorldEnv
+from wcd.planner import Planner
+from wcd.serve import (
+    BackgroundServer,
+    PolicyClient,
+    ServerConfig,
+    ServerError,
+    packb,
+    run_remote_episode,
+)
+from wcd.wam.tiny.evaluate import run_episode
+
+STEPS = 32  # four decision steps of 8 actions: short, ends on a chunk boundary
+
+
+@pytest.fixture(scope="module")
+def env() -> MetaWorldEnv:
+    return MetaWorldEnv(TASK)
+
+
+def in_process(wam, env, seed: int, n: int = 4):
+    result = run_episode(Planner(wam, planner_config(n)), env, seed=seed, max_steps=STEPS)
+    return result.success, [d.record.chosen for d in result.decisions], result
+
+
+def test_handshake_metadata_and_healthz(wam) -> None:
+    with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:
+        with PolicyClient(port=srv.port) as client:
+            meta = client.metadata
+            assert meta["server"] == "wcd" and meta["backbone"] == wam.spec.name
+            assert meta["chunk_length"] == 8 and meta["action_dim"] == 4
+            assert meta["frames_per_chunk"] == 2 and meta["n_candidates"] == 4
+            assert meta["selector"] == "wcd"
+            assert meta["observation"]["image"] == {"shape": [64, 64, 3], "dtype": "|u1"}
+            assert meta["observation"]["state"]["shape"] == [4]
+            again = client.request({"type": "metadata"})
+            assert again["backbone"] == meta["backbone"]
+        with urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/healthz", timeout=10) as r:
+            assert r.status == 200 and r.read() == b"OK\n"
+
+
+def test_api_key_is_required_when_set(wam) -> None:
+    with BackgroundServer(wam, ServerConfig(port=0, api_key="s3cret"), planner_config(2)) as srv:
+        with pytest.raises(InvalidStatus):
+            PolicyClient(port=srv.port, connect_timeout=2)
+        with pytest.raises(InvalidStatus):
+            PolicyClient(port=srv.port, api_key="wrong", connect_timeout=2)
+        with PolicyClient(port=srv.port, api_key="s3cret") as client:
+            assert client.metadata["server"] == "wcd"
+
+
+def test_meta_world_episode_through_the_server_equals_the_in_process_run(wam, env) -> None:
+    success, chosen, ref = in_process(wam, env, seed=5)
+    with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            remote = run_remote_episode(client, env, seed=5, max_steps=STEPS)
+            assert remote.success == success and remote.chosen == chosen
+            assert remote.steps == ref.steps
+            # the audit happened on the server: the same backward errors as in process
+            assert [r["backward_error"] for r in remote.records] == pytest.approx(
+                [d.record.backward_error for d in ref.decisions]
+            )
+            status = client.status()
+            assert status["buffer"] == len(chosen) and status["warm"]
+
+
+def test_candidates_and_latents_are_returned_on_request(wam, env) -> None:
+    with BackgroundServer(wam, ServerConfig(port=0), planner_config(3)) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            obs, _ = env.reset(seed=1)
+            client.reset(TASK, seed=1)
+            reply = client.infer(
+                obs["image"], obs["state"], return_candidates=True, return_latents=True
+            )
+            assert reply["candidates"].shape == (3, 8, 4)
+            assert reply["latents"].shape == (3, *wam.spec.latent_shape)
+            assert np.array_equal(reply["candidates"][reply["chosen"]], reply["actions"])
+            assert len(reply["scores"]["fused"]) == 3
+            assert "infer_ms" in client.last_timing
+
+
+def lingbot_episode(client: PolicyClient, env: MetaWorldEnv, seed: int) -> list[int]:
+    """LingBot-VA's RoboTwin client loop, message for message, over Meta-World."""
+    obs, _ = env.reset(seed=seed)
+
+    def fmt(image, state):
+        return {"observation.images.cam_high": image, "observation.state": state}
+
+    assert (
+        client.request({"reset": True, "prompt": TASK, "seed": seed, "save_visualization": False})
+        == {}
+    )
+    first, steps, chosen = True, 0, []
+    first_obs = fmt(obs["image"], obs["state"])
+    while steps < STEPS:
+        ret = client.request(
+            {
+                "obs": first_obs,
+                "prompt": TASK,
+                "save_visualization": False,
+                "video_guidance_scale": 5,
+                "action_guidance_scale": 1,
+            }
+        )
+        action = ret["action"]  # [A, F, N]
+        chosen.append(ret["chosen"])
+        assert action.shape == (4, 3 if first else 2, 4)
+        per_frame = action.shape[2] // 4  # LingBot grabs a key frame every N // 4 actions
+        key_frames = []
+        for i in range(1 if first else 0, action.shape[1]):
+            for j in range(action.shape[2]):
+                chunk = env.step_chunk(action[:, i, j][None])
+                steps += 1
+                if (j + 1) % per_frame == 0:
+                    key_frames.append(fmt(chunk.frames[-1], chunk.states[-1]))
+        first = False
+        reply = client.request(
+            {
+                "obs": key_frames,
+                "compute_kv_cache": True,
+                "imagine": False,
+                "save_visualization": False,
+                "state": action,
+            }
+        )
+        assert reply["record"]["backward_error"] is not None
+    return chosen
+
+
+def test_lingbot_va_messages_drive_the_same_episode(wam, env) -> None:
+    _, chosen, _ = in_process(wam, env, seed=9)
+    with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            assert lingbot_episode(client, env, seed=9) == chosen
+
+
+def bad_inputs(frame: np.ndarray) -> list[tuple[str, bytes | dict]]:
+    """(expected error code, message) for each kind of bad input."""
+    nan_state = np.full(4, np.nan, np.float32)
+    return [
+        ("malformed_message", b"\xc1\x00garbage"),
+        (
+            "malformed_message",
+            msgpack.packb(
+                {"x": {b"__ndarray__": True, b"data": b"12", b"dtype": "<f4", b"shape": [3]}}
+            ),
+        ),
+        (
+            "malformed_message",
+            msgpack.packb(
+                {"x": {b"__ndarray__": True, b"data": b"", b"dtype": "|O", b"shape": [0]}}
+            ),
+        ),
+        ("unknown_message", {"type": "teleport"}),
+        ("unknown_message", {"hello": 1}),
+        ("bad_request", {"type": "reset"}),
+        ("bad_observation", {"type": "infer", "observation": {"image": frame[:32]}}),
+        ("bad_observation", {"type": "infer", "observation": {"image": frame.astype(np.float32)}}),
+        ("bad_observation", {"type": "infer", "observation": {"image": frame[..., :2]}}),
+        ("bad_observation", {"type": "infer", "observation": {"state": np.zeros(4, np.float32)}}),
+        ("bad_observation", {"type": "infer", "observation": {"image": frame, "state": nan_state}}),
+        (
+            "bad_observation",
+            {"type": "infer", "observation": {"image": frame, "state": np.zeros(3, np.float32)}},
+        ),
+        ("payload_too_large", packb({"type": "infer", "blob": b"\0" * 400_000})),
+    ]
+
+
+def test_every_bad_input_gets_an_error_reply_and_nothing_is_lost(wam, env) -> None:
+    cfg = ServerConfig(port=0, max_message_bytes=160 * 1024)
+    with BackgroundServer(wam, cfg, planner_config(3)) as srv:
+        with PolicyClient(port=srv.port) as client:
+            obs, _ = env.reset(seed=2)
+            frame = obs["image"]
+            # before any episode: feedback and infer are out of order
+            for msg in (
+                {"type": "feedback", "observation": {"image": frame[None]}},
+                {
+                    "compute_kv_cache": True,
+                    "obs": [{"image": frame}],
+                    "state": np.zeros((4, 2, 4), np.float32),
+                },
+            ):
+                with pytest.raises(ServerError) as err:
+                    client.request(msg)
+                assert err.value.code == "out_of_order"
+            client.reset(TASK, seed=2)
+            with pytest.raises(ServerError, match="out_of_order"):  # feedback before any infer
+                client.feedback(images=frame[None])
+            for code, msg in bad_inputs(frame):  # at the first infer of the episode
+                data = msg if isinstance(msg, bytes) else packb(msg)
+                out = client.send_raw(data)
+                assert out["error"]["code"] == code, (code, out)
+                assert out["error"]["message"]
+            reply = client.infer(frame, obs["state"])
+            chunk = env.step_chunk(reply["actions"])
+            client.feedback(chunk.frames[[3, 7]], chunk.states[[3, 7]], reply["actions"])
+            before = client.status()
+            reply = client.infer()
+            chunk = env.step_chunk(reply["actions"])
+            for code, msg in bad_inputs(frame)[:6]:  # while a chunk is pending
+                data = msg if isinstance(msg, bytes) else packb(msg)
+                assert client.send_raw(data)["error"]["code"] == code
+            # feedback with bad frames: NaN actions, wrong dtype, too many frames, out-of-range
+            for code, fb in [
+                (
+                    "bad_request",
+                    {
+                        "image": chunk.frames[[3, 7]],
+                        "executed_actions": np.full((8, 4), np.nan, np.float32),
+                    },
+                ),
+                ("bad_observation", {"image": chunk.frames[[3, 7]].astype(np.int16)}),
+                ("bad_observation", {"image": chunk.frames}),
+                (
+                    "bad_request",
+                    {
+                        "image": chunk.frames[[3, 7]],
+                        "executed_actions": np.zeros((9, 4), np.float32),
+                    },
+                ),
+            ]:
+                msg = {"type": "feedback", "observation": {"image": fb["image"]}}
+                if "executed_actions" in fb:
+                    msg["executed_actions"] = fb["executed_actions"]
+                assert client.send_raw(packb(msg))["error"]["code"] == code
+            with pytest.raises(ServerError, match="out_of_order"):  # infer while a chunk is pending
+                client.infer()
+            # the connection, the episode and the task state survived every refusal
+            mid = client.status()
+            assert {k: mid[k] for k in ("buffer", "updates", "predictor_checksum", "step")} == {
+                k: before[k] for k in ("buffer", "updates", "predictor_checksum", "step")
+            }
+            record = client.feedback(chunk.frames[[3, 7]], chunk.states[[3, 7]], reply["actions"])
+            assert record["step"] == 1 and client.status()["buffer"] == before["buffer"] + 1
+        with PolicyClient(port=srv.port) as other:  # the server serves new connections too
+            assert other.status(TASK)["buffer"] == before["buffer"] + 1
+        assert srv.server.crashes == 0
+
+
+def test_two_concurrent_clients_on_different_tasks_do_not_mix_state(wam) -> None:
+    tasks = [(TASK, 11), ("reach", 12)]
+    expected = {}
+    for task, seed in tasks:
+        e = MetaWorldEnv(task)
+        expected[task] = in_process(wam, e, seed)[1]
+        e.close()
+    results: dict[str, list[int]] = {}
+    status: dict[str, dict] = {}
+    errors: list[BaseException] = []
+
+    def drive(task: str, seed: int, port: int) -> None:
+        try:
+            e = MetaWorldEnv(task)
+            with PolicyClient(port=port) as client:
+                results[task] = run_remote_episode(client, e, seed=seed, max_steps=STEPS).chosen
+                status[task] = client.status()
+            e.close()
+        except BaseException as exc:  # surfaced in the main thread
+            errors.append(exc)
+
+    with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:
+        threads = [threading.Thread(target=drive, args=(t, s, srv.port)) for t, s in tasks]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=120)
+    assert not errors, errors
+    for task, _ in tasks:
+        assert results[task] == expected[task]
+        assert status[task]["buffer"] == len(expected[task]) and status[task]["episodes"] == 1
+    assert status[TASK]["predictor_checksum"] != status["reach"]["predictor_checksum"]
+
+
+def test_server_restart_restores_predictor_and_buffer(wam, env, tmp_path) -> None:
+    cfg = ServerConfig(port=0, state_dir=str(tmp_path / "state"))
+    with BackgroundServer(wam, cfg, planner_config(3)) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            run_remote_episode(client, env, seed=4, max_steps=STEPS)
+            first = client.status()
+    assert list((tmp_path / "state").glob("*.safetensors"))
+    with BackgroundServer(wam, cfg, planner_config(3)) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            restored = client.status(TASK)
+            for key in ("buffer", "added", "updates", "episodes", "predictor_checksum", "warm"):
+                assert restored[key] == first[key], key
+            # and learning continues from there
+            run_remote_episode(client, env, seed=6, max_steps=STEPS)
+            assert client.status()["buffer"] == first["buffer"] + STEPS // 8
