@@ -1,0 +1,468 @@
+"""Analyses of a sweep's JSON lines: pure functions from records to tables (dicts and lists).
+
+Every rate comes with a 95 % Wilson interval; differences between variants are paired by episode
+(same task, scene and seed) with Newcombe's interval (`wcd.eval.stats.newcombe_paired`); means
+over decision steps come with a bootstrap interval that resamples whole episodes. Rates over a
+horizon group or overall pool the episodes of its tasks (equal to the mean of the task rates when
+every task has the same number of episodes, as in a finished sweep).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+
+from wcd.eval.config import VARIANT_LABELS, VARIANTS
+from wcd.eval.stats import cluster_bootstrap, newcombe_paired, spearman, wilson
+
+Episode = dict[str, Any]
+COLUMNS = ("H1", "H2", "H3", "overall")
+SCORES = ("surprisal", "effort", "predictor", "fused")
+TIMING_KEYS = (
+    "sampling",
+    "surprisal",
+    "effort",
+    "features",
+    "predictor_score",
+    "audit",
+    "predictor_train",
+    "hindsight",
+)
+
+
+def variant_order(names: Iterable[str]) -> list[str]:
+    """Variants in the paper's order (base, random, action, surprisal, predictor, wcd, oracle)."""
+    known = list(VARIANTS)
+    return sorted(set(names), key=lambda v: (known.index(v) if v in known else len(known), v))
+
+
+def rate(successes: int, total: int) -> dict[str, Any]:
+    """A success rate with its Wilson interval."""
+    lo, hi = wilson(successes, total)
+    return {
+        "k": successes,
+        "n": total,
+        "rate": successes / total if total else math.nan,
+        "lo": lo,
+        "hi": hi,
+    }
+
+
+def _select(episodes: Iterable[Episode], scene: str, variant: str, n: int) -> list[Episode]:
+    want_n = 1 if VARIANTS.get(variant, ("", False))[1] else n
+    return [
+        e for e in episodes if e["scene"] == scene and e["variant"] == variant and e["n"] == want_n
+    ]
+
+
+def _column(task: str, horizons: dict[str, Any] | None) -> str | None:
+    if horizons is None:
+        return None
+    return horizons.get("group", {}).get(task)
+
+
+def check_complete(episodes: list[Episode]) -> dict[str, int]:
+    """Duplicated episode lines (should be 0) and the number of distinct episodes."""
+    seen: dict[tuple[str, int], int] = defaultdict(int)
+    for e in episodes:
+        seen[(e["group"], int(e["episode"]))] += 1
+    return {"episodes": len(seen), "duplicates": sum(c - 1 for c in seen.values())}
+
+
+# ------------------------------------------------------------------------------ success tables
+
+
+def success_table(
+    episodes: list[Episode], horizons: dict[str, Any] | None, scene: str, n: int
+) -> list[dict[str, Any]]:
+    """Rows of the paper's Tables 2-4: per variant, success by horizon group and overall.
+
+    Base is its N = 1 run; every other variant its run with N = `n`.
+    """
+    rows = []
+    for variant in variant_order(e["variant"] for e in episodes):
+        sel = _select(episodes, scene, variant, n)
+        if not sel:
+            continue
+        cells = {}
+        for col in COLUMNS:
+            part = [e for e in sel if col == "overall" or _column(e["task"], horizons) == col]
+            cells[col] = rate(sum(bool(e["success"]) for e in part), len(part))
+        rows.append(
+            {
+                "variant": variant,
+                "label": VARIANT_LABELS.get(variant, variant),
+                "n": sel[0]["n"],
+                "cells": cells,
+            }
+        )
+    return rows
+
+
+def task_table(episodes: list[Episode], scene: str, n: int) -> dict[str, dict[str, Any]]:
+    """Success per task (rows) and variant (columns) at N = `n` (Base at 1)."""
+    out: dict[str, dict[str, Any]] = defaultdict(dict)
+    for variant in variant_order(e["variant"] for e in episodes):
+        sel = _select(episodes, scene, variant, n)
+        by_task: dict[str, list[bool]] = defaultdict(list)
+        for e in sel:
+            by_task[e["task"]].append(bool(e["success"]))
+        for task, ok in by_task.items():
+            out[task][variant] = rate(sum(ok), len(ok))
+    return dict(sorted(out.items()))
+
+
+def _paired_key(e: Episode) -> tuple[str, str, int]:
+    return (e["task"], e["scene"], int(e["seed"]))
+
+
+def paired_differences(
+    episodes: list[Episode],
+    horizons: dict[str, Any] | None,
+    scene: str,
+    n: int,
+    reference: str = "base",
+) -> list[dict[str, Any]]:
+    """Each variant minus `reference`, paired by (task, scene, episode seed), by column.
+
+    Only episodes that both variants ran enter a pair.
+    """
+    ref = {_paired_key(e): bool(e["success"]) for e in _select(episodes, scene, reference, n)}
+    rows = []
+    for variant in variant_order(e["variant"] for e in episodes):
+        if variant == reference:
+            continue
+        mine = {_paired_key(e): bool(e["success"]) for e in _select(episodes, scene, variant, n)}
+        keys = sorted(set(ref) & set(mine))
+        if not keys:
+            continue
+        cells = {}
+        for col in COLUMNS:
+            part = [k for k in keys if col == "overall" or _column(k[0], horizons) == col]
+            cells[col] = newcombe_paired([mine[k] for k in part], [ref[k] for k in part])
+        rows.append(
+            {
+                "variant": variant,
+                "label": VARIANT_LABELS.get(variant, variant),
+                "reference": reference,
+                "cells": cells,
+            }
+        )
+    return rows
+
+
+def n_scaling(episodes: list[Episode], scene: str) -> dict[str, list[dict[str, Any]]]:
+    """Success against N per variant (paper Figure 6); N = 1 of every variant is Base."""
+    base = [e for e in episodes if e["scene"] == scene and e["variant"] == "base"]
+    out: dict[str, list[dict[str, Any]]] = {}
+    for variant in variant_order(e["variant"] for e in episodes):
+        if variant == "base":
+            continue
+        points = []
+        if base:
+            points.append({"N": 1, **rate(sum(bool(e["success"]) for e in base), len(base))})
+        counts = sorted(
+            {e["n"] for e in episodes if e["variant"] == variant and e["scene"] == scene}
+        )
+        for n in counts:
+            sel = [
+                e
+                for e in episodes
+                if e["variant"] == variant and e["scene"] == scene and e["n"] == n
+            ]
+            points.append({"N": n, **rate(sum(bool(e["success"]) for e in sel), len(sel))})
+        out[variant] = points
+    return out
+
+
+# ------------------------------------------------------------------------------------- pilot
+
+
+def pilot_summary(pilot: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per task: the within-prefix spread of hindsight errors (max - min over the N executed
+    candidates), its median and 90th percentile over prefixes, the max/min ratio, and how often
+    the branches disagree on eventual success (some succeed, some fail)."""
+    by_task: dict[str, list[dict[str, Any]]] = defaultdict(list)
+    for row in pilot:
+        if not row.get("ended_early") and row.get("hindsight"):
+            by_task[row["task"]].append(row)
+    by_task["all"] = [r for rows in list(by_task.values()) for r in rows]
+    out = {}
+    for task, rows in sorted(by_task.items()):
+        if not rows:
+            continue
+        spread = [max(r["hindsight"]) - min(r["hindsight"]) for r in rows]
+        ratio = [max(r["hindsight"]) / max(min(r["hindsight"]), 1e-12) for r in rows]
+        mixed = [0 < sum(r["success"]) < len(r["success"]) for r in rows]
+        out[task] = {
+            "prefixes": len(rows),
+            "spread_median": float(np.median(spread)),
+            "spread_p90": float(np.quantile(spread, 0.9)),
+            "ratio_median": float(np.median(ratio)),
+            "error_median": float(np.median([np.median(r["hindsight"]) for r in rows])),
+            "action_spread_median": float(np.median([r["action_spread"] for r in rows])),
+            "success_mixed": rate(sum(mixed), len(mixed)),
+            "branch_success": rate(
+                sum(sum(r["success"]) for r in rows), sum(len(r["success"]) for r in rows)
+            ),
+        }
+    return out
+
+
+# ---------------------------------------------------------------------------- selection quality
+
+
+def _steps_with_hindsight(episodes: list[Episode]) -> Iterable[tuple[Episode, dict[str, Any]]]:
+    for e in episodes:
+        for d in e.get("decisions", []):
+            h = (d.get("scores") or {}).get("hindsight")
+            if h is not None and d["n"] > 1 and all(math.isfinite(x) for x in h):
+                yield e, d
+
+
+def selection_quality(episodes: list[Episode]) -> dict[str, Any]:
+    """Per decision step with hindsight errors (Oracle-N, or every variant when the sweep
+    branched every step): Spearman between each score and the candidates' hindsight errors,
+    and the executed candidate's regret against the best one (what Oracle-N would pick).
+
+    Returns {"correlation": {variant or "all": {score: (mean, lo, hi, steps)}},
+    "regret": {variant: {...}}}. "imagined_vs_executed" is the Spearman between the hindsight
+    errors and every candidate's imagination against the *executed* branch's reality: close to 1
+    when the realized futures barely differ, i.e. when the ranking is the imagined video's own
+    error rather than a difference in outcomes.
+    """
+    per: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list))
+    )
+    regret: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list))
+    )
+    for e, d in _steps_with_hindsight(episodes):
+        h = np.asarray(d["scores"]["hindsight"], dtype=np.float64)
+        ep = f"{e['group']}#{e['episode']}"
+        names = {**{s: (d["scores"] or {}).get(s) for s in SCORES}}
+        if d.get("all_frame_errors"):
+            names["imagined_vs_executed"] = [
+                float(np.nanmean(row)) if row else math.nan for row in d["all_frame_errors"]
+            ]
+        for name, values in names.items():
+            if values is None or len(values) != len(h):
+                continue
+            rho = spearman(values, h)
+            if math.isfinite(rho):
+                for key in (e["variant"], "all"):
+                    per[key][name][ep].append(rho)
+        best = float(h.min())
+        chosen = int(d["chosen"])
+        reg = regret[e["variant"]]
+        reg["regret"][ep].append(float(h[chosen]) - best)
+        reg["random_regret"][ep].append(float(h.mean()) - best)
+        reg["top1"][ep].append(float(h[chosen] <= best))
+        reg["chance_top1"][ep].append(1.0 / len(h))
+        reg["hindsight_chosen"][ep].append(float(h[chosen]))
+    corr = {
+        v: {s: cluster_bootstrap(list(eps.values())) for s, eps in scores.items()}
+        for v, scores in per.items()
+    }
+    reg_out = {
+        v: {k: cluster_bootstrap(list(eps.values())) for k, eps in stats.items()}
+        for v, stats in regret.items()
+    }
+    return {
+        "correlation": dict(sorted(corr.items(), key=lambda kv: _vkey(kv[0]))),
+        "regret": dict(sorted(reg_out.items(), key=lambda kv: _vkey(kv[0]))),
+    }
+
+
+def _vkey(v: str) -> tuple[int, str]:
+    known = [*VARIANTS, "all"]
+    return (known.index(v) if v in known else len(known), v)
+
+
+def outcome_spread(episodes: list[Episode]) -> dict[str, Any]:
+    """How much the N branches' real outcomes differ at a decision step (from the branching
+    logs): the spread of the realized latent futures against that of the imagined ones and of the
+    action chunks (mean over entries of the std across candidates), and how often some branches
+    succeed within the chunk while others do not."""
+    real, imagined, actions, mixed = [], [], [], []
+    for e in episodes:
+        for d in e.get("decisions", []):
+            b = d.get("branch")
+            if not b or d["n"] < 2:
+                continue
+            real.append(b["real_spread"])
+            imagined.append(b["imagined_spread"])
+            actions.append(b["action_spread"])
+            s = b["chunk_success"]
+            mixed.append(0 < sum(s) < len(s))
+    if not real:
+        return {"steps": 0}
+    return {
+        "steps": len(real),
+        "real_spread_median": float(np.median(real)),
+        "imagined_spread_median": float(np.median(imagined)),
+        "real_over_imagined": float(np.median(real) / max(np.median(imagined), 1e-12)),
+        "action_spread_median": float(np.median(actions)),
+        "chunk_success_mixed": rate(sum(mixed), len(mixed)),
+        "real_spread": real,
+        "imagined_spread": imagined,
+    }
+
+
+# --------------------------------------------------------------------------- early error (Fig 5)
+
+
+def early_error_quartiles(
+    episodes: list[Episode], depth: int = 3, variants: Iterable[str] | None = None
+) -> dict[str, Any]:
+    """Failure rate by quartile of the early imagination-reality mismatch (paper Figure 5).
+
+    For each episode, the log backward error log b_m of its first `depth` decision steps is
+    normalized per (task, scene, m) (z-score over the episodes considered, so that tasks and
+    depths of different scale are comparable) and averaged; episodes are split into four
+    groups of equal size by that score, lowest first.
+    """
+    keep = set(variants) if variants is not None else None
+    eps = [e for e in episodes if keep is None or e["variant"] in keep]
+    logs: dict[tuple[str, str, int], list[tuple[int, float]]] = defaultdict(list)
+    for i, e in enumerate(eps):
+        for d in e.get("decisions", [])[:depth]:
+            b = d.get("backward_error")
+            if b is not None and math.isfinite(b):
+                logs[(e["task"], e["scene"], int(d["step"]))].append((i, math.log(max(b, 1e-12))))
+    per_episode: dict[int, list[float]] = defaultdict(list)
+    for values in logs.values():
+        x = np.array([v for _, v in values])
+        mu, sd = x.mean(), x.std()
+        for (i, _), v in zip(values, x, strict=True):
+            per_episode[i].append(float((v - mu) / sd) if sd > 0 else 0.0)
+    scored = sorted((float(np.mean(v)), i) for i, v in per_episode.items())
+    quartiles = []
+    for q, part in enumerate(np.array_split(np.arange(len(scored)), 4)):
+        if len(part) == 0:
+            continue
+        members = [scored[j] for j in part]
+        failures = sum(not eps[i]["success"] for _, i in members)
+        quartiles.append(
+            {
+                "quartile": q + 1,
+                "score_lo": members[0][0],
+                "score_hi": members[-1][0],
+                **rate(failures, len(members)),
+            }
+        )
+    fail = [s for s, i in scored if not eps[i]["success"]]
+    ok = [s for s, i in scored if eps[i]["success"]]
+    return {
+        "episodes": len(scored),
+        "depth": depth,
+        "quartiles": quartiles,
+        "score_failed_mean": float(np.mean(fail)) if fail else math.nan,
+        "score_succeeded_mean": float(np.mean(ok)) if ok else math.nan,
+    }
+
+
+# ------------------------------------------------------------------------------------ latency
+
+
+def latency(episodes: list[Episode]) -> list[dict[str, Any]]:
+    """Mean seconds per decision step, split by phase, per (variant, N) and warm-up phase.
+
+    "hindsight" is the privileged branching (Oracle-N, analysis), not part of a deployable
+    decision; "decision" is the planner's act() without it, "audit + train" what observe() adds.
+    With score_all, every variant computes every score: the per-phase columns are the costs of
+    each signal, and "own" sums the phases the variant's selector actually needs.
+    """
+    from wcd.select import make_selector
+
+    acc: dict[tuple[str, int, str], dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for e in episodes:
+        for d in e.get("decisions", []):
+            t = d.get("timings") or {}
+            key = (e["variant"], int(e["n"]), d.get("phase", "pre-warm"))
+            for k in TIMING_KEYS:
+                acc[key][k].append(float(t.get(k, 0.0)))
+            acc[key]["decision"].append(float(t.get("total", 0.0)) - float(t.get("hindsight", 0.0)))
+            warm = d.get("phase") == "post-warm"
+            needs = make_selector(VARIANTS[e["variant"]][0]).needs(warm)
+            own = t.get("sampling", 0.0) + t.get("features", 0.0)
+            own += sum(
+                t.get(k, 0.0)
+                for k, need in (
+                    ("surprisal", "surprisal"),
+                    ("effort", "effort"),
+                    ("predictor_score", "predictor"),
+                    ("hindsight", "hindsight"),
+                )
+                if need in needs
+            )
+            acc[key]["own"].append(own)
+    rows = []
+    for (variant, n, phase), cols in sorted(acc.items(), key=lambda kv: (_vkey(kv[0][0]), kv[0])):
+        rows.append(
+            {
+                "variant": variant,
+                "n": n,
+                "phase": phase,
+                "steps": len(cols["decision"]),
+                **{k: float(np.mean(v)) for k, v in cols.items()},
+            }
+        )
+    return rows
+
+
+# ------------------------------------------------------------------------------------ summary
+
+
+def summary(episodes: list[Episode], sweep: dict[str, Any] | None = None) -> dict[str, Any]:
+    """summary.json: success per (scene, variant, N) and per task, in LeRobot's key names
+    (pc_success, n_episodes, eval_ep_s) plus Wilson intervals."""
+    groups: dict[tuple[str, str, int], list[Episode]] = defaultdict(list)
+    for e in episodes:
+        groups[(e["scene"], e["variant"], int(e["n"]))].append(e)
+    rows = []
+    for (scene, variant, n), sel in sorted(
+        groups.items(), key=lambda kv: (kv[0][0], _vkey(kv[0][1]), kv[0][2])
+    ):
+        r = rate(sum(bool(e["success"]) for e in sel), len(sel))
+        per_task: dict[str, list[bool]] = defaultdict(list)
+        for e in sel:
+            per_task[e["task"]].append(bool(e["success"]))
+        rows.append(
+            {
+                "scene": scene,
+                "variant": variant,
+                "n": n,
+                "n_episodes": len(sel),
+                "pc_success": 100.0 * r["rate"],
+                "ci95": [100.0 * r["lo"], 100.0 * r["hi"]],
+                "eval_ep_s": float(np.mean([e["seconds"] for e in sel])),
+                "steps_mean": float(np.mean([e["steps"] for e in sel])),
+                "per_task": {
+                    t: {"n_episodes": len(v), "pc_success": 100.0 * sum(v) / len(v)}
+                    for t, v in sorted(per_task.items())
+                },
+            }
+        )
+    return {
+        **check_complete(episodes),
+        "fingerprint": (sweep or {}).get("fingerprint"),
+        "results": rows,
+    }
+
+
+def summary_lines(result: dict[str, Any]) -> list[str]:
+    """A few printable lines of a summary."""
+    lines = [f"{result['episodes']} episodes, {result['duplicates']} duplicated"]
+    for r in result["results"]:
+        lo, hi = r["ci95"]
+        lines.append(
+            f"  {r['scene']:<5} {VARIANT_LABELS.get(r['variant'], r['variant']):<15} N={r['n']:<2} "
+            f"{r['pc_success']:5.1f}% [{lo:5.1f}, {hi:5.1f}]  ({r['n_episodes']} episodes, "
+            f"{r['eval_ep_s']:.1f} s each)"
+        )
+    return lines

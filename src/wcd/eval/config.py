@@ -1,0 +1,166 @@
+"""What a sweep runs: tasks x scenes x variants x N x seed groups, and the episode seeds.
+
+A *group* is one (task, scene, variant, N, seed group): its episodes run in order in one worker,
+because the online predictor and its replay buffer carry over between the episodes of a task
+(paper Section 3.4). Groups are independent of each other and run in parallel.
+
+Episode seeds depend on (sweep seed, task, scene, seed group, index) and never on the variant or
+N, so every variant meets the same initial states and scenes: comparisons are paired by seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from wcd.planner import PlannerConfig
+from wcd.wam.sampling import derive_seed
+
+# variant -> (selector, whether N is forced to 1)
+VARIANTS: dict[str, tuple[str, bool]] = {
+    "base": ("random", True),
+    "random": ("random", False),
+    "action": ("action", False),
+    "surprisal": ("surprisal", False),
+    "predictor": ("predictor", False),
+    "wcd": ("wcd", False),
+    "oracle": ("oracle", False),
+}
+"""The paper's Table 4 variants plus Base (N = 1) and the privileged Oracle-N."""
+
+VARIANT_LABELS: dict[str, str] = {
+    "base": "Base (N=1)",
+    "random": "Random-N",
+    "action": "Action-only",
+    "surprisal": "Surprisal-only",
+    "predictor": "Predictor-only",
+    "wcd": "WCD",
+    "oracle": "Oracle-N",
+}
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    """One evaluation sweep; stored as sweep.json beside its results."""
+
+    tasks: str = "mt10"
+    """A task set (mt10, mt50) or comma-separated tasks; each must be one the backbone knows."""
+    scenes: tuple[str, ...] = ("hard",)
+    """Scenes to evaluate: easy and/or hard."""
+    variants: tuple[str, ...] = tuple(VARIANTS)
+    """Variants: base, random, action, surprisal, predictor, wcd, oracle."""
+    n: tuple[int, ...] = (8,)
+    """Candidate counts N for every variant but base (base always samples one); N = 1 of a
+    non-base variant is skipped, since it is Base."""
+    episodes: int = 20
+    """Episodes per group (run in order; the predictor carries over between them)."""
+    seed_groups: int = 1
+    """Independent seed groups per (task, scene, variant, N): each starts a fresh predictor."""
+    seed: int = 0
+    """Sweep seed: the episode seeds and the predictors' initial weights derive from it."""
+    max_steps: int = 300
+    """Environment step budget of an episode."""
+    checkpoint: str | None = None
+    """TinyWAM folder (model.safetensors + config.json); None: the shipped reference."""
+    score_all: bool = True
+    """Compute every score (surprisal, effort, predictor) at every step, whatever the variant
+    uses, for the selection-quality analysis. Does not change any decision."""
+    hindsight_all: bool = True
+    """Branch the simulator at every decision step of every variant to measure each
+    candidate's hindsight error (Oracle-N always does). Does not change any decision."""
+    pilot_seeds: int = 4
+    """Pilot: episodes per task and scene branched at each prefix (0: no pilot)."""
+    pilot_prefixes: tuple[int, ...] = (1, 3, 6)
+    """Pilot: decision steps run by Base before the branch point."""
+    pilot_n: int = 8
+    """Pilot: candidates executed from each prefix."""
+    expert_episodes: int = 10
+    """Scripted-expert episodes per task for the horizon groups H1/H2/H3."""
+    threads: int = 1
+    """Torch threads per worker (workers x threads should not exceed the cores)."""
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    """Planner settings shared by all variants (selector, N and score_all are set per variant)."""
+
+    def __post_init__(self) -> None:
+        bad = [v for v in self.variants if v not in VARIANTS]
+        if bad:
+            raise ValueError(f"unknown variants {bad}; choose from {', '.join(VARIANTS)}")
+        if not self.variants:
+            raise ValueError("no variants")
+        bad_scenes = [s for s in self.scenes if s not in ("easy", "hard")]
+        if bad_scenes or not self.scenes:
+            raise ValueError(f"scenes must be easy and/or hard, got {self.scenes}")
+        if any(n < 1 for n in self.n) or not self.n:
+            raise ValueError(f"candidate counts must be >= 1, got {self.n}")
+        if self.episodes < 1 or self.seed_groups < 1 or self.max_steps < 1:
+            raise ValueError("episodes, seed_groups and max_steps must be >= 1")
+        if self.pilot_seeds < 0 or self.pilot_n < 1 or any(p < 0 for p in self.pilot_prefixes):
+            raise ValueError("pilot_seeds must be >= 0, pilot_n >= 1 and prefixes >= 0")
+        if self.threads < 1 or self.expert_episodes < 0:
+            raise ValueError("threads must be >= 1 and expert_episodes >= 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def fingerprint(self) -> str:
+        """A hash of everything that decides the results (threads excluded: same numbers)."""
+        data = self.to_dict()
+        data.pop("threads")
+        return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True, order=True)
+class Group:
+    """A (task, scene, variant, N, seed group) whose episodes run in order."""
+
+    task: str
+    scene: str
+    variant: str
+    n: int
+    seed_group: int
+
+    @property
+    def key(self) -> str:
+        return f"{self.task}|{self.scene}|{self.variant}|n{self.n}|g{self.seed_group}"
+
+    @property
+    def filename(self) -> str:
+        return self.key.replace("|", "__")
+
+    def planner_config(self, sweep: SweepConfig) -> PlannerConfig:
+        selector, _ = VARIANTS[self.variant]
+        return dataclasses.replace(
+            sweep.planner,
+            selector=selector,  # type: ignore[arg-type]
+            n_candidates=self.n,
+            score_all=sweep.score_all,
+            seed=sweep.seed,
+        )
+
+    def branches(self, sweep: SweepConfig) -> bool:
+        """Whether every decision step is branched for hindsight errors."""
+        return self.variant == "oracle" or (sweep.hindsight_all and self.n > 1)
+
+
+def episode_seed(sweep: SweepConfig, task: str, scene: str, seed_group: int, index: int) -> int:
+    """The seed of episode `index` of a seed group: the same for every variant and N."""
+    return derive_seed(sweep.seed, "eval-episode", task, scene, seed_group, index) % (2**31 - 1)
+
+
+def groups(sweep: SweepConfig, tasks: tuple[str, ...]) -> list[Group]:
+    """Every group of the sweep, longest first within a task (Oracle branches every step)."""
+    out: list[Group] = []
+    for task in tasks:
+        for scene in sweep.scenes:
+            for variant in sweep.variants:
+                _, single = VARIANTS[variant]
+                counts = (1,) if single else tuple(n for n in sweep.n if n > 1)
+                for n in counts:
+                    for g in range(sweep.seed_groups):
+                        out.append(Group(task, scene, variant, n, g))
+    # expensive groups first so that the last worker is not left with the longest group
+    cost = {"oracle": 3, "wcd": 2, "surprisal": 2}
+    return sorted(out, key=lambda gr: (-cost.get(gr.variant, 1) * gr.n, gr))

@@ -1,0 +1,186 @@
+"""The results folder of a sweep: JSON lines appended as episodes finish, and resumption.
+
+    results/
+      sweep.json          the SweepConfig and its fingerprint (a restart must match it)
+      horizons.json       scripted-expert episode lengths per task and the H1/H2/H3 grouping
+      episodes.jsonl      one line per finished episode (see `wcd.eval.runner.episode_record`)
+      pilot.jsonl         one line per branched prefix (the pilot)
+      summary.json        success per variant, N and scene, written at the end of a sweep
+      state/<group>/after-<k>/   the group's online state after k episodes (for resumption)
+
+Appends are one ``write`` of a whole line under an exclusive ``flock``, then flush and fsync:
+several worker processes can append to the same file, and a crash leaves at worst an incomplete
+last line, which readers skip and the next append cuts off.
+
+Resumption is exact: before the line of episode k is appended, the group's online state after
+episode k is saved (`state/<group>/after-<k>/`, a `TaskStateStore` folder). A restart counts the episode lines of
+a group, loads the state saved after the last of them and continues with the next episode, so an
+interrupted and restarted sweep gives the same lines as an uninterrupted one. A state saved for
+an episode whose line never got written is overwritten when that episode runs again.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import shutil
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+EPISODES = "episodes.jsonl"
+PILOT = "pilot.jsonl"
+SWEEP = "sweep.json"
+HORIZONS = "horizons.json"
+SUMMARY = "summary.json"
+
+
+def _repair_tail(fd: int) -> None:
+    """Cut an incomplete last line (a crash mid-append) so the next line starts clean."""
+    size = os.lseek(fd, 0, os.SEEK_END)
+    if size == 0:
+        return
+    os.lseek(fd, size - 1, os.SEEK_SET)
+    if os.read(fd, 1) == b"\n":
+        return
+    # walk back to the last newline
+    pos, chunk = size, 4096
+    while pos > 0:
+        start = max(0, pos - chunk)
+        os.lseek(fd, start, os.SEEK_SET)
+        data = os.read(fd, pos - start)
+        i = data.rfind(b"\n")
+        if i >= 0:
+            os.ftruncate(fd, start + i + 1)
+            return
+        pos = start
+    os.ftruncate(fd, 0)
+
+
+def append_line(path: str | Path, record: dict[str, Any]) -> None:
+    """Append `record` as one JSON line, durably (flock, one write, fsync)."""
+    line = (json.dumps(record, allow_nan=True, separators=(",", ":")) + "\n").encode()
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        try:
+            _repair_tail(fd)
+            os.lseek(fd, 0, os.SEEK_END)
+            view = memoryview(line)
+            while view:
+                written = os.write(fd, view)
+                view = view[written:]
+            os.fsync(fd)
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def read_lines(path: str | Path) -> list[dict[str, Any]]:
+    """Every complete JSON line of `path` ([] if it does not exist); an incomplete last line
+    (a crash mid-append) is skipped."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    out = []
+    with open(path, "rb") as fh:
+        for raw in fh:
+            if not raw.endswith(b"\n"):
+                break
+            try:
+                out.append(json.loads(raw))
+            except json.JSONDecodeError:
+                continue
+    return out
+
+
+def write_json(path: str | Path, data: Any) -> None:
+    """Write a JSON file atomically (temporary file, fsync, rename)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as fh:
+        json.dump(data, fh, indent=2, allow_nan=True)
+        fh.write("\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+class ResultsStore:
+    """A sweep's results folder (see the module docstring)."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+
+    @property
+    def episodes_path(self) -> Path:
+        return self.root / EPISODES
+
+    @property
+    def pilot_path(self) -> Path:
+        return self.root / PILOT
+
+    def create(self, sweep: dict[str, Any], fingerprint: str) -> None:
+        """Create the folder for a sweep, or check that it holds the same sweep."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        path = self.root / SWEEP
+        if path.exists():
+            old = json.loads(path.read_text())
+            if old.get("fingerprint") != fingerprint:
+                raise ValueError(
+                    f"{self.root} holds a different sweep (fingerprint {old.get('fingerprint')}, "
+                    f"this one {fingerprint}); use another --out or the same options"
+                )
+            return
+        write_json(path, {"fingerprint": fingerprint, "config": sweep})
+
+    def sweep(self) -> dict[str, Any]:
+        return json.loads((self.root / SWEEP).read_text())
+
+    def episodes(self) -> list[dict[str, Any]]:
+        return read_lines(self.episodes_path)
+
+    def pilot(self) -> list[dict[str, Any]]:
+        return read_lines(self.pilot_path)
+
+    def done_episodes(self) -> dict[str, set[int]]:
+        """group key -> indices of the episodes with a line."""
+        done: dict[str, set[int]] = {}
+        for rec in self.episodes():
+            done.setdefault(rec["group"], set()).add(int(rec["episode"]))
+        return done
+
+    def done_pilot(self) -> set[tuple[str, str, int, int]]:
+        return {(r["task"], r["scene"], int(r["seed"]), int(r["prefix"])) for r in self.pilot()}
+
+    def state_dir(self, group_filename: str, after: int) -> Path:
+        """The `TaskStateStore` folder of the group's online state after `after` episodes."""
+        return self.root / "state" / group_filename / f"after-{after}"
+
+    @contextlib.contextmanager
+    def group_lock(self, group_filename: str) -> Iterator[None]:
+        """Hold the group's lock: a worker left over from a killed sweep and the restarted
+        sweep never run the same group at once."""
+        path = self.root / "state" / f"{group_filename}.lock"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+            yield
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+
+    def prune_states(self, group_filename: str, keep_after: int) -> None:
+        """Delete the group's states older than `keep_after` (the newest one is all a restart
+        needs; they are a few MB each)."""
+        folder = self.root / "state" / group_filename
+        if not folder.exists():
+            return
+        for p in folder.glob("after-*"):
+            with contextlib.suppress(ValueError, OSError):
+                if int(p.name.split("-")[1]) < keep_after:
+                    shutil.rmtree(p)

@@ -1,0 +1,128 @@
+"""Run a sweep into a results folder, resuming whatever an earlier run of it left undone.
+
+    from wcd.eval import SweepConfig, run_sweep
+    summary = run_sweep(SweepConfig(tasks="drawer-close,reach", episodes=3, n=(4,)), "runs/quick")
+
+Steps: check the tasks against the backbone, record the sweep (a restart must be the same
+sweep), measure the scripted experts' episode lengths for the horizon groups (once), run the
+pilot prefixes and every group's remaining episodes on the chosen backend with a progress bar,
+then write summary.json.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from wcd.eval.config import SweepConfig, groups
+from wcd.eval.runner import expert_lengths, horizon_groups, load_backbone, pilot_jobs
+from wcd.eval.store import HORIZONS, SUMMARY, ResultsStore, write_json
+
+
+class _LineCounter:
+    """Counts the lines of a growing file by reading only what was appended."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.offset, self.count = path, 0, 0
+
+    def poll(self) -> int:
+        if self.path.exists():
+            with open(self.path, "rb") as fh:
+                fh.seek(self.offset)
+                data = fh.read()
+            self.offset += len(data)
+            self.count += data.count(b"\n")
+        return self.count
+
+
+def resolve_sweep_tasks(sweep: SweepConfig) -> tuple[str, ...]:
+    """The sweep's tasks; raises ValueError for a task the backbone was not trained on."""
+    from wcd.envs import resolve_tasks
+
+    tasks = resolve_tasks(sweep.tasks)
+    known = load_backbone(sweep.checkpoint, sweep.threads).tasks
+    unknown = [t for t in tasks if t not in known]
+    if unknown:
+        raise ValueError(
+            f"the backbone was trained on {', '.join(known)}; not on {', '.join(unknown)}"
+        )
+    return tasks
+
+
+def run_sweep(
+    sweep: SweepConfig,
+    out: str | Path,
+    backend: str = "local",
+    workers: int = 1,
+    progress: bool = True,
+    ray_address: str | None = None,
+) -> dict[str, Any]:
+    """Run (or finish) `sweep` into the folder `out`; returns the summary.
+
+    Args:
+        backend: "local" (a process pool of `workers`; 0 runs everything in this process) or
+            "ray" (`workers` actors at a time).
+    """
+    from wcd.eval.analysis import summary
+    from wcd.eval.backends import run_pool, run_ray, run_serial
+
+    root = Path(out)
+    store = ResultsStore(root)
+    tasks = resolve_sweep_tasks(sweep)
+    store.create(sweep.to_dict(), sweep.fingerprint())
+
+    if not (root / HORIZONS).exists():
+        lengths = {
+            t: expert_lengths(t, sweep.expert_episodes, sweep.seed, sweep.max_steps) for t in tasks
+        }
+        write_json(root / HORIZONS, horizon_groups(lengths))
+
+    all_groups = groups(sweep, tasks)
+    done = store.done_episodes()
+    remaining = [g for g in all_groups if len(done.get(g.key, ())) < sweep.episodes]
+    done_pilot = store.done_pilot()
+    pilots = [j for j in pilot_jobs(sweep, tasks) if j not in done_pilot]
+    total = len(all_groups) * sweep.episodes + len(pilot_jobs(sweep, tasks))
+
+    episodes_counter = _LineCounter(store.episodes_path)
+    pilot_counter = _LineCounter(store.pilot_path)
+    start = episodes_counter.poll() + pilot_counter.poll()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        # `initial`: the rate and ETA count only what this run does, not what a killed run did
+        bar = tqdm(
+            total=total, initial=start, unit="ep", desc="eval", smoothing=0.05, dynamic_ncols=True
+        )
+    last = [start]
+
+    def tick() -> None:
+        n = episodes_counter.poll() + pilot_counter.poll()
+        if bar is not None and n > last[0]:
+            bar.update(n - last[0])
+        last[0] = n
+
+    t0 = time.perf_counter()
+    if backend == "ray":
+        run_ray(sweep, remaining, pilots, root, max(1, workers), tick, ray_address)
+    elif backend == "local":
+        if workers <= 0:
+            run_serial(sweep, remaining, pilots, root, tick)
+        else:
+            run_pool(sweep, remaining, pilots, root, workers, tick)
+    else:
+        raise ValueError(f"unknown backend {backend!r}; choose local or ray")
+    tick()
+    if bar is not None:
+        bar.close()
+
+    result = summary(store.episodes(), {"fingerprint": sweep.fingerprint()})
+    result["wall_seconds_this_run"] = time.perf_counter() - t0
+    result["backend"] = backend
+    result["workers"] = workers
+    result["host_cpus"] = os.cpu_count()
+    write_json(root / SUMMARY, result)
+    return result
