@@ -1,0 +1,646 @@
+"""LingBot-VA behind the backbone protocol: N candidates over one shared history.
+
+LingBot-VA (Robbyant/lingbot-va, Apache-2.0) is installed separately; this module imports its
+model code from the folder named by ``WCD_LINGBOT_SRC`` (a checkout of the repository) and never
+contains any of it.
+
+    wam = LingBotWAM(transformer, vae, text_encoder, LingBotConfig())   # any WanTransformer3DModel
+    planner = Planner(wam, PlannerConfig(n_candidates=8))
+
+How the protocol maps onto LingBot-VA's inference (`wan_va_server.VA_Server`):
+
+- **History.** LingBot-VA keeps a KV cache inside every self-attention layer and writes into it
+  in place. Here the cache is ours and functional: per layer, the keys (after RoPE) and values of
+  every committed token, ``[G, T, heads, head_dim]`` with G = 2 rows (prompt, empty prompt) when
+  video guidance is on, else 1. `commit` returns a new cache; nothing is ever written in place,
+  so the video velocity is differentiable in x with no side effect (the divergence's VJPs).
+- **Sharing.** The N candidates' queries attend to the shared history without copying it N
+  times: the history part of the attention is computed with the candidates folded into the query
+  axis, the local part (each candidate's own tokens) per candidate, and the two are merged with
+  their log-sum-exp weights. That is exactly a softmax over [history, local] keys, the attention
+  LingBot-VA computes over its valid cache slots.
+- **Video flow.** ``v = v_uncond + g (v_cond - v_uncond)`` over a [cond x N, uncond x N] batch,
+  t = 1000 sigma for every frame of the chunk, 3-D RoPE positions continuing the history.
+- **Action flow.** `prepare_actions` runs the clean imagined video of every candidate through
+  the transformer once (t = 0) and keeps its keys and values as that candidate's local context:
+  LingBot-VA's "predicted video written to the cache during the action pass", per candidate and
+  dropped afterwards. Actions are [L = F * N_per_frame, A] in the model's normalized space, A =
+  the active channels.
+- **Commit.** Real latents (``encode``) are run through the transformer at t = 0 and their keys
+  and values appended, then the executed actions (`compute_kv_cache`'s order: video, then action).
+  Real observations replace the imagination. The oldest tokens beyond the attention window drop.
+
+Differences from LingBot-VA's server, on purpose: the first observation is committed as a
+one-frame history chunk and every chunk imagines F new frames (LingBot-VA overwrites latent
+frame 0 of the first chunk with it); `encode` is stateless (each call encodes its frames as one
+clip whose first frame is repeated in front, 4 frames per latent frame after that) because the
+protocol's encoder gets no cache, where LingBot-VA streams its VAE state across chunks; action
+guidance above 1 doubles the action batch, at 1 it runs the prompt branch only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.util
+import math
+import os
+import sys
+import types
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from wcd.flow import FlowSchedule
+from wcd.wam.protocol import WAMSpec
+
+ENV_VAR = "WCD_LINGBOT_SRC"
+"""Environment variable naming a checkout of github.com/Robbyant/lingbot-va."""
+
+ROBOTWIN_ACTION_CHANNELS = (*range(0, 7), 28, *range(7, 14), 29)
+"""LingBot-VA's active channels of its 30-D action vector on RoboTwin (and Franka)."""
+
+
+# ------------------------------------------------------------------------------ importing
+
+
+def lingbot_source(path: str | os.PathLike[str] | None = None) -> Path | None:
+    """The LingBot-VA checkout (`path`, else $WCD_LINGBOT_SRC) if it holds the model code."""
+    root = path if path is not None else os.environ.get(ENV_VAR)
+    if not root:
+        return None
+    root = Path(root)
+    return root if (root / "wan_va" / "modules" / "model.py").is_file() else None
+
+
+def _load_file(name: str, path: Path) -> types.ModuleType:
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot import {path}")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@contextlib.contextmanager
+def _flash_attn_stub() -> Iterator[None]:
+    """LingBot-VA's model file imports flash-attn at module load even when attention runs through
+    torch SDPA. Without flash-attn, offer a stand-in for the import only (calling it raises), and
+    take it out of sys.modules afterwards so that nothing else mistakes it for the real one."""
+    if importlib.util.find_spec("flash_attn") or importlib.util.find_spec("flash_attn_interface"):
+        yield
+        return
+    stub = types.ModuleType("flash_attn")
+
+    def flash_attn_func(*args: Any, **kwargs: Any) -> Any:
+        raise RuntimeError("flash-attn is not installed; build the model with attn_mode='torch'")
+
+    stub.flash_attn_func = flash_attn_func  # type: ignore[attr-defined]
+    sys.modules["flash_attn"] = stub
+    try:
+        yield
+    finally:
+        sys.modules.pop("flash_attn", None)
+
+
+@dataclass(frozen=True)
+class LingBotModules:
+    """The parts of LingBot-VA the adapter uses (imported from the user's checkout)."""
+
+    model: types.ModuleType
+    """wan_va/modules/model.py: WanTransformer3DModel, WanAttention, ..."""
+    get_mesh_id: Callable[..., Tensor]
+    """wan_va/utils/utils.py: 3-D RoPE grid ids of a video or action chunk."""
+    data_seq_to_patch: Callable[..., Tensor]
+    """wan_va/utils/utils.py: video output tokens -> [B, C, F, H, W]."""
+    source: Path
+
+
+_MODULES: dict[Path, LingBotModules] = {}
+
+
+def import_lingbot(path: str | os.PathLike[str] | None = None) -> LingBotModules:
+    """Import LingBot-VA's model and helpers from its checkout (needs diffusers and einops).
+
+    The files are loaded by path, not as the `wan_va` package, whose __init__ chain pulls in
+    transformers, the text encoder and distributed set-up that the adapter does not need.
+    """
+    root = lingbot_source(path)
+    if root is None:
+        raise ImportError(
+            f"LingBot-VA's source was not found: set {ENV_VAR} to a checkout of "
+            "github.com/Robbyant/lingbot-va (the folder holding wan_va/)"
+        )
+    if root not in _MODULES:
+        with _flash_attn_stub():
+            model = _load_file("wcd_lingbot_va_model", root / "wan_va" / "modules" / "model.py")
+        utils = _load_file("wcd_lingbot_va_utils", root / "wan_va" / "utils" / "utils.py")
+        _MODULES[root] = LingBotModules(
+            model=model,
+            get_mesh_id=utils.get_mesh_id,
+            data_seq_to_patch=utils.data_seq_to_patch,
+            source=root,
+        )
+    return _MODULES[root]
+
+
+# ------------------------------------------------------------------------------ config
+
+
+@dataclass(frozen=True)
+class LingBotConfig:
+    """The chunking, schedules and guidance of a LingBot-VA deployment (RoboTwin by default)."""
+
+    height: int = 256
+    """Frame height in pixels (the VAE compresses 16x)."""
+    width: int = 320
+    """Frame width in pixels."""
+    frames: int = 2
+    """F, latent frames per chunk (frame_chunk_size)."""
+    action_per_frame: int = 16
+    """Actions (control steps) per latent frame."""
+    frames_per_latent: int = 4
+    """Real frames per latent frame (the VAE's temporal compression)."""
+    action_channels: tuple[int, ...] = ROBOTWIN_ACTION_CHANNELS
+    """Active channels of the model's action vector, in the order the robot uses them."""
+    video_steps: int = 25
+    """Euler steps of the video flow."""
+    video_shift: float = 5.0
+    """Timestep shift of the video flow."""
+    action_steps: int = 50
+    """Euler steps of the action flow."""
+    action_shift: float = 1.0
+    """Timestep shift of the action flow."""
+    guidance_scale: float = 5.0
+    """Text classifier-free guidance of the video flow (empty negative prompt)."""
+    action_guidance_scale: float = 1.0
+    """Text guidance of the action flow."""
+    attn_window: int = 72
+    """LingBot-VA's attention window: the history keeps attn_window / 2 chunks of tokens."""
+    state_dim: int = 0
+    """Proprioception size (LingBot-VA takes none)."""
+
+    def __post_init__(self) -> None:
+        if self.height % 32 or self.width % 32:
+            raise ValueError("height and width must be multiples of 32 (16x VAE, 2x2 patches)")
+        if min(self.frames, self.action_per_frame, self.frames_per_latent) < 1:
+            raise ValueError("frames, action_per_frame and frames_per_latent must be >= 1")
+
+    @property
+    def latent_size(self) -> tuple[int, int]:
+        return self.height // 16, self.width // 16
+
+
+# ------------------------------------------------------------------------------ attention
+
+
+def _rope(x: Tensor, freqs: Tensor) -> Tensor:
+    """Rotate x [B, L, heads, d] by complex frequencies [B, L, 1, d/2] (pairs of channels)."""
+    pairs = torch.view_as_complex(x.to(torch.float64).reshape(*x.shape[:3], -1, 2))
+    return torch.view_as_real(pairs * freqs).flatten(3).to(x.dtype)
+
+
+def shared_history_attention(
+    q: Tensor, history: tuple[Tensor, Tensor] | None, local: tuple[Tensor, Tensor]
+) -> Tensor:
+    """softmax(q [k_hist; k_local]^T / sqrt(d)) [v_hist; v_local], without repeating the history.
+
+    Args:
+        q: [B, L, h, d] queries, B = G * M (G history rows, each shared by M candidates, rows
+            ordered [group 0 x M, group 1 x M, ...]).
+        history: keys and values [G, T, h, d] shared within each group, or None.
+        local: keys and values [B, T', h, d] of each row's own tokens.
+
+    Returns:
+        [B, L, h, d] in q's dtype.
+    """
+    dtype = q.dtype
+    acc = torch.promote_types(dtype, torch.float32)  # softmax statistics in >= float32
+    q = q.to(acc)
+    scale = 1.0 / math.sqrt(q.shape[-1])
+    k_l, v_l = local[0].to(acc), local[1].to(acc)
+    s_l = torch.einsum("blhd,bthd->bhlt", q, k_l) * scale
+    if history is None or history[0].shape[1] == 0:
+        return torch.einsum("bhlt,bthd->blhd", torch.softmax(s_l, dim=-1), v_l).to(dtype)
+    k_h, v_h = history[0].to(acc), history[1].to(acc)
+    g = k_h.shape[0]
+    b, length, heads, d = q.shape
+    if b % g:
+        raise ValueError(f"{b} query rows cannot share {g} history rows")
+    qg = q.reshape(g, b // g, length, heads, d)
+    s_h = torch.einsum("gmlhd,gthd->gmhlt", qg, k_h).reshape(b, heads, length, -1) * scale
+    m = torch.maximum(s_l.amax(-1, keepdim=True), s_h.amax(-1, keepdim=True)).detach()
+    p_l, p_h = torch.exp(s_l - m), torch.exp(s_h - m)
+    denom = p_l.sum(-1) + p_h.sum(-1)  # [B, h, L]
+    out_l = torch.einsum("bhlt,bthd->blhd", p_l, v_l)
+    out_h = torch.einsum(
+        "gmhlt,gthd->gmlhd", p_h.reshape(g, b // g, heads, length, -1), v_h
+    ).reshape(b, length, heads, d)
+    return (out_l + out_h) / denom.permute(0, 2, 1).unsqueeze(-1).to(out_l.dtype)
+
+
+@dataclass
+class _LayerContext:
+    """What one self-attention layer sees during one functional forward pass."""
+
+    history: tuple[Tensor, Tensor] | None
+    """Shared keys and values [G, T, h, d]."""
+    extra: tuple[Tensor, Tensor] | None = None
+    """Per-row keys and values [B, T', h, d] placed before the row's own tokens."""
+    record: list[tuple[Tensor, Tensor]] | None = None
+    """When a list: the layer appends its new tokens' keys and values (detached)."""
+
+
+class SharedHistoryAttention(nn.Module):
+    """Wraps one of LingBot-VA's self-attention layers (`WanAttention`, kept as `inner` with its
+    weights): with a context set it attends functionally to our history; without one it is the
+    original layer (so LingBot-VA's own cache path still works, e.g. for reference checks)."""
+
+    def __init__(self, inner: nn.Module) -> None:
+        super().__init__()
+        self.inner = inner
+        self.context: _LayerContext | None = None
+
+    # LingBot-VA's model manages its in-layer caches through these; pass them on
+    def init_kv_cache(self, *args: Any, **kwargs: Any) -> None:
+        self.inner.init_kv_cache(*args, **kwargs)
+
+    def clear_cache(self, cache_name: str) -> None:
+        self.inner.clear_cache(cache_name)
+
+    def clear_pred_cache(self, cache_name: str) -> None:
+        self.inner.clear_pred_cache(cache_name)
+
+    def forward(
+        self,
+        q: Tensor,
+        k: Tensor,
+        v: Tensor,
+        rotary_emb: Tensor | None,
+        update_cache: int = 0,
+        cache_name: str = "pos",
+    ) -> Tensor:
+        ctx = self.context
+        if ctx is None:
+            return self.inner(q, k, v, rotary_emb, update_cache=update_cache, cache_name=cache_name)
+        a = self.inner
+        query = a.norm_q(a.to_q(q)).unflatten(2, (a.heads, -1))
+        key = a.norm_k(a.to_k(k)).unflatten(2, (a.heads, -1))
+        value = a.to_v(v).unflatten(2, (a.heads, -1))
+        if rotary_emb is not None:
+            query, key = _rope(query, rotary_emb), _rope(key, rotary_emb)
+        if ctx.record is not None:
+            ctx.record.append((key.detach(), value.detach()))
+        if ctx.extra is not None:
+            local = (torch.cat([ctx.extra[0], key], 1), torch.cat([ctx.extra[1], value], 1))
+        else:
+            local = (key, value)
+        out = shared_history_attention(query, ctx.history, local)
+        out = out.flatten(2, 3).type_as(query)
+        return a.to_out[1](a.to_out[0](out))
+
+
+# ------------------------------------------------------------------------------ the backbone
+
+
+@dataclass
+class LingBotCache:
+    """One episode's history: per layer, the keys and values of every committed token."""
+
+    task: str
+    prompt: Tensor
+    """[1, Lt, D] text embedding of the instruction."""
+    negative: Tensor | None
+    """[1, Lt, D] embedding of the empty prompt (video guidance), or None."""
+    keys: tuple[Tensor, ...] = ()
+    """Per layer [G, T, h, d] (empty before the first commit)."""
+    values: tuple[Tensor, ...] = ()
+    """Per layer [G, T, h, d]."""
+    next_frame: int = 0
+    """RoPE frame index of the next latent frame (LingBot-VA's frame_st_id)."""
+    chunk_tokens: tuple[int, ...] = ()
+    """Tokens added by each commit, oldest first (for the sliding window)."""
+
+    @property
+    def tokens(self) -> int:
+        return 0 if not self.keys else int(self.keys[0].shape[1])
+
+    def history(self, layer: int, rows: int) -> tuple[Tensor, Tensor] | None:
+        if not self.keys:
+            return None
+        return self.keys[layer][:rows], self.values[layer][:rows]
+
+
+@dataclass
+class LingBotActionCondition:
+    """The imagined videos' keys and values per layer ([B, Lv, h, d]), for the action flow."""
+
+    cache: LingBotCache
+    video_kv: list[tuple[Tensor, Tensor]] = field(default_factory=list)
+    rows: int = 1
+
+
+class LingBotWAM:
+    """A `wcd.wam.WorldActionModel` over LingBot-VA's `WanTransformer3DModel` and Wan VAE.
+
+    Args:
+        transformer: a WanTransformer3DModel (frozen here; its self-attention layers are wrapped
+            by `SharedHistoryAttention`, which keeps their weights).
+        vae: a diffusers AutoencoderKLWan (its `encode`, `config.latents_mean/std`).
+        text_encoder: prompt -> [Lt, text_dim] embedding (LingBot-VA: UMT5-XXL, 512 tokens).
+        config: chunking, schedules and guidance.
+        modules: the imported LingBot-VA helpers (default: `import_lingbot()`).
+        name: the name in `spec`.
+    """
+
+    frame_dtype = np.uint8
+
+    def __init__(
+        self,
+        transformer: nn.Module,
+        vae: nn.Module,
+        text_encoder: Callable[[str], Tensor],
+        config: LingBotConfig | None = None,
+        modules: LingBotModules | None = None,
+        name: str = "lingbot-va",
+    ) -> None:
+        self.lb = modules or import_lingbot()
+        self.config = cfg = config or LingBotConfig()
+        self.transformer = transformer.eval().requires_grad_(False)
+        self.vae = vae.eval().requires_grad_(False)
+        self.text_encoder = text_encoder
+        self.dtype = next(transformer.parameters()).dtype
+        # guidance mixing and attention run at least in float32 (bf16 weights on a GPU)
+        self.acc = torch.promote_types(self.dtype, torch.float32)
+        self.layers: list[SharedHistoryAttention] = []
+        for block in transformer.blocks:
+            if not isinstance(block.attn1, SharedHistoryAttention):
+                block.attn1 = SharedHistoryAttention(block.attn1)
+            self.layers.append(block.attn1)
+        tcfg = transformer.config
+        self.channels = int(tcfg.in_channels)
+        self.patch = tuple(int(p) for p in tcfg.patch_size)
+        self.model_action_dim = int(tcfg.action_dim)
+        if max(cfg.action_channels) >= self.model_action_dim:
+            raise ValueError("action_channels index past the model's action_dim")
+        h, w = cfg.latent_size
+        if h % self.patch[1] or w % self.patch[2]:
+            raise ValueError(f"the latent grid {h}x{w} must divide by the patch size {self.patch}")
+        self.video_cfg = cfg.guidance_scale > 1
+        self.action_cfg = cfg.action_guidance_scale > 1
+        n_act = cfg.frames * cfg.action_per_frame
+        video_tokens = cfg.frames * h * w // (self.patch[1] * self.patch[2])
+        self.max_tokens = (cfg.attn_window // 2) * (video_tokens + n_act)
+        self.latents_mean = torch.tensor(vae.config.latents_mean, dtype=torch.float32)
+        self.latents_std = torch.tensor(vae.config.latents_std, dtype=torch.float32)
+        self._spec = WAMSpec(
+            name=name,
+            latent_shape=(cfg.frames, self.channels, h, w),
+            action_shape=(n_act, len(cfg.action_channels)),
+            frame_shape=(cfg.height, cfg.width, 3),
+            video_schedule=FlowSchedule(cfg.video_steps, cfg.video_shift),
+            action_schedule=FlowSchedule(cfg.action_steps, cfg.action_shift),
+            state_dim=cfg.state_dim,
+        )
+
+    @property
+    def spec(self) -> WAMSpec:
+        return self._spec
+
+    @property
+    def frames_per_latent(self) -> int:
+        """Real frames per latent frame: feedback carries K * this many frames per chunk."""
+        return self.config.frames_per_latent
+
+    # -- functional forward -----------------------------------------------------------------
+    @contextlib.contextmanager
+    def _contexts(self, contexts: list[_LayerContext]) -> Iterator[None]:
+        for layer, ctx in zip(self.layers, contexts, strict=True):
+            layer.context = ctx
+        try:
+            yield
+        finally:
+            for layer in self.layers:
+                layer.context = None
+
+    def _forward(
+        self,
+        x: Tensor,
+        timesteps: Tensor,
+        grid: Tensor,
+        text: Tensor,
+        action_mode: bool,
+        contexts: list[_LayerContext],
+    ) -> Tensor:
+        """One transformer pass over x ([B, C, F, H, W] video or [B, A, F, N, 1] actions)."""
+        inputs = {
+            "noisy_latents": x.to(self.dtype),
+            "timesteps": timesteps.to(torch.float32),
+            "grid_id": grid,
+            "text_emb": text.to(self.dtype),
+        }
+        with self._contexts(contexts):
+            return self.transformer(inputs, update_cache=0, action_mode=action_mode)
+
+    def _grid(self, b: int, frames: int, start: int, action: bool) -> Tensor:
+        cfg = self.config
+        if action:
+            g = self.lb.get_mesh_id(frames, cfg.action_per_frame, 1, 1, 1, start, action=True)
+        else:
+            h, w = cfg.latent_size
+            g = self.lb.get_mesh_id(frames, h // self.patch[1], w // self.patch[2], 0, 1, start)
+        return g[None].expand(b, -1, -1)
+
+    def _text(self, cache: LingBotCache, m: int, rows: int) -> Tensor:
+        parts = [cache.prompt.expand(m, -1, -1)]
+        if rows == 2:
+            assert cache.negative is not None
+            parts.append(cache.negative.expand(m, -1, -1))
+        return torch.cat(parts)
+
+    def _video_pass(
+        self,
+        cache: LingBotCache,
+        video: Tensor,
+        sigma: float,
+        rows: int,
+        record: bool = False,
+        start: int | None = None,
+    ) -> tuple[Tensor, list[_LayerContext]]:
+        """Video tokens of video [M, C, F, H, W] for `rows` text branches -> output [rows M, ...]."""
+        m, f = video.shape[0], video.shape[2]
+        x = video.repeat(rows, 1, 1, 1, 1)
+        t = torch.full((rows * m, f), 1000.0 * sigma)
+        grid = self._grid(rows * m, f, cache.next_frame if start is None else start, False)
+        ctxs = [
+            _LayerContext(history=cache.history(i, rows), record=[] if record else None)
+            for i in range(len(self.layers))
+        ]
+        out = self._forward(x, t, grid, self._text(cache, m, rows), False, ctxs)
+        return out, ctxs
+
+    def _to_patch(self, tokens: Tensor, frames: int) -> Tensor:
+        h, w = self.config.latent_size
+        return self.lb.data_seq_to_patch(
+            self.patch, tokens, frames, h, w, batch_size=tokens.shape[0]
+        )
+
+    def _actions_in(self, actions: Tensor, frames: int) -> Tensor:
+        """[B, frames * N, A_active] -> the model's [B, A, frames, N, 1], inactive channels zero."""
+        cfg = self.config
+        b = actions.shape[0]
+        full = actions.new_zeros(b, frames * cfg.action_per_frame, self.model_action_dim)
+        full = full.index_copy(2, torch.tensor(cfg.action_channels), actions)
+        return full.reshape(b, frames, cfg.action_per_frame, -1).permute(0, 3, 1, 2)[..., None]
+
+    # -- protocol -----------------------------------------------------------------------------
+    @torch.no_grad()
+    def reset(self, task: str) -> LingBotCache:
+        prompt = torch.as_tensor(self.text_encoder(task)).to(self.dtype)[None]
+        negative = None
+        if self.video_cfg or self.action_cfg:
+            negative = torch.as_tensor(self.text_encoder("")).to(self.dtype)[None]
+        return LingBotCache(task=task, prompt=prompt, negative=negative)
+
+    @torch.no_grad()
+    def encode(self, frames: np.ndarray | Tensor) -> Tensor:
+        """Frames uint8 [T, H, W, 3] -> latents [T', C, h, w]: T = 1 gives one latent frame,
+        otherwise T must be a multiple of frames_per_latent (T' = T / frames_per_latent)."""
+        x = torch.as_tensor(np.asarray(frames))
+        cfg = self.config
+        if x.ndim != 4 or tuple(x.shape[1:]) != self.spec.frame_shape or x.dtype != torch.uint8:
+            raise ValueError(
+                f"frames must be uint8 [T, {cfg.height}, {cfg.width}, 3], got {x.dtype} {tuple(x.shape)}"
+            )
+        t, r = x.shape[0], cfg.frames_per_latent
+        if t > 1 and t % r:
+            raise ValueError(f"encode takes 1 frame or a multiple of {r} frames, got {t}")
+        clip = x.permute(3, 0, 1, 2)[None].float() / 127.5 - 1.0  # [1, 3, T, H, W] in [-1, 1]
+        if t > 1:  # the causal VAE encodes its first frame alone: repeat one in front, drop it
+            clip = torch.cat([clip[:, :, :1], clip], dim=2)
+        vae_dtype = next(self.vae.parameters()).dtype
+        mu = self.vae.encode(clip.to(vae_dtype)).latent_dist.mean.float()
+        if t > 1:
+            mu = mu[:, :, 1:]
+        mean = self.latents_mean.view(1, -1, 1, 1, 1)
+        std = self.latents_std.view(1, -1, 1, 1, 1)
+        return ((mu - mean) / std)[0].permute(1, 0, 2, 3).contiguous()  # [T', C, h, w]
+
+    @torch.no_grad()
+    def commit(
+        self,
+        cache: LingBotCache,
+        latents: Tensor,
+        state: Tensor | None,
+        executed_actions: Tensor | None,
+    ) -> LingBotCache:
+        """Append the real latents [T, C, h, w] and then the executed actions [L', A] (zero-padded
+        to whole latent frames) to the history; returns a new cache."""
+        cfg = self.config
+        if latents.ndim != 4 or tuple(latents.shape[1:]) != self.spec.latent_shape[1:]:
+            raise ValueError(
+                f"latents must be [T, {self.spec.latent_shape[1:]}], got {tuple(latents.shape)}"
+            )
+        rows = 2 if (self.video_cfg or self.action_cfg) else 1
+        video = latents.permute(1, 0, 2, 3)[None].to(self.dtype)  # [1, C, T, h, w]
+        start = cache.next_frame
+        _, ctxs = self._video_pass(cache, video, 0.0, rows, record=True, start=start)
+        new_kv = [c.record[0] for c in ctxs]  # type: ignore[index]
+        cache = self._append(cache, new_kv, latents.shape[0])
+        if executed_actions is not None:
+            a = torch.as_tensor(executed_actions, dtype=torch.float32)
+            per = cfg.action_per_frame
+            frames = max(1, math.ceil(a.shape[0] / per))
+            padded = a.new_zeros(frames * per, a.shape[1])
+            padded[: a.shape[0]] = a
+            # the chunk's actions belong to the latent frames just committed (same RoPE frames)
+            act_start = start + latents.shape[0] - frames
+            x = self._actions_in(padded[None], frames).repeat(rows, 1, 1, 1, 1)
+            grid = self.lb.get_mesh_id(frames, per, 1, 1, 1, act_start, action=True)
+            grid = grid[None].expand(rows, -1, -1)
+            t = torch.zeros(rows, frames)
+            actxs = [
+                _LayerContext(history=cache.history(i, rows), record=[])
+                for i in range(len(self.layers))
+            ]
+            self._forward(x, t, grid, self._text(cache, 1, rows), True, actxs)
+            cache = self._append(cache, [c.record[0] for c in actxs], 0)  # type: ignore[index]
+        return cache
+
+    def _append(
+        self, cache: LingBotCache, kv: list[tuple[Tensor, Tensor]], frames: int
+    ) -> LingBotCache:
+        """A new cache with kv appended (new tensors: the old cache stays valid) and the oldest
+        commits dropped beyond the attention window."""
+        added = int(kv[0][0].shape[1])
+        if cache.keys:
+            keys = [torch.cat([k0, k1], 1) for k0, (k1, _) in zip(cache.keys, kv, strict=True)]
+            values = [torch.cat([v0, v1], 1) for v0, (_, v1) in zip(cache.values, kv, strict=True)]
+        else:
+            keys, values = [k for k, _ in kv], [v for _, v in kv]
+        chunks = [*cache.chunk_tokens, added]
+        total = sum(chunks)
+        while total > self.max_tokens and len(chunks) > 1:
+            total -= chunks.pop(0)
+        drop = int(keys[0].shape[1]) - total
+        if drop:
+            keys = [k[:, drop:] for k in keys]
+            values = [v[:, drop:] for v in values]
+        return replace(
+            cache,
+            keys=tuple(keys),
+            values=tuple(values),
+            next_frame=cache.next_frame + frames,
+            chunk_tokens=tuple(chunks),
+        )
+
+    def _require(self, cache: LingBotCache) -> None:
+        if not cache.keys:
+            raise RuntimeError("commit at least one real frame before sampling")
+
+    def video_velocity(self, cache: LingBotCache, x: Tensor, sigma: float) -> Tensor:
+        """v(x, sigma | C) for x [N, F, C, h, w], guided; differentiable in x, writes nothing."""
+        self._require(cache)
+        n, f = x.shape[0], x.shape[1]
+        rows = 2 if self.video_cfg else 1
+        out, _ = self._video_pass(cache, x.permute(0, 2, 1, 3, 4), sigma, rows)
+        v = self._to_patch(out, f).to(self.acc)  # [rows N, C, F, h, w]
+        if rows == 2:
+            cond, uncond = v[:n], v[n:]
+            v = uncond + self.config.guidance_scale * (cond - uncond)
+        return v.permute(0, 2, 1, 3, 4).to(x.dtype)
+
+    @torch.no_grad()
+    def prepare_actions(self, cache: LingBotCache, video: Tensor) -> LingBotActionCondition:
+        """Run each candidate's clean imagined video [N, F, C, h, w] once (t = 0) and keep its
+        keys and values as that candidate's context for the action flow."""
+        self._require(cache)
+        rows = 2 if self.action_cfg else 1
+        _, ctxs = self._video_pass(cache, video.permute(0, 2, 1, 3, 4), 0.0, rows, record=True)
+        return LingBotActionCondition(
+            cache=cache,
+            video_kv=[c.record[0] for c in ctxs],
+            rows=rows,  # type: ignore[index]
+        )
+
+    def action_velocity(self, condition: LingBotActionCondition, x: Tensor, sigma: float) -> Tensor:
+        """v(a, sigma | z_hat, C) for x [N, L, A_active] (the model's normalized space)."""
+        cache, rows, cfg = condition.cache, condition.rows, self.config
+        n = x.shape[0]
+        inp = self._actions_in(x.to(self.acc), cfg.frames).repeat(rows, 1, 1, 1, 1)
+        t = torch.full((rows * n, cfg.frames), 1000.0 * sigma)
+        grid = self._grid(rows * n, cfg.frames, cache.next_frame, True)
+        ctxs = [
+            _LayerContext(history=cache.history(i, rows), extra=condition.video_kv[i])
+            for i in range(len(self.layers))
+        ]
+        out = self._forward(inp, t, grid, self._text(cache, n, rows), True, ctxs).to(self.acc)
+        if rows == 2:
+            cond, uncond = out[:n], out[n:]
+            out = uncond + cfg.action_guidance_scale * (cond - uncond)
+        # [N, F * per, A_model] -> the active channels, in order
+        return out[..., torch.tensor(cfg.action_channels)].to(x.dtype)

@@ -1,0 +1,268 @@
+"""The LingBot-VA adapter, for real: LingBot-VA's own transformer and diffusers' Wan VAE with a
+tiny random configuration, on CPU.
+
+Needs LingBot-VA's source (not part of WCD) and the `lingbot` extra:
+
+    git clone https://github.com/Robbyant/lingbot-va /path/to/lingbot-va
+    pip install -e '.[lingbot]'
+    WCD_LINGBOT_SRC=/path/to/lingbot-va pytest tests/wam/test_lingbot.py
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from wcd.wam.lingbot import ENV_VAR, lingbot_source
+
+pytestmark = pytest.mark.skipif(
+    lingbot_source() is None,
+    reason=(
+        f"LingBot-VA's source is absent: set {ENV_VAR} to a checkout of "
+        "github.com/Robbyant/lingbot-va and pip install -e '.[lingbot]' to run these tests"
+    ),
+)
+
+C = 8  # latent channels
+TEXT_DIM = 16
+
+
+def text_encoder(prompt: str) -> torch.Tensor:
+    """A deterministic stand-in for UMT5: [6, TEXT_DIM] per prompt."""
+    from wcd.wam.sampling import derive_seed
+
+    g = torch.Generator().manual_seed(derive_seed("text", prompt))
+    return torch.randn(6, TEXT_DIM, generator=g)
+
+
+def build(guidance: float = 3.0, dtype: torch.dtype = torch.float32, seed: int = 0):
+    pytest.importorskip("diffusers")
+    pytest.importorskip("einops")
+    from diffusers import AutoencoderKLWan
+
+    from wcd.wam.lingbot import LingBotConfig, LingBotWAM, import_lingbot
+
+    lb = import_lingbot()
+    torch.manual_seed(seed)
+    transformer = lb.model.WanTransformer3DModel(
+        patch_size=[1, 2, 2],
+        num_attention_heads=2,
+        attention_head_dim=12,
+        in_channels=C,
+        out_channels=C,
+        action_dim=6,
+        text_dim=TEXT_DIM,
+        freq_dim=32,
+        ffn_dim=48,
+        num_layers=2,
+        cross_attn_norm=True,
+        rope_max_seq_len=64,
+        attn_mode="torch",
+    ).to(dtype)
+    # a tiny Wan2.2-style VAE: residual, 2x2 patchified input, 16x spatial, 4x temporal
+    vae = AutoencoderKLWan(
+        base_dim=8,
+        z_dim=C,
+        dim_mult=[1, 2, 2, 2],
+        num_res_blocks=1,
+        temperal_downsample=[False, True, True],
+        is_residual=True,
+        in_channels=12,
+        out_channels=12,
+        patch_size=2,
+        scale_factor_spatial=16,
+        latents_mean=[0.1] * C,
+        latents_std=[2.0] * C,
+    )
+    cfg = LingBotConfig(
+        height=32,
+        width=64,
+        frames=2,
+        action_per_frame=4,
+        frames_per_latent=4,
+        action_channels=(0, 1, 2, 5),
+        video_steps=3,
+        action_steps=3,
+        guidance_scale=guidance,
+        attn_window=8,
+    )
+    return LingBotWAM(transformer, vae, text_encoder, cfg, modules=lb)
+
+
+@pytest.fixture(scope="module")
+def wam():
+    torch.set_num_threads(1)
+    return build()
+
+
+def episode_cache(wam, seed: int = 0):
+    """A cache with an initial frame and one executed chunk committed (real VAE encodings)."""
+    g = torch.Generator().manual_seed(seed)
+    first = torch.randint(0, 256, (1, 32, 64, 3), generator=g, dtype=torch.uint8)
+    chunk = torch.randint(0, 256, (8, 32, 64, 3), generator=g, dtype=torch.uint8)
+    cache = wam.commit(wam.reset("stack the blocks"), wam.encode(first), None, None)
+    actions = torch.rand(8, 4, generator=g) * 2 - 1
+    return wam.commit(cache, wam.encode(chunk), None, actions)
+
+
+def test_shapes_and_candidates_differ(wam) -> None:
+    from wcd.wam.sampling import candidate_noise, propose
+
+    spec = wam.spec
+    assert spec.latent_shape == (2, C, 2, 4) and spec.action_shape == (8, 4)
+    lat = wam.encode(torch.zeros(1, 32, 64, 3, dtype=torch.uint8))
+    assert lat.shape == (1, C, 2, 4)
+    assert wam.encode(torch.zeros(8, 32, 64, 3, dtype=torch.uint8)).shape == (2, C, 2, 4)
+    with pytest.raises(ValueError, match="multiple of 4"):
+        wam.encode(torch.zeros(3, 32, 64, 3, dtype=torch.uint8))
+    cache = episode_cache(wam)
+    # 1 frame + 2 frames of 2 video tokens, then 8 action tokens
+    assert cache.tokens == 2 + 4 + 8 and cache.next_frame == 3
+    assert cache.keys[0].shape == (2, 14, 2, 12)  # [cond/uncond, T, heads, head_dim]
+    n = 3
+    c = propose(
+        wam,
+        cache,
+        candidate_noise(0, 0, n, spec.latent_shape, "video"),
+        candidate_noise(0, 0, n, spec.action_shape, "action"),
+    )
+    assert c.video.shape == (n, *spec.latent_shape) and c.actions.shape == (n, *spec.action_shape)
+    assert torch.isfinite(c.video).all() and torch.isfinite(c.actions).all()
+    for i in range(n):
+        for j in range(i):
+            assert not torch.allclose(c.video[i], c.video[j])
+            assert not torch.allclose(c.actions[i], c.actions[j])
+
+
+def test_shared_history_batch_equals_candidates_one_by_one(wam) -> None:
+    from wcd.wam.sampling import candidate_noise, propose
+
+    spec = wam.spec
+    cache = episode_cache(wam, seed=1)
+    vn = candidate_noise(3, 1, 4, spec.latent_shape, "video")
+    an = candidate_noise(3, 1, 4, spec.action_shape, "action")
+    batch = propose(wam, cache, vn, an)
+    for i in range(4):
+        one = propose(wam, cache, vn[i : i + 1], an[i : i + 1])
+        torch.testing.assert_close(one.video[0], batch.video[i], rtol=1e-5, atol=1e-5)
+        torch.testing.assert_close(one.actions[0], batch.actions[i], rtol=1e-5, atol=1e-5)
+    x = torch.randn(4, *spec.latent_shape)
+    v = wam.video_velocity(cache, x, 0.6)
+    for i in range(4):
+        torch.testing.assert_close(wam.video_velocity(cache, x[i : i + 1], 0.6)[0], v[i])
+
+
+def test_velocities_equal_lingbot_vas_own_kv_cache_path() -> None:
+    """Our functional shared-history attention against LingBot-VA's in-place KV cache."""
+    wam = build(seed=2)
+    lb, tr, cfg = wam.lb, wam.transformer, wam.config
+    cache = episode_cache(wam, seed=2)
+    g = torch.Generator().manual_seed(2)  # the frames and actions episode_cache committed
+    first = torch.randint(0, 256, (1, 32, 64, 3), generator=g, dtype=torch.uint8)
+    chunk = torch.randint(0, 256, (8, 32, 64, 3), generator=g, dtype=torch.uint8)
+    actions = torch.rand(8, 4, generator=g) * 2 - 1
+    text = torch.cat([cache.prompt, cache.negative])
+
+    def inputs(x, t, start, action):
+        if action:
+            grid = lb.get_mesh_id(x.shape[2], x.shape[3], 1, 1, 1, start, action=True)
+        else:
+            grid = lb.get_mesh_id(x.shape[2], x.shape[3] // 2, x.shape[4] // 2, 0, 1, start)
+        return {
+            "noisy_latents": x.repeat(2, 1, 1, 1, 1),
+            "timesteps": torch.full((2, x.shape[2]), float(t)),
+            "grid_id": grid[None].repeat(2, 1, 1),
+            "text_emb": text,
+        }
+
+    # LingBot-VA's path: its attention layers with their own cache, batch 2 (cond, uncond)
+    tr.create_empty_cache(
+        "pos", cfg.attn_window, 4, 8, device="cpu", dtype=torch.float32, batch_size=2
+    )
+    with torch.no_grad():
+        z0 = wam.encode(first).permute(1, 0, 2, 3)[None]
+        z1 = wam.encode(chunk).permute(1, 0, 2, 3)[None]
+        tr(inputs(z0, 0, 0, False), update_cache=2, action_mode=False)
+        tr(inputs(z1, 0, 1, False), update_cache=2, action_mode=False)
+        a = wam._actions_in(actions[None], 2)
+        tr(inputs(a, 0, 1, True), update_cache=2, action_mode=True)
+        x = torch.randn(1, C, 2, 2, 4, generator=g)
+        out = tr(inputs(x, 700.0, 3, False), update_cache=0, action_mode=False)
+        out = lb.data_seq_to_patch(wam.patch, out, 2, 2, 4, batch_size=2)
+        ref = out[1:] + cfg.guidance_scale * (out[:1] - out[1:])
+        mine = wam.video_velocity(cache, x.permute(0, 2, 1, 3, 4), 0.7).permute(0, 2, 1, 3, 4)
+        torch.testing.assert_close(mine, ref, rtol=1e-4, atol=1e-5)
+        # action pass: the clean predicted video enters the cache (is_pred), actions attend to it
+        video = torch.randn(1, C, 2, 2, 4, generator=g)
+        tr(inputs(video, 0, 3, False), update_cache=1, action_mode=False)
+        xa = torch.randn(1, 8, 4, generator=g)
+        out = tr(inputs(wam._actions_in(xa, 2), 400.0, 3, True), update_cache=0, action_mode=True)
+        ref_a = out[:1][..., list(cfg.action_channels)]
+        condition = wam.prepare_actions(cache, video.permute(0, 2, 1, 3, 4))
+        torch.testing.assert_close(
+            wam.action_velocity(condition, xa, 0.4), ref_a, rtol=1e-4, atol=1e-5
+        )
+    tr.clear_cache("pos")
+
+
+def test_hutchinson_divergence_matches_finite_differences() -> None:
+    wam = build(dtype=torch.float64, seed=3)
+    cache = episode_cache(wam, seed=3)
+    g = torch.Generator().manual_seed(11)
+    x = torch.randn(3, *wam.spec.latent_shape, generator=g, dtype=torch.float64)
+    probes = (torch.randint(0, 2, x.shape, generator=g) * 2 - 1).to(torch.float64)
+    x_in = x.clone().requires_grad_(True)
+    v = wam.video_velocity(cache, x_in, 0.5)
+    (vjp,) = torch.autograd.grad(v, x_in, probes)
+    hutchinson = (vjp * probes).flatten(1).sum(1)  # eps^T (dv/dx) eps per candidate
+    # LingBot-VA's layer norms compute in float32 whatever the weights: a step of 1e-2 balances
+    # their rounding against the O(h^2) error of central differences
+    h = 1e-2
+    with torch.no_grad():
+        jvp = (
+            wam.video_velocity(cache, x + h * probes, 0.5)
+            - wam.video_velocity(cache, x - h * probes, 0.5)
+        ) / (2 * h)
+    finite = (jvp * probes).flatten(1).sum(1)
+    torch.testing.assert_close(hutchinson, finite, rtol=1e-3, atol=1e-3)
+    assert hutchinson.abs().min() > 1e-3  # a real signal, not zero against zero
+
+
+def test_no_in_place_writes_on_the_differentiable_path() -> None:
+    wam = build(seed=4)
+    cache = episode_cache(wam, seed=4)
+    tensors = [*cache.keys, *cache.values]
+    versions = [t._version for t in tensors]
+    copies = [t.clone() for t in tensors]
+    x = torch.randn(2, *wam.spec.latent_shape).requires_grad_(True)
+    v = wam.video_velocity(cache, x, 0.3)
+    v.pow(2).sum().backward()
+    assert x.grad is not None and torch.isfinite(x.grad).all()
+    assert [t._version for t in tensors] == versions
+    assert all(torch.equal(a, b) for a, b in zip(tensors, copies, strict=True))
+    assert all(not t.requires_grad and t.grad_fn is None for t in tensors)
+    # LingBot-VA's own in-layer caches were never created
+    assert all(layer.inner.attn_caches == {} for layer in wam.layers)
+    # commit is functional: the old cache is untouched and still valid
+    later = wam.commit(cache, torch.randn(2, C, 2, 4), None, torch.zeros(8, 4))
+    assert later.tokens == cache.tokens + 12 and [t._version for t in tensors] == versions
+
+
+def test_planner_runs_wcd_over_the_adapter(wam) -> None:
+    from wcd.online.predictor import PredictorConfig
+    from wcd.planner import Planner, PlannerConfig
+    from wcd.wam.protocol import Observation
+
+    planner = Planner(
+        wam,
+        PlannerConfig(n_candidates=2, seed=1, predictor=PredictorConfig(warmup=1, train_steps=2)),
+    )
+    planner.reset("stack the blocks", seed=0)
+    g = torch.Generator().manual_seed(0)
+    frames = lambda t: torch.randint(0, 256, (t, 32, 64, 3), generator=g, dtype=torch.uint8).numpy()
+    decision = planner.act(Observation(frames=frames(1)))
+    assert decision.actions.shape == (8, 4) and decision.record.scores["surprisal"] is not None
+    record = planner.observe(Observation(frames=frames(8)), decision.actions)
+    assert record.backward_error is not None and len(record.frame_errors) == 2
+    decision = planner.act()
+    assert decision.record.phase == "post-warm"
