@@ -266,3 +266,57 @@ def test_planner_runs_wcd_over_the_adapter(wam) -> None:
     assert record.backward_error is not None and len(record.frame_errors) == 2
     decision = planner.act()
     assert decision.record.phase == "post-warm"
+
+
+def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner() -> None:
+    """LingBot-VA's RoboTwin message sequence over a socket, against the same planner in process
+    (4 real frames per latent frame; actions in robot units through the quantile scaling)."""
+    pytest.importorskip("websockets")
+    from dataclasses import replace
+
+    import numpy as np
+
+    from wcd.online.predictor import PredictorConfig
+    from wcd.planner import Planner, PlannerConfig
+    from wcd.serve import BackgroundServer, PolicyClient, ServerConfig
+    from wcd.wam.protocol import Observation
+
+    wam = build(seed=5)
+    q01 = tuple(-0.5 - 0.1 * i for i in range(6))
+    q99 = tuple(0.5 + 0.2 * i for i in range(6))
+    wam.config = replace(wam.config, action_q01=q01, action_q99=q99)
+    pcfg = PlannerConfig(n_candidates=3, seed=2, predictor=PredictorConfig(warmup=1, train_steps=2))
+    rng = np.random.default_rng(0)
+    frames = [
+        rng.integers(0, 256, (1 if m == 0 else 8, 32, 64, 3), dtype=np.uint8) for m in range(4)
+    ]
+
+    planner = Planner(wam, pcfg)
+    planner.reset("stack the blocks", seed=3)
+    expected, sent, decision = [], [], planner.act(Observation(frames=frames[0]))
+    for m in range(1, 4):
+        expected.append(decision.record.chosen)
+        sent.append(wam.to_robot_actions(decision.actions))
+        planner.observe(Observation(frames=frames[m]), decision.actions)
+        if m < 3:
+            decision = planner.act()
+
+    key = "observation.images.cam_high"
+    with BackgroundServer(wam, ServerConfig(port=0), pcfg) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            assert client.request({"reset": True, "prompt": "stack the blocks", "seed": 3}) == {}
+            chosen = []
+            for m in range(1, 4):
+                ret = client.request({"obs": {key: frames[0][0]}, "prompt": "stack the blocks"})
+                action = ret["action"]  # [A, F (+1 on the first chunk), N] in robot units
+                assert action.shape == (4, 3 if m == 1 else 2, 4)
+                # the chunk in LingBot-VA's layout: [L, A] -> [A, F, N], robot units
+                robot = action[:, -2:].transpose(1, 2, 0).reshape(8, 4)
+                np.testing.assert_allclose(robot, sent[m - 1], rtol=1e-4, atol=1e-5)
+                chosen.append(ret["chosen"])
+                obs = [{key: f} for f in frames[m]]
+                reply = client.request(
+                    {"obs": obs, "compute_kv_cache": True, "imagine": False, "state": action}
+                )
+                assert len(reply["record"]["frame_errors"]) == 2
+    assert chosen == expected

@@ -109,6 +109,11 @@ class Session:
         self.frame_dtype = np.dtype(
             getattr(model, "frame_dtype", np.uint8 if len(spec.frame_shape) == 3 else np.float32)
         )
+        self.frames_per_latent = int(getattr(model, "frames_per_latent", 1))
+        """Real frames per imagined latent frame that the backbone encodes together."""
+        # the backbone's own action units at the boundary (e.g. LingBot-VA's quantile scaling)
+        self._to_robot = getattr(model, "to_robot_actions", lambda a: a)
+        self._from_robot = getattr(model, "from_robot_actions", lambda a: a)
         self.task: str | None = None
         self.seed: int | None = None
         self.step = 0
@@ -224,7 +229,8 @@ class Session:
             self._observation(msg.get("observation"), first=True) if self.step == 0 else None
         )
         decision = self._act(observation, msg)
-        reply = {"type": "infer", "actions": decision.actions, **self._summary(decision, msg)}
+        actions = self._to_robot(decision.actions)
+        reply = {"type": "infer", "actions": actions, **self._summary(decision, msg)}
         return reply
 
     def _feedback(self, msg: dict[str, Any]) -> dict[str, Any]:
@@ -327,7 +333,7 @@ class Session:
         k = spec.frames_per_chunk
         per = spec.chunk_length // k
         # [L, A] -> [A, F, N]: LingBot-VA's action layout (channels, latent frames, per frame)
-        action = decision.actions.reshape(k, per, -1).transpose(2, 0, 1)
+        action = self._to_robot(decision.actions).reshape(k, per, -1).transpose(2, 0, 1)
         self._padded_pending = self._pad_next
         if self._pad_next:
             action = np.concatenate([np.zeros_like(action[:, :1]), action], axis=1)
@@ -357,7 +363,7 @@ class Session:
         into one); keep the last frame of each latent frame's group."""
         frames = np.asarray(observation.frames)
         t, k = frames.shape[0], self.spec.frames_per_chunk
-        if t <= k:
+        if t <= k or self.frames_per_latent > 1:  # the backbone encodes the groups itself
             return observation
         group = t // k
         idx = [group * (i + 1) - 1 for i in range(k)]
@@ -405,7 +411,9 @@ class Session:
         want_l = msg.get("return_latents", self.config.return_latents)
         if want_c is True:
             out["scores"] = _jsonable(rec.scores)
-            out["candidates"] = decision.candidates.actions.detach().to(torch.float32).numpy()
+            out["candidates"] = self._to_robot(
+                decision.candidates.actions.detach().to(torch.float32).numpy()
+            )
         if want_l is True:
             out["latents"] = decision.candidates.video.detach().to(torch.float32).numpy()
         return out
@@ -436,7 +444,7 @@ class Session:
                 "bad_request",
                 f"'{name}' must be [L', {a}] with 1 <= L' <= {length}, got {list(arr.shape)}",
             )
-        return arr
+        return np.asarray(self._from_robot(arr), dtype=np.float32)
 
     def _stack(self, frames: list[Any]) -> Observation:
         """A list of per-frame observation maps -> one Observation [T, ...]."""
@@ -489,11 +497,11 @@ class Session:
             raise ProtocolError("bad_observation", "each key-frame map holds one frame")
         if frames.dtype.kind == "f" and not np.isfinite(frames).all():
             raise ProtocolError("bad_observation", "image contains NaN or inf")
-        k = self.spec.frames_per_chunk
+        k = self.spec.frames_per_chunk * self.frames_per_latent
         if not first and not single and frames.shape[0] > k:
             raise ProtocolError(
                 "bad_observation",
-                f"feedback takes at most K = {k} key frames, got {frames.shape[0]}",
+                f"feedback takes at most {k} key frames, got {frames.shape[0]}",
             )
         state = None
         raw = next((obs[n] for n in (self.config.state_key, *STATE_ALIASES) if n in obs), None)

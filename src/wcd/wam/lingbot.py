@@ -183,6 +183,12 @@ class LingBotConfig:
     """LingBot-VA's attention window: the history keeps attn_window / 2 chunks of tokens."""
     state_dim: int = 0
     """Proprioception size (LingBot-VA takes none)."""
+    action_q01: tuple[float, ...] | None = None
+    """Per-channel 1 % quantiles of the robot's actions over the model's full action vector
+    (LingBot-VA's norm_stat q01); with action_q99, maps the model's [-1, 1] to robot units at the
+    server boundary. None: actions are served in the model's normalized space."""
+    action_q99: tuple[float, ...] | None = None
+    """Per-channel 99 % quantiles (LingBot-VA's norm_stat q99)."""
 
     def __post_init__(self) -> None:
         if self.height % 32 or self.width % 32:
@@ -410,6 +416,31 @@ class LingBotWAM:
     @property
     def spec(self) -> WAMSpec:
         return self._spec
+
+    def _quantiles(self) -> tuple[Tensor, Tensor] | None:
+        cfg = self.config
+        if cfg.action_q01 is None or cfg.action_q99 is None:
+            return None
+        idx = list(cfg.action_channels)
+        q01 = torch.tensor(cfg.action_q01, dtype=torch.float64)[idx]
+        q99 = torch.tensor(cfg.action_q99, dtype=torch.float64)[idx]
+        return q01, q99 - q01 + 1e-6  # LingBot-VA's quantile normalization, eps included
+
+    def to_robot_actions(self, actions: np.ndarray) -> np.ndarray:
+        """[..., A_active] normalized actions -> robot units (identity without quantiles)."""
+        q = self._quantiles()
+        if q is None:
+            return actions
+        lo, span = (t.numpy() for t in q)
+        return ((np.asarray(actions, np.float64) + 1.0) / 2.0 * span + lo).astype(np.float32)
+
+    def from_robot_actions(self, actions: np.ndarray) -> np.ndarray:
+        """Inverse of `to_robot_actions` (for the executed actions a robot reports)."""
+        q = self._quantiles()
+        if q is None:
+            return actions
+        lo, span = (t.numpy() for t in q)
+        return ((np.asarray(actions, np.float64) - lo) / span * 2.0 - 1.0).astype(np.float32)
 
     @property
     def frames_per_latent(self) -> int:
