@@ -382,6 +382,8 @@ class LingBotWAM:
         self.dtype = next(transformer.parameters()).dtype
         # guidance mixing and attention run at least in float32 (bf16 weights on a GPU)
         self.acc = torch.promote_types(self.dtype, torch.float32)
+        # the planner works on CPU tensors; the model may live on a GPU: move at the boundary
+        self.device = next(transformer.parameters()).device
         self.layers: list[SharedHistoryAttention] = []
         for block in transformer.blocks:
             if not isinstance(block.attn1, SharedHistoryAttention):
@@ -484,7 +486,7 @@ class LingBotWAM:
         else:
             h, w = cfg.latent_size
             g = self.lb.get_mesh_id(frames, h // self.patch[1], w // self.patch[2], 0, 1, start)
-        return g[None].expand(b, -1, -1)
+        return g[None].expand(b, -1, -1).to(self.device)
 
     def _text(self, cache: LingBotCache, m: int, rows: int) -> Tensor:
         parts = [cache.prompt.expand(m, -1, -1)]
@@ -504,8 +506,8 @@ class LingBotWAM:
     ) -> tuple[Tensor, list[_LayerContext]]:
         """Video tokens of video [M, C, F, H, W] for `rows` text branches -> output [rows M, ...]."""
         m, f = video.shape[0], video.shape[2]
-        x = video.repeat(rows, 1, 1, 1, 1)
-        t = torch.full((rows * m, f), 1000.0 * sigma)
+        x = video.to(self.device).repeat(rows, 1, 1, 1, 1)
+        t = torch.full((rows * m, f), 1000.0 * sigma, device=self.device)
         grid = self._grid(rows * m, f, cache.next_frame if start is None else start, False)
         ctxs = [
             _LayerContext(history=cache.history(i, rows), record=[] if record else None)
@@ -525,16 +527,16 @@ class LingBotWAM:
         cfg = self.config
         b = actions.shape[0]
         full = actions.new_zeros(b, frames * cfg.action_per_frame, self.model_action_dim)
-        full = full.index_copy(2, torch.tensor(cfg.action_channels), actions)
+        full = full.index_copy(2, torch.tensor(cfg.action_channels, device=full.device), actions)
         return full.reshape(b, frames, cfg.action_per_frame, -1).permute(0, 3, 1, 2)[..., None]
 
     # -- protocol -----------------------------------------------------------------------------
     @torch.no_grad()
     def reset(self, task: str) -> LingBotCache:
-        prompt = torch.as_tensor(self.text_encoder(task)).to(self.dtype)[None]
+        prompt = torch.as_tensor(self.text_encoder(task)).to(self.device, self.dtype)[None]
         negative = None
         if self.video_cfg or self.action_cfg:
-            negative = torch.as_tensor(self.text_encoder("")).to(self.dtype)[None]
+            negative = torch.as_tensor(self.text_encoder("")).to(self.device, self.dtype)[None]
         return LingBotCache(task=task, prompt=prompt, negative=negative)
 
     @torch.no_grad()
@@ -553,8 +555,8 @@ class LingBotWAM:
         clip = x.permute(3, 0, 1, 2)[None].float() / 127.5 - 1.0  # [1, 3, T, H, W] in [-1, 1]
         if t > 1:  # the causal VAE encodes its first frame alone: repeat one in front, drop it
             clip = torch.cat([clip[:, :, :1], clip], dim=2)
-        vae_dtype = next(self.vae.parameters()).dtype
-        mu = self.vae.encode(clip.to(vae_dtype)).latent_dist.mean.float()
+        p = next(self.vae.parameters())
+        mu = self.vae.encode(clip.to(p.device, p.dtype)).latent_dist.mean.float().cpu()
         if t > 1:
             mu = mu[:, :, 1:]
         mean = self.latents_mean.view(1, -1, 1, 1, 1)
@@ -583,7 +585,7 @@ class LingBotWAM:
         new_kv = [c.record[0] for c in ctxs]  # type: ignore[index]
         cache = self._append(cache, new_kv, latents.shape[0])
         if executed_actions is not None:
-            a = torch.as_tensor(executed_actions, dtype=torch.float32)
+            a = torch.as_tensor(executed_actions, dtype=torch.float32).to(self.device)
             per = cfg.action_per_frame
             frames = max(1, math.ceil(a.shape[0] / per))
             padded = a.new_zeros(frames * per, a.shape[1])
@@ -592,8 +594,8 @@ class LingBotWAM:
             act_start = start + latents.shape[0] - frames
             x = self._actions_in(padded[None], frames).repeat(rows, 1, 1, 1, 1)
             grid = self.lb.get_mesh_id(frames, per, 1, 1, 1, act_start, action=True)
-            grid = grid[None].expand(rows, -1, -1)
-            t = torch.zeros(rows, frames)
+            grid = grid[None].expand(rows, -1, -1).to(self.device)
+            t = torch.zeros(rows, frames, device=self.device)
             actxs = [
                 _LayerContext(history=cache.history(i, rows), record=[])
                 for i in range(len(self.layers))
@@ -643,7 +645,7 @@ class LingBotWAM:
         if rows == 2:
             cond, uncond = v[:n], v[n:]
             v = uncond + self.config.guidance_scale * (cond - uncond)
-        return v.permute(0, 2, 1, 3, 4).to(x.dtype)
+        return v.permute(0, 2, 1, 3, 4).to(x.device, x.dtype)
 
     @torch.no_grad()
     def prepare_actions(self, cache: LingBotCache, video: Tensor) -> LingBotActionCondition:
@@ -662,8 +664,8 @@ class LingBotWAM:
         """v(a, sigma | z_hat, C) for x [N, L, A_active] (the model's normalized space)."""
         cache, rows, cfg = condition.cache, condition.rows, self.config
         n = x.shape[0]
-        inp = self._actions_in(x.to(self.acc), cfg.frames).repeat(rows, 1, 1, 1, 1)
-        t = torch.full((rows * n, cfg.frames), 1000.0 * sigma)
+        inp = self._actions_in(x.to(self.device, self.acc), cfg.frames).repeat(rows, 1, 1, 1, 1)
+        t = torch.full((rows * n, cfg.frames), 1000.0 * sigma, device=self.device)
         grid = self._grid(rows * n, cfg.frames, cache.next_frame, True)
         ctxs = [
             _LayerContext(history=cache.history(i, rows), extra=condition.video_kv[i])
@@ -674,4 +676,65 @@ class LingBotWAM:
             cond, uncond = out[:n], out[n:]
             out = uncond + cfg.action_guidance_scale * (cond - uncond)
         # [N, F * per, A_model] -> the active channels, in order
-        return out[..., torch.tensor(cfg.action_channels)].to(x.dtype)
+        return out[..., torch.tensor(cfg.action_channels, device=out.device)].to(x.device, x.dtype)
+
+
+# ------------------------------------------------------------------------------ loading
+
+
+def umt5_text_encoder(
+    checkpoint: str | os.PathLike[str], device: str = "cpu", dtype: torch.dtype = torch.bfloat16
+) -> Callable[[str], Tensor]:
+    """LingBot-VA's prompt encoder from `<checkpoint>/text_encoder` and `<checkpoint>/tokenizer`:
+    UMT5, 512 tokens, the embeddings past the prompt's length zeroed (needs `transformers`)."""
+    from transformers import T5TokenizerFast, UMT5EncoderModel
+
+    root = Path(checkpoint)
+    tokenizer = T5TokenizerFast.from_pretrained(str(root / "tokenizer"))
+    encoder = UMT5EncoderModel.from_pretrained(str(root / "text_encoder"), torch_dtype=dtype)
+    encoder = encoder.to(device).eval().requires_grad_(False)
+
+    @torch.no_grad()
+    def encode(prompt: str) -> Tensor:
+        tokens = tokenizer(
+            [" ".join(prompt.split())],
+            padding="max_length",
+            max_length=512,
+            truncation=True,
+            add_special_tokens=True,
+            return_attention_mask=True,
+            return_tensors="pt",
+        )
+        mask = tokens.attention_mask.to(device)
+        out = encoder(tokens.input_ids.to(device), mask).last_hidden_state[0]
+        length = int(mask.sum())
+        out[length:] = 0  # as LingBot-VA: padding positions carry zeros
+        return out
+
+    return encode
+
+
+def load_lingbot(
+    checkpoint: str | os.PathLike[str],
+    config: LingBotConfig | None = None,
+    *,
+    source: str | os.PathLike[str] | None = None,
+    device: str = "cuda",
+    dtype: torch.dtype = torch.bfloat16,
+) -> LingBotWAM:
+    """A `LingBotWAM` from a released checkpoint folder (``transformer/``, ``vae/``,
+    ``text_encoder/``, ``tokenizer/``, e.g. robbyant/lingbot-va-posttrain-robotwin).
+
+    The transformer is loaded directly (no FSDP) in `dtype`, frozen, with torch SDPA attention;
+    the VAE in float32 on the same device. Needs a GPU for the released 5B model."""
+    from diffusers import AutoencoderKLWan
+
+    lb = import_lingbot(source)
+    root = Path(checkpoint)
+    transformer = lb.model.WanTransformer3DModel.from_pretrained(
+        str(root / "transformer"), torch_dtype=dtype, attn_mode="torch"
+    )
+    transformer = transformer.to(device).eval().requires_grad_(False)
+    vae = AutoencoderKLWan.from_pretrained(str(root / "vae"), torch_dtype=torch.float32).to(device)
+    text = umt5_text_encoder(root, device=device, dtype=dtype)
+    return LingBotWAM(transformer, vae, text, config, modules=lb, name=f"lingbot-va:{root.name}")
