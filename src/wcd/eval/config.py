@@ -42,6 +42,10 @@ VARIANT_LABELS: dict[str, str] = {
 }
 
 
+EXPERT_BUDGET = 500
+"""Step budget of the scripted-expert episodes that define the horizon groups."""
+
+
 @dataclass(frozen=True)
 class SweepConfig:
     """One evaluation sweep; stored as sweep.json beside its results."""
@@ -78,7 +82,8 @@ class SweepConfig:
     pilot_n: int = 8
     """Pilot: candidates executed from each prefix."""
     expert_episodes: int = 10
-    """Scripted-expert episodes per task for the horizon groups H1/H2/H3."""
+    """Scripted-expert episodes per task for the horizon groups H1/H2/H3 (easy scenes, a step
+    budget of `EXPERT_BUDGET` whatever `max_steps` is)."""
     threads: int = 1
     """Torch threads per worker (workers x threads should not exceed the cores)."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
@@ -136,7 +141,8 @@ class Group:
             sweep.planner,
             selector=selector,  # type: ignore[arg-type]
             n_candidates=self.n,
-            score_all=sweep.score_all,
+            # one candidate has nothing to rank: Base computes no scores
+            score_all=sweep.score_all and self.n > 1,
             seed=sweep.seed,
         )
 

@@ -3,8 +3,8 @@
 - `wilson`: the Wilson score interval of a success rate (95 %).
 - `newcombe_paired`: the difference of two success rates measured on the *same* episodes
   (paired by episode seed), with Newcombe's hybrid score interval for paired proportions
-  (Newcombe 1998, method 10): Wilson intervals of both rates combined with the phi correlation
-  of the 2x2 table of paired outcomes. It is narrower than an unpaired interval when the two
+  (Newcombe 1998, method 10): Wilson intervals of both rates combined with the (adjusted) phi
+  correlation of the 2x2 table of paired outcomes. It is narrower than an unpaired interval when the two
   variants tend to succeed on the same episodes.
 - `cluster_bootstrap`: a percentile bootstrap of a mean over values that come in clusters
   (decision steps within episodes), resampling whole clusters.
@@ -48,7 +48,12 @@ def newcombe_paired(
     l1, u1 = wilson(a + b, n, z)
     l2, u2 = wilson(a + c, n, z)
     denom = (a + b) * (c + d) * (a + c) * (b + d)
-    phi = (a * d - b * c) / math.sqrt(denom) if denom > 0 else 0.0
+    # Newcombe's adjusted correlation: a positive phi is shrunk by n/2 in its numerator, so that
+    # a table without discordant pairs does not collapse the interval to a point
+    num = a * d - b * c
+    if num > 0:
+        num = max(num - n / 2, 0.0)
+    phi = num / math.sqrt(denom) if denom > 0 else 0.0
     diff = p1 - p2
     lo = diff - math.sqrt(
         max(0.0, (p1 - l1) ** 2 - 2 * phi * (p1 - l1) * (u2 - p2) + (u2 - p2) ** 2)

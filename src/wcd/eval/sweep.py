@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from wcd.eval.config import SweepConfig, groups
+from wcd.eval.config import EXPERT_BUDGET, SweepConfig, groups
 from wcd.eval.runner import expert_lengths, horizon_groups, load_backbone, pilot_jobs
 from wcd.eval.store import HORIZONS, SUMMARY, ResultsStore, write_json
 
@@ -75,7 +75,7 @@ def run_sweep(
 
     if not (root / HORIZONS).exists():
         lengths = {
-            t: expert_lengths(t, sweep.expert_episodes, sweep.seed, sweep.max_steps) for t in tasks
+            t: expert_lengths(t, sweep.expert_episodes, sweep.seed, EXPERT_BUDGET) for t in tasks
         }
         write_json(root / HORIZONS, horizon_groups(lengths))
 

@@ -1,0 +1,69 @@
+"""The results store: durable appends, torn last lines, sweep identity, state folders."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from wcd.eval.config import Group, SweepConfig, episode_seed, groups
+from wcd.eval.store import ResultsStore, append_line, read_lines
+
+
+def test_append_and_read_skip_a_torn_last_line(tmp_path: Path) -> None:
+    path = tmp_path / "x.jsonl"
+    append_line(path, {"group": "g", "episode": 0})
+    append_line(path, {"group": "g", "episode": 1})
+    with open(path, "ab") as fh:  # a crash in the middle of a write
+        fh.write(b'{"group": "g", "epi')
+    assert [r["episode"] for r in read_lines(path)] == [0, 1]
+    append_line(path, {"group": "g", "episode": 2})  # cuts the torn line off first
+    assert [r["episode"] for r in read_lines(path)] == [0, 1, 2]
+    assert path.read_bytes().count(b"\n") == 3
+    assert read_lines(tmp_path / "missing.jsonl") == []
+
+
+def test_done_episodes_and_a_different_sweep_is_refused(tmp_path: Path) -> None:
+    store = ResultsStore(tmp_path)
+    a, b = SweepConfig(tasks="reach"), SweepConfig(tasks="reach", episodes=3)
+    store.create(a.to_dict(), a.fingerprint())
+    store.create(a.to_dict(), a.fingerprint())  # the same sweep resumes
+    with pytest.raises(ValueError, match="different sweep"):
+        store.create(b.to_dict(), b.fingerprint())
+    # threads change nothing in the results: same fingerprint
+    assert SweepConfig(tasks="reach", threads=2).fingerprint() == a.fingerprint()
+    append_line(store.episodes_path, {"group": "k", "episode": 0})
+    append_line(store.episodes_path, {"group": "k", "episode": 1})
+    assert store.done_episodes() == {"k": {0, 1}}
+
+
+def test_prune_keeps_the_newest_state(tmp_path: Path) -> None:
+    store = ResultsStore(tmp_path)
+    for k in (1, 2, 3):
+        d = store.state_dir("grp", k)
+        d.mkdir(parents=True)
+        (d / "s.safetensors").write_bytes(b"x")
+    store.prune_states("grp", 3)
+    assert [p.name for p in (tmp_path / "state" / "grp").iterdir()] == ["after-3"]
+
+
+def test_groups_and_paired_seeds() -> None:
+    sweep = SweepConfig(tasks="reach", variants=("base", "random", "wcd"), n=(1, 2, 4), episodes=3)
+    gs = groups(sweep, ("reach",))
+    # base once at N = 1; other variants at N = 2 and 4 (their N = 1 is Base)
+    assert sorted((g.variant, g.n) for g in gs) == [
+        ("base", 1),
+        ("random", 2),
+        ("random", 4),
+        ("wcd", 2),
+        ("wcd", 4),
+    ]
+    # seeds depend on task, scene, seed group and index, never on the variant
+    s = [episode_seed(sweep, "reach", "hard", 0, i) for i in range(3)]
+    assert len(set(s)) == 3
+    assert episode_seed(sweep, "reach", "hard", 1, 0) not in s
+    g = Group("reach", "hard", "oracle", 2, 0)
+    assert g.branches(sweep) and g.planner_config(sweep).selector == "oracle"
+    assert not Group("reach", "hard", "base", 1, 0).planner_config(sweep).score_all
+    with pytest.raises(ValueError, match="unknown variants"):
+        SweepConfig(variants=("best",))

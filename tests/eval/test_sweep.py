@@ -1,0 +1,152 @@
+"""Sweeps on the real simulator with the built-in WAM: files, consistency, backends, restarts.
+
+The quick configuration (2 tasks, 4 variants, N = 2, 2 episodes per group, 16-step episodes) is
+run once in this process; a process-pool run, a Ray run and a killed-and-restarted run of the
+same command must give the same episode lines.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.eval.conftest import comparable, quick_args, quick_config
+
+pytest.importorskip("wcd.envs")  # chooses the headless GL backend before mujoco loads
+pytest.importorskip("metaworld")
+
+
+def _lines(root: Path) -> dict[tuple[str, int], str]:
+    from wcd.eval.store import read_lines
+
+    out: dict[tuple[str, int], str] = {}
+    for rec in read_lines(root / "episodes.jsonl"):
+        key = (rec["group"], rec["episode"])
+        assert key not in out, f"duplicated episode {key}"
+        out[key] = json.dumps(comparable(rec), sort_keys=True)
+    return out
+
+
+@pytest.fixture(scope="module")
+def serial(checkpoint: str | None, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    from wcd.eval import run_sweep
+
+    root = tmp_path_factory.mktemp("serial")
+    run_sweep(quick_config(checkpoint), root, workers=0, progress=False)
+    return root
+
+
+def test_quick_sweep_files_and_consistency(serial: Path) -> None:
+    from wcd.eval.store import read_lines
+    from wcd.report import build_report
+
+    for name in ("sweep.json", "horizons.json", "episodes.jsonl", "pilot.jsonl", "summary.json"):
+        assert (serial / name).exists(), name
+    eps = read_lines(serial / "episodes.jsonl")
+    # 2 tasks x (base + 3 variants at N = 2) x 2 episodes
+    assert len(eps) == 16 and len(_lines(serial)) == 16
+    horizons = json.loads((serial / "horizons.json").read_text())
+    assert set(horizons["group"]) == {"drawer-close", "reach"}
+    assert all(x is None or x > 0 for ls in horizons["lengths"].values() for x in ls)
+
+    seeds = {}
+    for e in eps:
+        assert e["steps"] <= 16 and e["decisions"]
+        # paired: every variant met the same episode seeds
+        seeds.setdefault((e["task"], e["episode"]), set()).add(e["seed"])
+        for d in e["decisions"]:
+            h = d["scores"]["hindsight"]
+            if e["variant"] == "base":
+                assert h is None and d["n"] == 1
+                continue
+            # every non-base step was branched; the executed branch's hindsight error is the
+            # planner's own backward error (branching leaves the episode untouched)
+            assert len(h) == 2 and "branch" in d
+            assert h[d["chosen"]] == pytest.approx(d["backward_error"], rel=1e-6)
+            if e["variant"] == "oracle":
+                assert d["chosen"] == min(range(2), key=lambda i: h[i])
+            assert d["scores"]["surprisal"] is not None and d["scores"]["effort"] is not None
+    assert all(len(s) == 1 for s in seeds.values())
+    assert any(d["phase"] == "post-warm" for e in eps for d in e["decisions"])
+
+    summary = json.loads((serial / "summary.json").read_text())
+    assert summary["episodes"] == 16 and summary["duplicates"] == 0
+    for row in summary["results"]:
+        sel = [e for e in eps if e["variant"] == row["variant"] and e["n"] == row["n"]]
+        assert row["n_episodes"] == len(sel)
+        assert row["pc_success"] == pytest.approx(100 * sum(e["success"] for e in sel) / len(sel))
+
+    report = build_report(serial)
+    text = report.read_text()
+    data = json.loads((report.parent / "report.json").read_text())
+    rows = {r["variant"]: r for r in data["scenes"]["hard"]["success"]["2"]}
+    for variant, r in rows.items():
+        sel = [e for e in eps if e["variant"] == variant]
+        assert r["cells"]["overall"]["n"] == len(sel)
+        assert r["cells"]["overall"]["k"] == sum(e["success"] for e in sel)
+    assert "## Pilot" in text and "## Selection quality" in text and "## Latency" in text
+    for fig in (report.parent / "figures").iterdir():
+        assert fig.stat().st_size > 1000 and f"figures/{fig.name}" in text
+    pilot = read_lines(serial / "pilot.jsonl")
+    assert len(pilot) == 2
+    assert all(r["ended_early"] or len(r["hindsight"]) == 2 for r in pilot)
+    q = data["selection"]["regret"]["oracle"]["regret"]
+    assert q[0] == pytest.approx(0.0) and math.isfinite(q[0])
+
+
+def test_process_pool_gives_the_serial_results(
+    serial: Path, checkpoint: str | None, tmp_path: Path
+) -> None:
+    from wcd.eval import run_sweep
+
+    run_sweep(quick_config(checkpoint), tmp_path, workers=2, progress=False)
+    assert _lines(tmp_path) == _lines(serial)
+
+
+def test_killed_sweep_restarts_without_loss_or_duplicates(
+    serial: Path, checkpoint: str | None, tmp_path: Path
+) -> None:
+    cmd = [sys.executable, "-m", "wcd.cli", "eval", "--out", str(tmp_path), "--workers", "2"]
+    cmd += ["--no-progress", *quick_args(checkpoint)]
+    proc = subprocess.Popen(
+        cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    episodes = tmp_path / "episodes.jsonl"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if episodes.exists() and episodes.read_bytes().count(b"\n") >= 3:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, f"the sweep ended before it could be killed: {proc.stderr.read()}"
+    os.killpg(proc.pid, signal.SIGKILL)  # the main process and its workers, like a crash
+    proc.wait()
+    partial = _lines(tmp_path)
+    assert 3 <= len(partial) < 16
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    final = _lines(tmp_path)  # raises on a duplicated episode
+    assert final == _lines(serial)
+    for key, line in partial.items():
+        assert final[key] == line
+
+
+@pytest.mark.slow  # starting a local Ray cluster takes half a minute or more on 2 cores
+def test_ray_backend_gives_the_serial_results(
+    serial: Path, checkpoint: str | None, tmp_path: Path
+) -> None:
+    pytest.importorskip("ray", reason="Ray is not installed (pip install 'wcd[ray]')")
+    from wcd.eval import run_sweep
+
+    run_sweep(quick_config(checkpoint), tmp_path, backend="ray", workers=2, progress=False)
+    import ray
+
+    ray.shutdown()
+    assert _lines(tmp_path) == _lines(serial)
