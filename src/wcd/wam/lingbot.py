@@ -184,11 +184,11 @@ class LingBotConfig:
     state_dim: int = 0
     """Proprioception size (LingBot-VA takes none)."""
     action_q01: tuple[float, ...] | None = None
-    """Per-channel 1 % quantiles of the robot's actions over the model's full action vector
+    """Per-channel 1st percentiles of the robot's actions over the model's full action vector
     (LingBot-VA's norm_stat q01); with action_q99, maps the model's [-1, 1] to robot units at the
     server boundary. None: actions are served in the model's normalized space."""
     action_q99: tuple[float, ...] | None = None
-    """Per-channel 99 % quantiles (LingBot-VA's norm_stat q99)."""
+    """Per-channel 99th percentiles (LingBot-VA's norm_stat q99)."""
 
     def __post_init__(self) -> None:
         if self.height % 32 or self.width % 32:
