@@ -26,11 +26,13 @@ def main() -> None:
     parser.add_argument("--noise", default="0,0.2", help="comma-separated DART noise scales")
     parser.add_argument("--max-steps", type=int, default=300)
     parser.add_argument("--images", action="store_true", help="render every step")
+    parser.add_argument("--scenes", default="easy,hard", help="comma-separated scenes")
     args = parser.parse_args()
     scales = [float(s) for s in args.noise.split(",")]
+    scenes = [s.strip() for s in args.scenes.split(",")]
     tasks = E.resolve_tasks(args.tasks)
 
-    heads = [f"{scene} s={s:g}" for s in scales for scene in ("easy", "hard")]
+    heads = [f"{scene} s={s:g}" for s in scales for scene in scenes]
     print(f"{'task':<24}" + "".join(f"{h:>13}" for h in heads))
     totals = {h: [0, 0] for h in heads}
     start = time.perf_counter()
@@ -38,7 +40,7 @@ def main() -> None:
         env = E.MetaWorldEnv(task, image=args.images, max_steps=args.max_steps)
         cells = []
         for s in scales:
-            for scene in ("easy", "hard"):
+            for scene in scenes:
                 wins = sum(
                     run_expert_episode(env, seed=i, scene=scene, noise_scale=s).success
                     for i in range(args.episodes)
