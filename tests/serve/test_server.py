@@ -168,6 +168,7 @@ def bad_inputs(frame: np.ndarray) -> list[tuple[str, bytes | dict]]:
         ("unknown_message", {"type": "teleport"}),
         ("unknown_message", {"hello": 1}),
         ("bad_request", {"type": "reset"}),
+        ("bad_request", {"type": "reset", "task": "no-such-task"}),  # the episode survives it
         ("bad_observation", {"type": "infer", "observation": {"image": frame[:32]}}),
         ("bad_observation", {"type": "infer", "observation": {"image": frame.astype(np.float32)}}),
         ("bad_observation", {"type": "infer", "observation": {"image": frame[..., :2]}}),
@@ -213,7 +214,7 @@ def test_every_bad_input_gets_an_error_reply_and_nothing_is_lost(wam, env) -> No
             before = client.status()
             reply = client.infer()
             chunk = env.step_chunk(reply["actions"])
-            for code, msg in bad_inputs(frame)[:6]:  # while a chunk is pending
+            for code, msg in bad_inputs(frame)[:7]:  # while a chunk is pending
                 data = msg if isinstance(msg, bytes) else packb(msg)
                 assert client.send_raw(data)["error"]["code"] == code
             # feedback with bad frames: NaN actions, wrong dtype, too many frames, out-of-range

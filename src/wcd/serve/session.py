@@ -203,10 +203,13 @@ class Session:
         }
 
     def _start(self, task: str, seed: int | None) -> None:
+        # ask the backbone first: a task it refuses must not reach the planner, which would
+        # already have half-reset the running episode and created a state for the task
         try:
-            self.planner.reset(task, seed=seed)
+            self.model.reset(task)
         except ValueError as exc:  # e.g. a task the backbone does not know
             raise ProtocolError("bad_request", str(exc)) from None
+        self.planner.reset(task, seed=seed)
         self.task, self.step, self.pending = task, 0, False
         self.seed = self.planner._episode_seed
         self.episodes += 1
@@ -247,7 +250,11 @@ class Session:
         task = msg.get("task", self.task)
         if not isinstance(task, str):
             raise ProtocolError("bad_request", "status needs a 'task' (or a reset first)")
-        state = self.planner.store.get(task)
+        store = self.planner.store
+        known = task in store.tasks() or (store.directory is not None and store.path(task).exists())
+        if not known:  # never create state for a task nobody has run
+            raise ProtocolError("bad_request", f"no state for task {task!r} yet")
+        state = store.get(task)
         weights = torch.cat([p.detach().flatten() for p in state.predictor.model.parameters()])
         return {
             "type": "status",
