@@ -272,7 +272,7 @@ class Planner:
                 "only the first act() of an episode takes an observation; pass later frames to observe()"
             )
 
-        cfg, spec = self.config, self.model.spec
+        cfg = self.config
         timings: dict[str, float] = {}
         t_start = time.perf_counter()
         warm = self.state.warm
@@ -284,71 +284,12 @@ class Planner:
         if "hindsight" in needs and hindsight is None:
             raise ValueError(f"selector {cfg.selector!r} needs the privileged hindsight hook")
 
+        candidates, surprisal = self._sample("surprisal" in needs, timings)
+        scores = StepScores(
+            n=cfg.n_candidates, surprisal=None if surprisal is None else surprisal.total
+        )
+        features = self._score(candidates, scores, needs, hindsight, timings)
         n = cfg.n_candidates
-        video_noise = candidate_noise(self._episode_seed, self._step, n, spec.latent_shape, "video")
-        action_noise = candidate_noise(
-            self._episode_seed, self._step, n, spec.action_shape, "action"
-        )
-        want_surprisal = "surprisal" in needs
-        probes = None
-        if want_surprisal and cfg.surprisal.mode != "exact":
-            g = torch.Generator().manual_seed(derive_seed(self._episode_seed, self._step, "probes"))
-            probes = draw_probes(n, spec.latent_shape, cfg.surprisal, g)
-        fused_acc = (
-            SurprisalAccumulator(cfg.surprisal, probes)
-            if want_surprisal and cfg.surprisal.mode != "replay"
-            else None
-        )
-
-        t0 = time.perf_counter()
-        candidates = propose(
-            self.model,
-            self._cache,
-            video_noise,
-            action_noise,
-            keep_video_states=want_surprisal and cfg.surprisal.mode == "replay",
-            video_hook=fused_acc,
-            video_grad=fused_acc is not None,
-        )
-        timings["sampling"] = time.perf_counter() - t0
-
-        scores = StepScores(n=n)
-        surprisal: Surprisal | None = None
-        if want_surprisal:
-            t0 = time.perf_counter()
-            if fused_acc is not None:
-                surprisal = fused_acc.result(video_noise, candidates.video_trace.sigmas)
-            else:
-                surprisal = replay_surprisal(
-                    lambda x, s: self.model.video_velocity(self._cache, x, s),
-                    candidates.video_trace,
-                    cfg.surprisal,
-                    probes,
-                )
-            scores.surprisal = surprisal.total
-            # fused surprisal runs inside sampling: report its share there, not twice
-            timings["surprisal"] = time.perf_counter() - t0
-        if "effort" in needs:
-            t0 = time.perf_counter()
-            scores.effort = path_effort(candidates.action_trace, cfg.effort_eps)
-            timings["effort"] = time.perf_counter() - t0
-
-        t0 = time.perf_counter()
-        features = candidate_features(candidates, self._last_real)
-        timings["features"] = time.perf_counter() - t0
-        if "predictor" in needs:
-            t0 = time.perf_counter()
-            scores.predictor = self.state.predictor.score(features)
-            timings["predictor_score"] = time.perf_counter() - t0
-        if "hindsight" in needs and hindsight is not None:
-            t0 = time.perf_counter()
-            h = torch.as_tensor(hindsight(candidates), dtype=torch.float64).flatten()
-            if h.numel() != n:
-                raise ValueError(
-                    f"the hindsight hook returned {h.numel()} errors for {n} candidates"
-                )
-            scores.hindsight = h
-            timings["hindsight"] = time.perf_counter() - t0
 
         lam = self._fusion.value
         choice: Choice = self.selector.choose(scores, lam, warm, self._generator, cfg.z_eps)
@@ -384,6 +325,82 @@ class Planner:
         self._pending = _Pending(record=record, candidates=candidates, features=features)
         actions = candidates.actions[choice.index].detach().to(torch.float32).numpy()
         return Decision(actions=actions, record=record, candidates=candidates)
+
+    def _sample(
+        self, want_surprisal: bool, timings: dict[str, float]
+    ) -> tuple[Candidates, Surprisal | None]:
+        """The step's N candidates and, when asked, their video surprisal (fused or replayed)."""
+        cfg, spec = self.config, self.model.spec
+        n, seed, step = cfg.n_candidates, self._episode_seed, self._step
+        video_noise = candidate_noise(seed, step, n, spec.latent_shape, "video")
+        action_noise = candidate_noise(seed, step, n, spec.action_shape, "action")
+        probes = None
+        if want_surprisal and cfg.surprisal.mode != "exact":
+            g = torch.Generator().manual_seed(derive_seed(seed, step, "probes"))
+            probes = draw_probes(n, spec.latent_shape, cfg.surprisal, g)
+        fused = want_surprisal and cfg.surprisal.mode != "replay"
+        accumulator = SurprisalAccumulator(cfg.surprisal, probes) if fused else None
+
+        t0 = time.perf_counter()
+        candidates = propose(
+            self.model,
+            self._cache,
+            video_noise,
+            action_noise,
+            keep_video_states=want_surprisal and not fused,
+            video_hook=accumulator,
+            video_grad=fused,
+        )
+        timings["sampling"] = time.perf_counter() - t0
+        if not want_surprisal:
+            return candidates, None
+        t0 = time.perf_counter()
+        if accumulator is not None:
+            surprisal = accumulator.result(video_noise, candidates.video_trace.sigmas)
+            # the divergence VJPs ran inside sampling: book them under surprisal
+            timings["sampling"] -= accumulator.seconds
+            timings["surprisal"] = accumulator.seconds + time.perf_counter() - t0
+        else:
+            surprisal = replay_surprisal(
+                lambda x, s: self.model.video_velocity(self._cache, x, s),
+                candidates.video_trace,
+                cfg.surprisal,
+                probes,
+            )
+            timings["surprisal"] = time.perf_counter() - t0
+        return candidates, surprisal
+
+    def _score(
+        self,
+        candidates: Candidates,
+        scores: StepScores,
+        needs: set[str],
+        hindsight: HindsightFn | None,
+        timings: dict[str, float],
+    ) -> Features:
+        """Fill in the scores beyond surprisal that the step needs; returns the features phi."""
+        assert self.state is not None
+        if "effort" in needs:
+            t0 = time.perf_counter()
+            scores.effort = path_effort(candidates.action_trace, self.config.effort_eps)
+            timings["effort"] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        features = candidate_features(candidates, self._last_real)
+        timings["features"] = time.perf_counter() - t0
+        if "predictor" in needs:
+            t0 = time.perf_counter()
+            scores.predictor = self.state.predictor.score(features)
+            timings["predictor_score"] = time.perf_counter() - t0
+        if "hindsight" in needs and hindsight is not None:
+            t0 = time.perf_counter()
+            h = torch.as_tensor(hindsight(candidates), dtype=torch.float64).flatten()
+            if h.numel() != scores.n:
+                raise ValueError(
+                    f"the hindsight hook returned {h.numel()} errors for {scores.n} candidates"
+                )
+            scores.hindsight = h
+            timings["hindsight"] = time.perf_counter() - t0
+        return features
 
     # -- audit and learn ------------------------------------------------------------------------
     def observe(

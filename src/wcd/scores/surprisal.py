@@ -22,6 +22,7 @@ Three ways to get it:
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 from typing import Literal
 
@@ -137,13 +138,17 @@ class SurprisalAccumulator:
         self.config = config
         self.probes = probes
         self.divergences: list[Tensor] = []
+        self.seconds = 0.0
+        """Time spent computing divergences (the cost fused mode adds to sampling)."""
 
     def __call__(self, r: int, x: Tensor, sigma: float, v: Tensor) -> None:
+        t0 = time.perf_counter()
         if self.config.mode == "exact":
             self.divergences.append(exact_divergence(v, x))
         else:
             assert self.probes is not None
             self.divergences.append(hutchinson_divergence(v, x, self.probes))
+        self.seconds += time.perf_counter() - t0
 
     def result(self, x0: Tensor, sigmas: Tensor) -> Surprisal:
         """Combine the collected divergences with the base term of the initial noise x0."""
