@@ -198,3 +198,17 @@ def test_report_files_agree_with_the_lines(results: Path) -> None:
     for name in figs:
         assert (path.parent / "figures" / name).stat().st_size > 1000
         assert f"figures/{name}" in text
+
+
+def test_counterfactual_regret_recomputes_each_rule(results: Path) -> None:
+    from wcd.eval.store import read_lines
+
+    cf = A.counterfactual_regret(read_lines(results / "episodes.jsonl"))
+    # hindsight [1, 2, 3, 4]: surprisal = hindsight picks the best, effort = -hindsight the worst
+    assert cf["surprisal"][0] == pytest.approx(0.0)
+    assert cf["action"][0] == pytest.approx(3.0)
+    assert cf["oracle"][0] == pytest.approx(0.0)
+    assert cf["random"][0] == pytest.approx(1.5)
+    assert cf["predictor"][0] == pytest.approx(1.5)  # pre-warm: a uniform pick
+    # WCD pre-warm with lambda 0.5: z(surprisal) + z(-surprisal) = 0 for all, argmin = first
+    assert cf["wcd"][0] == pytest.approx(0.0)

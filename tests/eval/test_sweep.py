@@ -45,6 +45,7 @@ def serial(checkpoint: str | None, tmp_path_factory: pytest.TempPathFactory) -> 
 
 
 def test_quick_sweep_files_and_consistency(serial: Path) -> None:
+    from wcd.eval.analysis import rule_choice
     from wcd.eval.store import read_lines
     from wcd.report import build_report
 
@@ -71,8 +72,9 @@ def test_quick_sweep_files_and_consistency(serial: Path) -> None:
             # planner's own backward error (branching leaves the episode untouched)
             assert len(h) == 2 and "branch" in d
             assert h[d["chosen"]] == pytest.approx(d["backward_error"], rel=1e-6)
-            if e["variant"] == "oracle":
-                assert d["chosen"] == min(range(2), key=lambda i: h[i])
+            if e["variant"] in ("oracle", "wcd"):
+                # the analysis recomputes a deterministic rule's pick from the recorded scores
+                assert rule_choice(d, e["variant"]) == d["chosen"]
             assert d["scores"]["surprisal"] is not None and d["scores"]["effort"] is not None
     assert all(len(s) == 1 for s in seeds.values())
     assert any(d["phase"] == "post-warm" for e in eps for d in e["decisions"])

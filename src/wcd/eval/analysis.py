@@ -278,6 +278,65 @@ def selection_quality(episodes: list[Episode]) -> dict[str, Any]:
     }
 
 
+def rule_choice(decision: dict[str, Any], rule: str, z_eps: float = 1e-6) -> int | None:
+    """The candidate a deterministic selection rule (action, surprisal, predictor, wcd, oracle)
+    picks from a decision step's recorded scores; None where its scores are missing (and for
+    Predictor-only before warm-up, which picks at random)."""
+    import torch
+
+    from wcd.scores.normalize import argmin_choice, fuse, zscore
+
+    sc = decision["scores"]
+    warm = decision.get("phase") == "post-warm"
+
+    def z(name: str) -> Any:
+        values = sc.get(name)
+        if values is None or not all(map(math.isfinite, values)):
+            return None
+        return zscore(torch.tensor(values, dtype=torch.float64), z_eps)
+
+    if rule == "oracle":
+        h = sc.get("hindsight")
+        return None if h is None else int(np.argmin(h))
+    if rule in ("action", "surprisal") or (rule == "predictor" and warm):
+        s = z({"action": "effort"}.get(rule, rule))
+        return None if s is None else argmin_choice(s)
+    if rule == "wcd":
+        video, effort = z("predictor" if warm else "surprisal"), z("effort")
+        if video is None or effort is None:
+            return None
+        return argmin_choice(fuse(video, effort, float(decision.get("lam", 0.5))))
+    return None
+
+
+def counterfactual_regret(episodes: list[Episode], z_eps: float = 1e-6) -> dict[str, Any]:
+    """Regret of every selection rule on the *same* branched decision steps.
+
+    At a step where every score and every candidate's hindsight error are known, each rule's
+    pick is recomputed from the recorded scores (`rule_choice`; Random-N and Predictor-only
+    before warm-up: the expected regret of a uniform pick) and its regret is the hindsight error
+    of that pick minus the best. Unlike `selection_quality`'s regret, which is measured on each
+    variant's own trajectory, all rules face the same states here (those of the branched groups,
+    e.g. Oracle-N's when only Oracle-N branches).
+    """
+    acc: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for e, d in _steps_with_hindsight(episodes):
+        h = np.asarray(d["scores"]["hindsight"], dtype=np.float64)
+        best = float(h.min())
+        ep = f"{e['group']}#{e['episode']}"
+        acc["random"][ep].append(float(h.mean()) - best)
+        for rule in ("action", "surprisal", "predictor", "wcd", "oracle"):
+            i = rule_choice(d, rule, z_eps)
+            if i is not None:
+                acc[rule][ep].append(float(h[i]) - best)
+            elif rule == "predictor" and d.get("phase") != "post-warm":
+                acc[rule][ep].append(float(h.mean()) - best)
+    return {
+        rule: cluster_bootstrap(list(eps.values()))
+        for rule, eps in sorted(acc.items(), key=lambda kv: _vkey(kv[0]))
+    }
+
+
 def _vkey(v: str) -> tuple[int, str]:
     known = [*VARIANTS, "all"]
     return (known.index(v) if v in known else len(known), v)

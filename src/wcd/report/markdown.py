@@ -72,6 +72,7 @@ def analyse(root: str | Path) -> dict[str, Any]:
         "scenes": {},
         "pilot": A.pilot_summary(pilot),
         "selection": A.selection_quality(episodes),
+        "counterfactual_regret": A.counterfactual_regret(episodes),
         "outcome_spread": A.outcome_spread(episodes),
         "early_error": A.early_error_quartiles(episodes),
         "early_error_by_variant": {
@@ -266,6 +267,19 @@ def build_report(root: str | Path, out: str | Path | None = None) -> Path:
                 for v, r in sel["regret"].items()
             ],
         )
+        cf = data["counterfactual_regret"]
+        if cf:
+            md += [
+                "",
+                "Regret of every selection rule recomputed on the same branched steps (each "
+                "rule's pick from the recorded scores; Random-N: the expected regret of a uniform "
+                "pick; Predictor-only picks at random before warm-up):",
+                "",
+            ]
+            md += _table(
+                ["rule", "regret on common steps"],
+                [[VARIANT_LABELS.get(r, r), _mean_ci(v)] for r, v in cf.items()],
+            )
         F.selection_plot(sel, figs / "selection.png")
         md += ["", "![selection](figures/selection.png)", ""]
     sp = data["outcome_spread"]
