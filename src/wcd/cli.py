@@ -20,6 +20,8 @@ VERBS: dict[str, tuple[str, str]] = {
     "train": ("wcd.commands.train", "train the built-in World Action Model from demonstrations"),
     "serve": ("wcd.commands.serve", "serve WCD planners over a websocket (openpi / LingBot-VA)"),
     "client": ("wcd.commands.client", "run Meta-World episodes through a WCD policy server"),
+    "eval": ("wcd.commands.eval", "evaluation sweeps: tasks x scenes x variants x N x seeds"),
+    "report": ("wcd.commands.report", "a Markdown report with figures from a results folder"),
 }
 
 
