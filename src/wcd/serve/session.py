@@ -144,6 +144,7 @@ class Session:
             "selector": cfg.selector,
             "messages": ["reset", "infer", "feedback", "metadata", "status"],
             "dialects": ["wcd", "lingbot"],
+            "frames_per_latent": self.frames_per_latent,
         }
 
     # -- dispatch -------------------------------------------------------------------------------
@@ -306,18 +307,6 @@ class Session:
                 executed = self._lingbot_actions(msg["state"])
             record = self._observe(observation, executed)
             return {"record": record}
-        if any(k in msg for k in ("type",)):  # pragma: no cover - handled by the caller
-            raise ProtocolError("unknown_message", "unknown message")
-        known = {
-            "obs",
-            "prompt",
-            "save_visualization",
-            "video_guidance_scale",
-            "action_guidance_scale",
-            "imagine",
-            "return_candidates",
-            "return_latents",
-        }
         flat = [k for k in msg if k.startswith("observation")]
         if not (set(msg) & {"obs"}) and not flat:
             raise ProtocolError(
@@ -325,9 +314,8 @@ class Session:
                 "unknown message: expected 'type' (wcd), 'reset', 'compute_kv_cache' or an "
                 f"observation ('obs'); got keys {sorted(msg)[:8]}",
             )
-        unknown = set(msg) - known - set(flat) - {"task", "seed"}
-        if unknown:
-            raise ProtocolError("unknown_message", f"unknown fields in an infer: {sorted(unknown)}")
+        # other fields (guidance scales, save_visualization, ...) are ignored, as LingBot-VA's own
+        # server ignores them, so that newer clients keep working
         self._ensure_episode()
         observation = None
         if self.step == 0:
