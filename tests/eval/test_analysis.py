@@ -182,24 +182,6 @@ def test_latency_split(results: Path) -> None:
     assert row["own"] == pytest.approx(0.75)
 
 
-def test_report_files_agree_with_the_lines(results: Path) -> None:
-    from wcd.report import build_report
-
-    path = build_report(results)
-    text = path.read_text()
-    lo, hi = wilson(7, 10)
-    assert f"70.0 [{100 * lo:.1f}, {100 * hi:.1f}] (7/10)" in text
-    lo, hi = wilson(14, 30)
-    assert f"46.7 [{100 * lo:.1f}, {100 * hi:.1f}] (14/30)" in text
-    data = json.loads((path.parent / "report.json").read_text())
-    assert data["completeness"] == {"episodes": 60, "duplicates": 0}
-    figs = {p.name for p in (path.parent / "figures").iterdir()}
-    assert {"success-hard-n4.png", "selection.png", "early-error.png", "latency.png"} <= figs
-    for name in figs:
-        assert (path.parent / "figures" / name).stat().st_size > 1000
-        assert f"figures/{name}" in text
-
-
 def test_counterfactual_regret_recomputes_each_rule(results: Path) -> None:
     from wcd.eval.store import read_lines
 

@@ -20,6 +20,10 @@ import pytest
 
 from tests.eval.conftest import comparable, quick_args, quick_config
 
+# the `wcd` command of this interpreter (running wcd.cli as __main__ would duplicate its
+# UserError class)
+WCD = [sys.executable, "-c", "import sys; from wcd.cli import main; sys.exit(main())"]
+
 pytest.importorskip("wcd.envs")  # chooses the headless GL backend before mujoco loads
 pytest.importorskip("metaworld")
 
@@ -116,7 +120,7 @@ def test_process_pool_gives_the_serial_results(
 def test_killed_sweep_restarts_without_loss_or_duplicates(
     serial: Path, checkpoint: str | None, tmp_path: Path
 ) -> None:
-    cmd = [sys.executable, "-m", "wcd.cli", "eval", "--out", str(tmp_path), "--workers", "2"]
+    cmd = [*WCD, "eval", "--out", str(tmp_path), "--workers", "2"]
     cmd += ["--no-progress", *quick_args(checkpoint)]
     proc = subprocess.Popen(
         cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
