@@ -242,7 +242,7 @@ def test_no_in_place_writes_on_the_differentiable_path() -> None:
     assert all(torch.equal(a, b) for a, b in zip(tensors, copies, strict=True))
     assert all(not t.requires_grad and t.grad_fn is None for t in tensors)
     # LingBot-VA's own in-layer caches were never created
-    assert all(layer.inner.attn_caches == {} for layer in wam.layers)
+    assert all(layer.module.attn_caches == {} for layer in wam.layers)
     # commit is functional: the old cache is untouched and still valid
     later = wam.commit(cache, torch.randn(2, C, 2, 4), None, torch.zeros(8, 4))
     assert later.tokens == cache.tokens + 12 and [t._version for t in tensors] == versions
@@ -320,3 +320,22 @@ def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner
                 )
                 assert len(reply["record"]["frame_errors"]) == 2
     assert chosen == expected
+
+
+def test_load_lingbot_reads_a_checkpoint_folder(tmp_path) -> None:
+    from wcd.wam.lingbot import load_lingbot
+
+    wam = build(seed=6)
+    # taking over the attention's forward pass leaves LingBot-VA's parameter names alone
+    assert "blocks.0.attn1.to_q.weight" in wam.transformer.state_dict()
+    wam.transformer.save_pretrained(str(tmp_path / "transformer"))
+    wam.vae.save_pretrained(str(tmp_path / "vae"))
+    loaded = load_lingbot(
+        tmp_path, wam.config, device="cpu", dtype=torch.float32, text_encoder=text_encoder
+    )
+    cache = episode_cache(wam, seed=6)
+    cache2 = episode_cache(loaded, seed=6)
+    x = torch.randn(2, *wam.spec.latent_shape)
+    torch.testing.assert_close(
+        loaded.video_velocity(cache2, x, 0.5), wam.video_velocity(cache, x, 0.5)
+    )

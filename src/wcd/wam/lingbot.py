@@ -261,25 +261,24 @@ class _LayerContext:
     """When a list: the layer appends its new tokens' keys and values (detached)."""
 
 
-class SharedHistoryAttention(nn.Module):
-    """Wraps one of LingBot-VA's self-attention layers (`WanAttention`, kept as `inner` with its
-    weights): with a context set it attends functionally to our history; without one it is the
-    original layer (so LingBot-VA's own cache path still works, e.g. for reference checks)."""
+class SharedHistoryAttention:
+    """Takes over the forward pass of one of LingBot-VA's self-attention layers (`WanAttention`)
+    without changing the module: its weights, names and state-dict keys stay as they are, so
+    checkpoints load and save unchanged. With a context set, the layer attends functionally to
+    our history; without one it runs its original forward (LingBot-VA's own cache path)."""
 
-    def __init__(self, inner: nn.Module) -> None:
-        super().__init__()
-        self.inner = inner
+    def __init__(self, module: nn.Module) -> None:
+        self.module = module
         self.context: _LayerContext | None = None
+        self._original = module.forward
+        module.forward = self.forward  # an instance attribute: nn.Module.__call__ finds it first
+        module._wcd_shared_history = self  # type: ignore[assignment]
 
-    # LingBot-VA's model manages its in-layer caches through these; pass them on
-    def init_kv_cache(self, *args: Any, **kwargs: Any) -> None:
-        self.inner.init_kv_cache(*args, **kwargs)
-
-    def clear_cache(self, cache_name: str) -> None:
-        self.inner.clear_cache(cache_name)
-
-    def clear_pred_cache(self, cache_name: str) -> None:
-        self.inner.clear_pred_cache(cache_name)
+    @classmethod
+    def install(cls, module: nn.Module) -> SharedHistoryAttention:
+        """The controller of `module`, installed once."""
+        existing = getattr(module, "_wcd_shared_history", None)
+        return existing if isinstance(existing, cls) else cls(module)
 
     def forward(
         self,
@@ -292,8 +291,10 @@ class SharedHistoryAttention(nn.Module):
     ) -> Tensor:
         ctx = self.context
         if ctx is None:
-            return self.inner(q, k, v, rotary_emb, update_cache=update_cache, cache_name=cache_name)
-        a = self.inner
+            return self._original(
+                q, k, v, rotary_emb, update_cache=update_cache, cache_name=cache_name
+            )
+        a = self.module
         query = a.norm_q(a.to_q(q)).unflatten(2, (a.heads, -1))
         key = a.norm_k(a.to_k(k)).unflatten(2, (a.heads, -1))
         value = a.to_v(v).unflatten(2, (a.heads, -1))
@@ -354,8 +355,8 @@ class LingBotWAM:
     """A `wcd.wam.WorldActionModel` over LingBot-VA's `WanTransformer3DModel` and Wan VAE.
 
     Args:
-        transformer: a WanTransformer3DModel (frozen here; its self-attention layers are wrapped
-            by `SharedHistoryAttention`, which keeps their weights).
+        transformer: a WanTransformer3DModel (frozen here; `SharedHistoryAttention` takes over
+            its self-attention layers' forward passes, leaving the modules and weights as they are).
         vae: a diffusers AutoencoderKLWan (its `encode`, `config.latents_mean/std`).
         text_encoder: prompt -> [Lt, text_dim] embedding (LingBot-VA: UMT5-XXL, 512 tokens).
         config: chunking, schedules and guidance.
@@ -386,9 +387,7 @@ class LingBotWAM:
         self.device = next(transformer.parameters()).device
         self.layers: list[SharedHistoryAttention] = []
         for block in transformer.blocks:
-            if not isinstance(block.attn1, SharedHistoryAttention):
-                block.attn1 = SharedHistoryAttention(block.attn1)
-            self.layers.append(block.attn1)
+            self.layers.append(SharedHistoryAttention.install(block.attn1))
         tcfg = transformer.config
         self.channels = int(tcfg.in_channels)
         self.patch = tuple(int(p) for p in tcfg.patch_size)
@@ -721,12 +720,14 @@ def load_lingbot(
     source: str | os.PathLike[str] | None = None,
     device: str = "cuda",
     dtype: torch.dtype = torch.bfloat16,
+    text_encoder: Callable[[str], Tensor] | None = None,
 ) -> LingBotWAM:
     """A `LingBotWAM` from a released checkpoint folder (``transformer/``, ``vae/``,
     ``text_encoder/``, ``tokenizer/``, e.g. robbyant/lingbot-va-posttrain-robotwin).
 
     The transformer is loaded directly (no FSDP) in `dtype`, frozen, with torch SDPA attention;
-    the VAE in float32 on the same device. Needs a GPU for the released 5B model."""
+    the VAE in float32 on the same device; the prompt encoder is LingBot-VA's UMT5 unless
+    `text_encoder` is given. Needs a GPU for the released 5B model."""
     from diffusers import AutoencoderKLWan
 
     lb = import_lingbot(source)
@@ -736,5 +737,5 @@ def load_lingbot(
     )
     transformer = transformer.to(device).eval().requires_grad_(False)
     vae = AutoencoderKLWan.from_pretrained(str(root / "vae"), torch_dtype=torch.float32).to(device)
-    text = umt5_text_encoder(root, device=device, dtype=dtype)
+    text = text_encoder or umt5_text_encoder(root, device=device, dtype=dtype)
     return LingBotWAM(transformer, vae, text, config, modules=lb, name=f"lingbot-va:{root.name}")
