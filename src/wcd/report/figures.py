@@ -98,9 +98,9 @@ def pilot_plot(pilot_rows: list[dict[str, Any]], stats: dict[str, Any], path: Pa
     return _save(fig, path)
 
 
-def selection_plot(quality: dict[str, Any], path: Path) -> Path:
+def selection_plot(quality: dict[str, Any], counterfactual: dict[str, Any], path: Path) -> Path:
     """(a) mean within-step Spearman of each score with the hindsight errors (all steps);
-    (b) mean regret of each variant's choice against the best candidate, and Random's."""
+    (b) mean regret of each selection rule against the best candidate, on the same steps."""
     plt = _plt()
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
     corr = quality["correlation"].get("all", {})
@@ -119,15 +119,20 @@ def selection_plot(quality: dict[str, Any], path: Path) -> Path:
     a.set_xticks(range(len(names)), names, rotation=20, fontsize=7)
     a.set_ylabel("Spearman with hindsight error")
     a.set_title("(a) score vs hindsight error, per step", fontsize=9)
-    reg = quality["regret"]
-    variants = list(reg)
-    xs = np.arange(len(variants))
-    b.bar(xs - 0.2, [reg[v]["regret"][0] for v in variants], 0.4, label="chosen")
-    b.bar(xs + 0.2, [reg[v]["random_regret"][0] for v in variants], 0.4, label="random pick")
-    b.set_xticks(xs, [VARIANT_LABELS.get(v, v) for v in variants], rotation=20, fontsize=7)
+    rules = list(counterfactual)
+    means = [counterfactual[r][0] for r in rules]
+    err = np.array(
+        [
+            [max(0.0, v[0] - v[1]), max(0.0, v[2] - v[0])] if math.isfinite(v[1]) else [0.0, 0.0]
+            for v in (counterfactual[r] for r in rules)
+        ]
+    ).T.reshape(2, -1)
+    b.bar(range(len(rules)), means, yerr=err, capsize=3, color="tab:orange")
+    b.set_xticks(
+        range(len(rules)), [VARIANT_LABELS.get(r, r) for r in rules], rotation=20, fontsize=7
+    )
     b.set_ylabel("hindsight error - best")
-    b.set_title("(b) regret against Oracle-N's pick", fontsize=9)
-    b.legend(fontsize=7)
+    b.set_title("(b) regret against Oracle-N's pick, same steps", fontsize=9)
     return _save(fig, path)
 
 

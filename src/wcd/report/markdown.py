@@ -280,7 +280,7 @@ def build_report(root: str | Path, out: str | Path | None = None) -> Path:
                 ["rule", "regret on common steps"],
                 [[VARIANT_LABELS.get(r, r), _mean_ci(v)] for r, v in cf.items()],
             )
-        F.selection_plot(sel, figs / "selection.png")
+        F.selection_plot(sel, data["counterfactual_regret"], figs / "selection.png")
         md += ["", "![selection](figures/selection.png)", ""]
     sp = data["outcome_spread"]
     if sp.get("steps"):
