@@ -6,7 +6,9 @@ them alike, on the same Meta-World scene (the arm moving, so every frame is new)
     python benchmarks/render_speed.py                      # 64x64, corner3, 200 frames x 3 rounds
     python benchmarks/render_speed.py --size 128 --camera corner2
 
-Prints the median over rounds of the mean ms per frame for each setting, and their ratio.
+Prints, per setting, the median over rounds of the mean wall-clock ms per frame and of the CPU ms
+per frame (all threads of this process: Mesa renders on several), and the ratios. On a loaded
+machine the CPU time is the steadier of the two.
 """
 
 from __future__ import annotations
@@ -21,18 +23,19 @@ import wcd.envs as E
 from wcd.envs.renderer import Renderer
 
 
-def measure(renderer: Renderer, env: E.MetaWorldEnv, frames: int, seed: int) -> float:
-    """Mean ms per frame over `frames` renders, stepping the arm between renders."""
+def measure(renderer: Renderer, env: E.MetaWorldEnv, frames: int, seed: int) -> tuple[float, float]:
+    """Mean (wall, CPU) ms per frame over `frames` renders, stepping the arm between renders."""
     env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     actions = rng.uniform(-1, 1, size=(frames, 4))
-    total = 0.0
+    wall = cpu = 0.0
     for action in actions:
         env.step(action)  # the step's own render is not timed: images are off in `env`
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         renderer.render(env.data)
-        total += time.perf_counter() - start
-    return 1000.0 * total / frames
+        wall += time.perf_counter() - start
+        cpu += time.process_time() - start_cpu
+    return 1000.0 * wall / frames, 1000.0 * cpu / frames
 
 
 def main() -> None:
@@ -53,19 +56,27 @@ def main() -> None:
         name: Renderer(env.model, args.camera, args.size, args.size, fast=(name == "fast"))
         for name, env in envs.items()
     }
-    times: dict[str, list[float]] = {name: [] for name in envs}
+    wall: dict[str, list[float]] = {name: [] for name in envs}
+    cpu: dict[str, list[float]] = {name: [] for name in envs}
     for r in range(args.rounds):
         for name in envs:
-            times[name].append(measure(renderers[name], envs[name], args.frames, seed=r))
-    fast, default = (statistics.median(times[n]) for n in ("fast", "default"))
+            w, c = measure(renderers[name], envs[name], args.frames, seed=r)
+            wall[name].append(w)
+            cpu[name].append(c)
     print(
         f"{args.task} {args.camera} {args.size}x{args.size}, {args.frames} frames x {args.rounds}"
     )
-    print(f"fast settings    {fast:7.2f} ms/frame   rounds: {[round(t, 2) for t in times['fast']]}")
+    med = {k: {n: statistics.median(v[n]) for n in envs} for k, v in (("wall", wall), ("cpu", cpu))}
+    for name in envs:
+        rounds = [round(t, 1) for t in wall[name]]
+        print(
+            f"{name:<8} settings {med['wall'][name]:7.2f} ms/frame wall "
+            f"{med['cpu'][name]:7.2f} ms/frame CPU   wall rounds: {rounds}"
+        )
     print(
-        f"default settings {default:7.2f} ms/frame   rounds: {[round(t, 2) for t in times['default']]}"
+        f"default / fast   {med['wall']['default'] / med['wall']['fast']:7.1f}x wall "
+        f"{med['cpu']['default'] / med['cpu']['fast']:7.1f}x CPU"
     )
-    print(f"default / fast   {default / fast:7.1f}x")
 
 
 if __name__ == "__main__":
