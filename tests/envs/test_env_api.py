@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import warnings
+
 import gymnasium
 import numpy as np
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 import wcd.envs as E
 
@@ -21,6 +24,13 @@ def test_gymnasium_make_every_mt50_id_is_registered() -> None:
     obs, reward, *_, info = env.step(env.action_space.sample())
     assert isinstance(reward, float) and "is_success" in info
     env.close()
+
+
+def test_gymnasium_env_checker_passes() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # any complaint of the checker fails the test
+        warnings.filterwarnings("ignore", message=".*alternative render modes.*")
+        check_env(E.MetaWorldEnv("reach"))
 
 
 def test_same_seed_same_initial_state_across_instances_different_seeds_differ() -> None:

@@ -158,8 +158,14 @@ class MetaWorldEnv(gym.Env):
         if cfg.image:
             self._renderer = Renderer(model, cfg.camera, cfg.width, cfg.height, cfg.fast_render)
 
+        # Meta-World clips its observation to these bounds; hand xyz and gripper come first
+        mw_space = self._raw.sawyer_observation_space
         obs_spaces: dict[str, spaces.Space] = {
-            "state": spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float32)
+            "state": spaces.Box(
+                mw_space.low[:4].astype(np.float32),
+                mw_space.high[:4].astype(np.float32),
+                dtype=np.float32,
+            )
         }
         if cfg.image:
             obs_spaces["image"] = spaces.Box(
