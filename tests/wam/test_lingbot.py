@@ -336,6 +336,12 @@ def test_load_lingbot_reads_a_checkpoint_folder(tmp_path) -> None:
     cache = episode_cache(wam, seed=6)
     cache2 = episode_cache(loaded, seed=6)
     x = torch.randn(2, *wam.spec.latent_shape)
-    torch.testing.assert_close(
-        loaded.video_velocity(cache2, x, 0.5), wam.video_velocity(cache, x, 0.5)
+    v = wam.video_velocity(cache, x, 0.5)
+    torch.testing.assert_close(loaded.video_velocity(cache2, x, 0.5), v)
+    # bfloat16 weights, as on a GPU (some modules may stay float32): runs, and stays close
+    half = load_lingbot(
+        tmp_path, wam.config, device="cpu", dtype=torch.bfloat16, text_encoder=text_encoder
     )
+    vh = half.video_velocity(episode_cache(half, seed=6), x, 0.5)
+    assert vh.dtype == x.dtype and torch.isfinite(vh).all()
+    assert (vh - v).norm() / v.norm() < 0.1

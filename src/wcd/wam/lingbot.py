@@ -380,11 +380,12 @@ class LingBotWAM:
         self.transformer = transformer.eval().requires_grad_(False)
         self.vae = vae.eval().requires_grad_(False)
         self.text_encoder = text_encoder
-        self.dtype = next(transformer.parameters()).dtype
+        # the input embedding's dtype: later LingBot-VA versions keep some modules in float32
+        self.dtype = transformer.patch_embedding_mlp.weight.dtype
         # guidance mixing and attention run at least in float32 (bf16 weights on a GPU)
         self.acc = torch.promote_types(self.dtype, torch.float32)
         # the planner works on CPU tensors; the model may live on a GPU: move at the boundary
-        self.device = next(transformer.parameters()).device
+        self.device = transformer.patch_embedding_mlp.weight.device
         self.layers: list[SharedHistoryAttention] = []
         for block in transformer.blocks:
             self.layers.append(SharedHistoryAttention.install(block.attn1))
