@@ -32,8 +32,8 @@ def env() -> MetaWorldEnv:
     return MetaWorldEnv(TASK)
 
 
-def in_process(wam, env, seed: int, n: int = 4):
-    result = run_episode(Planner(wam, planner_config(n)), env, seed=seed, max_steps=STEPS)
+def in_process(wam, env, seed: int, n: int = 4, steps: int = STEPS):
+    result = run_episode(Planner(wam, planner_config(n)), env, seed=seed, max_steps=steps)
     return result.success, [d.record.chosen for d in result.decisions], result
 
 
@@ -63,11 +63,14 @@ def test_api_key_is_required_when_set(wam) -> None:
             assert client.metadata["server"] == "wcd"
 
 
-def test_meta_world_episode_through_the_server_equals_the_in_process_run(wam, env) -> None:
-    success, chosen, ref = in_process(wam, env, seed=5)
+@pytest.mark.parametrize("seed,steps", [(5, STEPS), (8, STEPS - 4)])  # the second ends mid-chunk
+def test_meta_world_episode_through_the_server_equals_the_in_process_run(
+    wam, env, seed: int, steps: int
+) -> None:
+    success, chosen, ref = in_process(wam, env, seed=seed, steps=steps)
     with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:  # noqa: SIM117
         with PolicyClient(port=srv.port) as client:
-            remote = run_remote_episode(client, env, seed=5, max_steps=STEPS)
+            remote = run_remote_episode(client, env, seed=seed, max_steps=steps)
             assert remote.success == success and remote.chosen == chosen
             assert remote.steps == ref.steps
             # the audit happened on the server: the same backward errors as in process
