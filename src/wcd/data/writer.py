@@ -137,6 +137,42 @@ def _merge_stats(parts: list[dict[str, list[float]]]) -> dict[str, list[float]]:
     }
 
 
+def _tasks_table(instructions: list[str], names: list[str]) -> pa.Table:
+    """meta/tasks.parquet: task_index and wcd.task_name per task string.
+
+    LeRobot reads this file with pandas and looks tasks up by the DataFrame's index, so the
+    task string is marked as the pandas index in the schema metadata (what pandas itself
+    writes); to arrow, and to our reader, it is an ordinary column.
+    """
+    table = pa.table(
+        {
+            "task_index": pa.array(range(len(instructions)), pa.int64()),
+            "wcd.task_name": pa.array(names, pa.string()),
+            "task": pa.array(instructions, pa.string()),
+        }
+    )
+    column = lambda name, kind, np_kind: {
+        "name": name,
+        "field_name": name,
+        "pandas_type": kind,
+        "numpy_type": np_kind,
+        "metadata": None,
+    }
+    pandas_meta = {
+        "index_columns": ["task"],
+        "column_indexes": [],
+        "columns": [
+            column("task_index", "int64", "int64"),
+            column("wcd.task_name", "unicode", "object"),
+            column("task", "unicode", "object"),
+        ],
+        "attributes": {},
+        "creator": {"library": "pyarrow", "version": pa.__version__},
+        "pandas_version": "2.0.0",
+    }
+    return table.replace_schema_metadata({b"pandas": json.dumps(pandas_meta).encode()})
+
+
 @dataclass(frozen=True)
 class DatasetSummary:
     """What `finalize` wrote."""
@@ -238,13 +274,7 @@ def finalize(
     ep_path.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.Table.from_pylist(ep_rows), ep_path)
     pq.write_table(
-        pa.table(
-            {
-                "task_index": pa.array(range(len(unique_instr)), pa.int64()),
-                "task": unique_instr,
-                "wcd.task_name": [tasks[instructions.index(i)] for i in unique_instr],
-            }
-        ),
+        _tasks_table(unique_instr, [tasks[instructions.index(i)] for i in unique_instr]),
         root / "meta" / "tasks.parquet",
     )
     stats = {key: _merge_stats(parts) for key, parts in stats_parts.items()}
