@@ -298,7 +298,8 @@ def test_server_restart_restores_predictor_and_buffer(wam, env, tmp_path) -> Non
             run_remote_episode(client, env, seed=4, max_steps=STEPS)
             first = client.status()
     assert list((tmp_path / "state").glob("*.safetensors"))
-    with BackgroundServer(wam, cfg, planner_config(3)) as srv:  # noqa: SIM117
+    with BackgroundServer(wam, cfg, planner_config(3)) as srv:
+        assert srv.server.restored == [TASK]  # loaded at start
         with PolicyClient(port=srv.port) as client:
             restored = client.status(TASK)
             for key in ("buffer", "added", "updates", "episodes", "predictor_checksum", "warm"):
@@ -306,3 +307,13 @@ def test_server_restart_restores_predictor_and_buffer(wam, env, tmp_path) -> Non
             # and learning continues from there
             run_remote_episode(client, env, seed=6, max_steps=STEPS)
             assert client.status()["buffer"] == first["buffer"] + STEPS // 8
+
+
+def test_a_corrupt_state_file_stops_the_server_at_start(wam, tmp_path) -> None:
+    from wcd.serve import PolicyServer
+
+    state = tmp_path / "state"
+    state.mkdir()
+    (state / "drawer-close-00000000.safetensors").write_bytes(b"not a state file")
+    with pytest.raises(ValueError, match="not a readable WCD task state"):
+        PolicyServer(wam, ServerConfig(port=0, state_dir=str(state)), planner_config(2))

@@ -96,7 +96,10 @@ def run(args: argparse.Namespace) -> int:
         server_cfg = replace(server_cfg, api_key=os.environ[API_KEY_ENV])
     model = load_backbone(args)
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    server = PolicyServer(model, server_cfg, planner_cfg)  # type: ignore[arg-type]
+    try:
+        server = PolicyServer(model, server_cfg, planner_cfg)  # type: ignore[arg-type]
+    except ValueError as exc:  # a corrupt or mismatched task state in --server.state_dir
+        raise UserError(str(exc)) from None
     exposed = server_cfg.host not in ("127.0.0.1", "localhost", "::1")
     if exposed and server_cfg.api_key is None:
         logging.warning("wcd serve: listening on %s without an API key", server_cfg.host)

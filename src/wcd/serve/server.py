@@ -38,7 +38,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from wcd.online.state import TaskStateStore
+from wcd.online.state import TaskState, TaskStateStore
 from wcd.planner import Planner, PlannerConfig
 from wcd.serve.session import ProtocolError, Session, SessionConfig
 from wcd.serve.wire import WireError, packb, unpackb
@@ -109,8 +109,11 @@ class PolicyServer:
             directory=self.config.state_dir,
             seed=self.planner_config.seed,
         )
+        self.restored: list[str] = []
+        """Tasks whose saved state was loaded at start."""
         if self.config.state_dir is not None:
             Path(self.config.state_dir).mkdir(parents=True, exist_ok=True)
+            self.restored = self._restore()
         # one worker: the backbone and the task states are touched by one thread at a time
         self._executor = concurrent.futures.ThreadPoolExecutor(
             max_workers=1, thread_name_prefix="wcd-planner"
@@ -121,6 +124,20 @@ class PolicyServer:
         """Error replies sent so far (all connections)."""
         self.crashes = 0
         """Requests that raised an unexpected exception (answered with internal_error)."""
+
+    def _restore(self) -> list[str]:
+        """Load every task state in the state directory now, so that a corrupt or mismatched
+        file stops the server at start (a ValueError naming it), not a session later."""
+        tasks = []
+        for path in sorted(Path(self.config.state_dir or ".").glob("*.safetensors")):
+            task = TaskState.load(path, expected_dims=self.store.dims).task
+            if self.store.path(task) != path:
+                raise ValueError(f"{path} holds task {task!r}, expected in {self.store.path(task)}")
+            self.store.get(task)
+            tasks.append(task)
+        if tasks:
+            log.info("wcd serve: restored %d task state(s): %s", len(tasks), ", ".join(tasks))
+        return tasks
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def start(self) -> None:

@@ -210,7 +210,10 @@ class Session:
             self.model.reset(task)
         except ValueError as exc:  # e.g. a task the backbone does not know
             raise ProtocolError("bad_request", str(exc)) from None
-        self.planner.reset(task, seed=seed)
+        try:
+            self.planner.reset(task, seed=seed)
+        except ValueError as exc:  # e.g. an unreadable saved state of this task
+            raise ProtocolError("bad_request", str(exc)) from None
         self.task, self.step, self.pending = task, 0, False
         self.seed = self.planner._episode_seed
         self.episodes += 1
