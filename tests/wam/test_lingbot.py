@@ -345,3 +345,20 @@ def test_load_lingbot_reads_a_checkpoint_folder(tmp_path) -> None:
     vh = half.video_velocity(episode_cache(half, seed=6), x, 0.5)
     assert vh.dtype == x.dtype and torch.isfinite(vh).all()
     assert (vh - v).norm() / v.norm() < 0.1
+
+
+def test_schedules_equal_lingbot_vas_scheduler() -> None:
+    """Our shifted Euler schedules are LingBot-VA's FlowMatchScheduler (sigma_min 0, one extra
+    step), and the transformer gets its timesteps, 1000 sigma."""
+    from wcd.flow import FlowSchedule
+    from wcd.wam.lingbot import _load_file, lingbot_source
+
+    root = lingbot_source()
+    sched = _load_file("wcd_lingbot_va_scheduler", root / "wan_va" / "utils" / "scheduler.py")
+    for steps, shift in ((25, 5.0), (50, 1.0), (20, 5.0)):
+        theirs = sched.FlowMatchScheduler(shift=shift, sigma_min=0.0, extra_one_step=True)
+        theirs.set_timesteps(steps)
+        ours = FlowSchedule(steps, shift).sigmas()
+        torch.testing.assert_close(ours[:-1].float(), theirs.sigmas.float())
+        assert float(ours[-1]) == 0.0  # their step() goes to sigma 0 after the last timestep
+        torch.testing.assert_close((1000 * ours[:-1]).float(), theirs.timesteps.float())
