@@ -84,10 +84,15 @@ class SlotResult:
     """What a worker reports for one slot."""
 
     task: str
+    """The slot's task."""
     slot: int
+    """The slot's index within the task."""
     success: bool
+    """Whether an attempt succeeded (and was staged)."""
     attempts: int
+    """Attempts made, the successful one included."""
     frames: int
+    """Frames of the staged episode (T + 1), 0 on failure."""
 
 
 # per-worker environments, reused across slots of the same task

@@ -45,9 +45,13 @@ class Episode:
     actions: np.ndarray
     """float32 [T, 4] in [-1, 1]."""
     task: str
+    """Meta-World task name, e.g. ``pick-place``."""
     instruction: str
+    """The task's instruction text."""
     scene: str
+    """``easy`` or ``hard``."""
     seed: int
+    """Episode seed: ``MetaWorldEnv.reset(seed=seed, options={"scene": scene})`` restarts it."""
     expert_actions: np.ndarray = field(default_factory=lambda: np.zeros((0, 4), np.float32))
     """float32 [T, 4]."""
     rewards: np.ndarray = field(default_factory=lambda: np.zeros(0, np.float32))
@@ -55,7 +59,9 @@ class Episode:
     successes: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     """bool [T]: success after each action (the last is True for a successful demonstration)."""
     randomization: dict[str, Any] = field(default_factory=dict)
+    """The scene record (``info['randomization']`` at reset)."""
     index: int = -1
+    """The episode's index in the dataset."""
 
     @property
     def length(self) -> int:

@@ -23,9 +23,13 @@ class EpisodeData:
     """One recorded episode: T actions, T + 1 observations."""
 
     task: str
+    """Meta-World task name."""
     instruction: str
+    """The task's instruction text."""
     scene: str
+    """``easy`` or ``hard``."""
     seed: int
+    """Episode seed (initial state and scene)."""
     frames: np.ndarray
     """uint8 [T+1, H, W, 3]; frame t observed before action t, frame T after the last action."""
     states: np.ndarray

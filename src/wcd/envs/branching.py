@@ -44,14 +44,21 @@ class Snapshot:
     """A restorable copy of an environment's state; see the module docstring."""
 
     task: str
+    """The task of the environment the snapshot was taken in."""
     config_key: str
+    """repr of its EnvConfig: restoring needs an environment built the same way."""
     physics: np.ndarray
-    """float64 [mj_stateSize(INTEGRATION)]."""
+    """float64 [mj_stateSize(INTEGRATION)]: MuJoCo's integration state."""
     model: dict[str, np.ndarray]
+    """Copies of the model arrays Meta-World's resets write (body/site positions, eq_data)."""
     scene: dict[str, Any]
+    """The scene record in effect."""
     raw_attrs: dict[str, Any]
+    """Deep copies of the bare Meta-World env's plain attributes."""
     wrapper_attrs: dict[str, Any]
+    """Deep copies of the wrapper's episode attributes (seed, step count, success, last image)."""
     np_random_state: dict[str, Any] | None
+    """State of the wrapper's random generator (episode seeds of later resets)."""
 
 
 def _is_plain(value: Any) -> bool:
