@@ -268,9 +268,24 @@ def test_planner_runs_wcd_over_the_adapter(wam) -> None:
     assert decision.record.phase == "post-warm"
 
 
+def lingbot_robotwin_client():
+    """LingBot-VA's evaluation/robotwin client package, imported from the checkout."""
+    import importlib
+    import sys
+    import types
+
+    name = "wcd_lingbot_robotwin_client"
+    if name not in sys.modules:
+        pkg = types.ModuleType(name)
+        pkg.__path__ = [str(lingbot_source() / "evaluation" / "robotwin")]
+        sys.modules[name] = pkg
+    return importlib.import_module(f"{name}.websocket_client_policy")
+
+
 def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner() -> None:
-    """LingBot-VA's RoboTwin message sequence over a socket, against the same planner in process
-    (4 real frames per latent frame; actions in robot units through the quantile scaling)."""
+    """LingBot-VA's own RoboTwin client and message sequence over a socket, against the same
+    planner in process (4 real frames per latent frame; actions in robot units through the
+    quantile scaling)."""
     pytest.importorskip("websockets")
     from dataclasses import replace
 
@@ -278,7 +293,7 @@ def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner
 
     from wcd.online.predictor import PredictorConfig
     from wcd.planner import Planner, PlannerConfig
-    from wcd.serve import BackgroundServer, PolicyClient, ServerConfig
+    from wcd.serve import BackgroundServer, ServerConfig
     from wcd.wam.protocol import Observation
 
     wam = build(seed=5)
@@ -302,23 +317,34 @@ def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner
             decision = planner.act()
 
     key = "observation.images.cam_high"
-    with BackgroundServer(wam, ServerConfig(port=0), pcfg) as srv:  # noqa: SIM117
-        with PolicyClient(port=srv.port) as client:
-            assert client.request({"reset": True, "prompt": "stack the blocks", "seed": 3}) == {}
-            chosen = []
-            for m in range(1, 4):
-                ret = client.request({"obs": {key: frames[0][0]}, "prompt": "stack the blocks"})
-                action = ret["action"]  # [A, F (+1 on the first chunk), N] in robot units
-                assert action.shape == (4, 3 if m == 1 else 2, 4)
-                # the chunk in LingBot-VA's layout: [L, A] -> [A, F, N], robot units
-                robot = action[:, -2:].transpose(1, 2, 0).reshape(8, 4)
-                np.testing.assert_allclose(robot, sent[m - 1], rtol=1e-4, atol=1e-5)
-                chosen.append(ret["chosen"])
-                obs = [{key: f} for f in frames[m]]
-                reply = client.request(
-                    {"obs": obs, "compute_kv_cache": True, "imagine": False, "state": action}
-                )
-                assert len(reply["record"]["frame_errors"]) == 2
+    with BackgroundServer(wam, ServerConfig(port=0), pcfg) as srv:
+        # LingBot-VA's own RoboTwin client (its websocket client and msgpack-numpy packer)
+        client = lingbot_robotwin_client().WebsocketClientPolicy(host="127.0.0.1", port=srv.port)
+        ret = client.infer({"reset": True, "prompt": "stack the blocks", "seed": 3})
+        assert set(ret) == {"server_timing"}  # LingBot-VA's server answers {} (plus timing)
+        chosen = []
+        for m in range(1, 4):
+            ret = client.infer(
+                {
+                    "obs": {key: frames[0][0]},
+                    "prompt": "stack the blocks",
+                    "save_visualization": False,
+                    "video_guidance_scale": 5,
+                    "action_guidance_scale": 1,
+                }
+            )
+            action = ret["action"]  # [A, F (+1 on the first chunk), N] in robot units
+            assert action.shape == (4, 3 if m == 1 else 2, 4)
+            # the chunk in LingBot-VA's layout: [L, A] -> [A, F, N], robot units
+            robot = action[:, -2:].transpose(1, 2, 0).reshape(8, 4)
+            np.testing.assert_allclose(robot, sent[m - 1], rtol=1e-4, atol=1e-5)
+            chosen.append(ret["chosen"])
+            obs = [{key: f} for f in frames[m]]
+            reply = client.infer(
+                {"obs": obs, "compute_kv_cache": True, "imagine": False, "state": action}
+            )
+            assert len(reply["record"]["frame_errors"]) == 2
+        client._ws.close()
     assert chosen == expected
 
 
