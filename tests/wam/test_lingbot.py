@@ -388,3 +388,21 @@ def test_schedules_equal_lingbot_vas_scheduler() -> None:
         torch.testing.assert_close(ours[:-1].float(), theirs.sigmas.float())
         assert float(ours[-1]) == 0.0  # their step() goes to sigma 0 after the last timestep
         torch.testing.assert_close((1000 * ours[:-1]).float(), theirs.timesteps.float())
+
+
+def test_attention_in_head_groups_equals_all_heads_at_once() -> None:
+    from wcd.wam.lingbot import shared_history_attention
+
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(6, 5, 4, 8, generator=g)  # B = 2 groups x 3 candidates
+    hist = (torch.randn(2, 7, 4, 8, generator=g), torch.randn(2, 7, 4, 8, generator=g))
+    local = (torch.randn(6, 5, 4, 8, generator=g), torch.randn(6, 5, 4, 8, generator=g))
+    whole = shared_history_attention(q, hist, local)
+    torch.testing.assert_close(shared_history_attention(q, hist, local, max_elements=1), whole)
+    # and it is softmax attention over the concatenated keys
+    k = torch.cat([hist[0].repeat_interleave(3, 0), local[0]], 1)
+    v = torch.cat([hist[1].repeat_interleave(3, 0), local[1]], 1)
+    ref = torch.nn.functional.scaled_dot_product_attention(
+        q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)
+    ).transpose(1, 2)
+    torch.testing.assert_close(whole, ref, rtol=1e-5, atol=1e-5)

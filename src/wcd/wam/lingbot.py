@@ -53,6 +53,7 @@ from typing import Any
 
 import numpy as np
 import torch
+import torch.utils.checkpoint
 from torch import Tensor, nn
 
 from wcd.flow import FlowSchedule
@@ -210,8 +211,16 @@ def _rope(x: Tensor, freqs: Tensor) -> Tensor:
     return torch.view_as_real(pairs * freqs).flatten(3).to(x.dtype)
 
 
+ATTENTION_CHUNK_ELEMENTS = 2**27
+"""Largest attention-score tensor (elements) computed at once; heads are processed in groups
+beyond it (RoboTwin at N = 8 with guidance: a few heads per group, about 0.5 GB of float32)."""
+
+
 def shared_history_attention(
-    q: Tensor, history: tuple[Tensor, Tensor] | None, local: tuple[Tensor, Tensor]
+    q: Tensor,
+    history: tuple[Tensor, Tensor] | None,
+    local: tuple[Tensor, Tensor],
+    max_elements: int = ATTENTION_CHUNK_ELEMENTS,
 ) -> Tensor:
     """softmax(q [k_hist; k_local]^T / sqrt(d)) [v_hist; v_local], without repeating the history.
 
@@ -220,10 +229,28 @@ def shared_history_attention(
             ordered [group 0 x M, group 1 x M, ...]).
         history: keys and values [G, T, h, d] shared within each group, or None.
         local: keys and values [B, T', h, d] of each row's own tokens.
+        max_elements: bound on the score tensor computed at once (heads are grouped to fit).
 
     Returns:
         [B, L, h, d] in q's dtype.
     """
+    b, length, heads, _ = q.shape
+    keys = local[0].shape[1] + (0 if history is None else history[0].shape[1])
+    per = max(1, min(heads, max_elements // max(1, b * length * keys)))
+    if per >= heads:
+        return _attention(q, history, local)
+    parts = []
+    for h0 in range(0, heads, per):
+        sl = slice(h0, h0 + per)
+        hist = None if history is None else (history[0][:, :, sl], history[1][:, :, sl])
+        parts.append(_attention(q[:, :, sl], hist, (local[0][:, :, sl], local[1][:, :, sl])))
+    return torch.cat(parts, dim=2)
+
+
+def _attention(
+    q: Tensor, history: tuple[Tensor, Tensor] | None, local: tuple[Tensor, Tensor]
+) -> Tensor:
+    """`shared_history_attention` over all the heads it is given at once."""
     dtype = q.dtype
     acc = torch.promote_types(dtype, torch.float32)  # softmax statistics in >= float32
     q = q.to(acc)
@@ -246,7 +273,15 @@ def shared_history_attention(
     out_h = torch.einsum(
         "gmhlt,gthd->gmlhd", p_h.reshape(g, b // g, heads, length, -1), v_h
     ).reshape(b, length, heads, d)
-    return (out_l + out_h) / denom.permute(0, 2, 1).unsqueeze(-1).to(out_l.dtype)
+    out = (out_l + out_h) / denom.permute(0, 2, 1).unsqueeze(-1).to(out_l.dtype)
+    return out.to(dtype)
+
+
+def _checkpointed_attention(
+    q: Tensor, k_h: Tensor | None, v_h: Tensor | None, k_l: Tensor, v_l: Tensor
+) -> Tensor:
+    history = None if k_h is None or v_h is None else (k_h, v_h)
+    return shared_history_attention(q, history, (k_l, v_l))
 
 
 @dataclass
@@ -306,7 +341,15 @@ class SharedHistoryAttention:
             local = (torch.cat([ctx.extra[0], key], 1), torch.cat([ctx.extra[1], value], 1))
         else:
             local = (key, value)
-        out = shared_history_attention(query, ctx.history, local)
+        if torch.is_grad_enabled() and query.requires_grad:
+            # the divergence's VJP: recompute this layer's attention in the backward pass
+            # instead of keeping its probabilities for every layer at once
+            hist = ctx.history if ctx.history is not None else (None, None)
+            out = torch.utils.checkpoint.checkpoint(
+                _checkpointed_attention, query, *hist, *local, use_reentrant=False
+            )
+        else:
+            out = shared_history_attention(query, ctx.history, local)
         out = out.flatten(2, 3).type_as(query)
         return a.to_out[1](a.to_out[0](out))
 
