@@ -215,6 +215,7 @@ class Session:
         except ValueError as exc:  # e.g. an unreadable saved state of this task
             raise ProtocolError("bad_request", str(exc)) from None
         self.task, self.step, self.pending = task, 0, False
+        self._pad_next = self._padded_pending = False  # a LingBot-VA reset turns padding on
         self.seed = self.planner._episode_seed
         self.episodes += 1
 
@@ -351,8 +352,8 @@ class Session:
                 "bad_request",
                 f"'state' must be the action array [{a}, F, N], got {list(arr.shape)}",
             )
-        if self._padded_pending:
-            arr = arr[:, 1:]
+        if self._padded_pending and arr.shape[1] == spec.frames_per_chunk + 1:
+            arr = arr[:, 1:]  # the zero frame we put in front of the first chunk
         flat = arr.transpose(1, 2, 0).reshape(-1, a)
         return self._actions(flat, "state")
 
