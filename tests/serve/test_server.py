@@ -20,6 +20,7 @@ from wcd.serve import (
     ServerConfig,
     ServerError,
     packb,
+    run_lingbot_episode,
     run_remote_episode,
 )
 from wcd.wam.tiny.evaluate import run_episode
@@ -142,6 +143,14 @@ def lingbot_episode(client: PolicyClient, env: MetaWorldEnv, seed: int) -> list[
         )
         assert reply["record"]["backward_error"] is not None
     return chosen
+
+
+def test_the_lingbot_runtime_loop_drives_the_same_episode(wam, env) -> None:
+    _, chosen, _ = in_process(wam, env, seed=10)
+    with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            remote = run_lingbot_episode(client, env, seed=10, max_steps=STEPS)
+    assert remote.chosen == chosen and remote.steps == STEPS
 
 
 def test_lingbot_va_messages_drive_the_same_episode(wam, env) -> None:

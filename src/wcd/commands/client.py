@@ -31,11 +31,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--timeout", type=float, default=30.0, help="seconds to wait for the server [default: 30]"
     )
+    parser.add_argument(
+        "--dialect",
+        choices=("wcd", "lingbot"),
+        default="wcd",
+        help="our messages, or LingBot-VA's (as its RoboTwin client sends them) [default: wcd]",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     from wcd.serve.client import PolicyClient, ServerError
-    from wcd.serve.runtime import run_remote_episode
+    from wcd.serve.runtime import run_lingbot_episode, run_remote_episode
 
     try:
         seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
@@ -60,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     with client:
         for seed in seeds:
             try:
-                ep = run_remote_episode(client, env, seed, args.scene, max_steps=args.max_steps)
+                loop = run_lingbot_episode if args.dialect == "lingbot" else run_remote_episode
+                ep = loop(client, env, seed, args.scene, max_steps=args.max_steps)
             except ServerError as exc:
                 raise UserError(f"the server refused a request: {exc}") from None
             wins += ep.success

@@ -8,7 +8,7 @@ Importing this package needs the ``serve`` extra (websockets, msgpack).
 """
 
 from wcd.serve.client import PolicyClient, ServerError
-from wcd.serve.runtime import RemoteEpisode, run_remote_episode
+from wcd.serve.runtime import RemoteEpisode, run_lingbot_episode, run_remote_episode
 from wcd.serve.server import BackgroundServer, PolicyServer, ServerConfig
 from wcd.serve.session import ERROR_CODES, PROTOCOL_VERSION, ProtocolError, Session, SessionConfig
 from wcd.serve.wire import WireError, packb, unpackb
@@ -27,6 +27,7 @@ __all__ = [
     "SessionConfig",
     "WireError",
     "packb",
+    "run_lingbot_episode",
     "run_remote_episode",
     "unpackb",
 ]

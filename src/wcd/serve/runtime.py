@@ -99,3 +99,59 @@ def run_remote_episode(
     result.success, result.steps = success, steps
     result.seconds = time.perf_counter() - t0
     return result
+
+
+def run_lingbot_episode(
+    client: PolicyClient,
+    env: Any,
+    seed: int,
+    scene: str = "easy",
+    *,
+    task: str | None = None,
+    max_steps: int | None = None,
+    image_key: str = "observation.images.cam_high",
+) -> RemoteEpisode:
+    """The same loop in LingBot-VA's message set, as its RoboTwin client runs it: ``reset`` with
+    the prompt; an infer returning ``action`` [A, F, N]; the chunk executed latent frame by latent
+    frame (the first frame of the first chunk skipped), a key frame captured every N / 4 actions;
+    ``compute_kv_cache`` with those frames and the action array. Chunks run whole, as LingBot-VA's
+    client runs them: the episode stops at the first chunk boundary after success or the budget.
+    """
+    t0 = time.perf_counter()
+    obs, _ = env.reset(seed=int(seed), options={"scene": scene})
+    name = task or env.task
+    client.request({"reset": True, "prompt": name, "seed": int(seed)})
+    result = RemoteEpisode(task=name, seed=int(seed), success=False, steps=0)
+    first_obs = {image_key: obs["image"], "observation.state": obs["state"]}
+    first, steps, success, done = True, 0, False, False
+    budget = max_steps if max_steps is not None else env.config.max_steps
+    while not (success or done) and steps < budget:
+        t1 = time.perf_counter()
+        reply = client.request({"obs": first_obs, "prompt": name})
+        result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
+        action = reply["action"]  # [A, F, N]
+        result.chosen.append(int(reply["chosen"]))
+        every = max(1, action.shape[2] // 4)
+        key_frames = []
+        for i in range(1 if first else 0, action.shape[1]):
+            for j in range(action.shape[2]):
+                if done:
+                    break
+                chunk = env.step_chunk(action[:, i, j][None])
+                steps += 1
+                success = success or bool(chunk.successes.any())
+                done = chunk.done
+                if (j + 1) % every == 0:
+                    key_frames.append(
+                        {image_key: chunk.frames[-1], "observation.state": chunk.states[-1]}
+                    )
+        first = False
+        if not key_frames:  # the episode ended before the first key frame: the last frame
+            key_frames.append({image_key: chunk.frames[-1], "observation.state": chunk.states[-1]})
+        t1 = time.perf_counter()
+        fb = client.request({"obs": key_frames, "compute_kv_cache": True, "state": action})
+        result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
+        result.records.append(fb["record"])
+    result.success, result.steps = success, steps
+    result.seconds = time.perf_counter() - t0
+    return result
