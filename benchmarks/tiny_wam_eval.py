@@ -47,11 +47,11 @@ def _init(checkpoint: str | None, threads: int) -> None:
 
 
 def _env(task: str):
-    from wcd.envs import MetaWorldEnv
+    from wcd.wam.tiny.evaluate import make_env
 
     envs = _STATE["envs"]
     if task not in envs:
-        envs[task] = MetaWorldEnv(task)
+        envs[task] = make_env(_STATE["wam"], task)
     return envs[task]
 
 

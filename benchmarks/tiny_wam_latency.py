@@ -28,13 +28,13 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    from wcd.envs import MetaWorldEnv
     from wcd.planner import Planner, PlannerConfig
     from wcd.wam.protocol import Observation
     from wcd.wam.tiny import load_model
+    from wcd.wam.tiny.evaluate import make_env
 
     wam = load_model(args.checkpoint)
-    env = MetaWorldEnv(args.task)
+    env = make_env(wam, args.task)
     obs, _ = env.reset(seed=0)
     first = Observation(frames=obs["image"][None], state=obs["state"][None])
     print(f"{wam.spec.name}, {args.threads} torch thread(s), {args.repeats} decision steps each")

@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     if args.n < 1:
         raise UserError(f"--n must be >= 1, got {args.n}")
 
-    from wcd.envs import MetaWorldEnv
+    from wcd.wam.tiny.evaluate import make_env
 
     out = Path(args.out)
     if not args.no_pictures:
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     print(f"{wam.spec.name}: WCD (N = {args.n}) against Base (N = 1)")
     for task in tasks:
-        env = MetaWorldEnv(task)
+        env = make_env(wam, task)
         for scene in scenes:
             for seed in seeds:
                 row: dict[str, Any] = {"task": task, "scene": scene, "seed": seed}

@@ -78,7 +78,17 @@ def run(args: argparse.Namespace) -> int:
     )
     model_cfg = dataclasses.replace(model_cfg, tasks=demos.tasks)
     try:
-        train(demos, cfg, out, model_cfg, resume=args.resume, progress=not args.no_progress)
+        info = getattr(dataset, "info", {})
+        meta = {"dataset": {"root": str(args.data), **info.get("wcd", {})}}
+        train(
+            demos,
+            cfg,
+            out,
+            model_cfg,
+            resume=args.resume,
+            progress=not args.no_progress,
+            meta=meta,
+        )
     except ValueError as exc:
         raise UserError(str(exc)) from None
     print(f"model written to {out / WEIGHTS_FILE} and {out / CONFIG_FILE}")

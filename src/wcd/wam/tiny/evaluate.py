@@ -59,6 +59,16 @@ class EpisodeResult:
         return [d.record.timings.get("total", math.nan) for d in self.decisions]
 
 
+def make_env(wam: Any, task: str, **overrides: Any) -> Any:
+    """A `wcd.envs.MetaWorldEnv` for `task` that renders what `wam` was trained on (its camera)."""
+    from wcd.envs import MetaWorldEnv
+
+    camera = getattr(wam, "camera", None)
+    if camera is not None:
+        overrides.setdefault("camera", camera)
+    return MetaWorldEnv(task, **overrides)
+
+
 def key_frame_indices(n: int, stride: int, frames: int) -> list[int]:
     """Indices (into the n frames observed along a chunk) of the latent frames' real frames."""
     idx = [k * stride - 1 for k in range(1, frames + 1) if k * stride - 1 < n]

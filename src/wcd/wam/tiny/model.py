@@ -396,8 +396,10 @@ class TinyWAM:
     action chunk is [8, 4] in [-1, 1]; an imagined chunk is [2, 4, 8, 8] standardized latents.
     """
 
-    def __init__(self, net: TinyWAMNet, name: str = "tiny-wam") -> None:
+    def __init__(self, net: TinyWAMNet, name: str = "tiny-wam", camera: str | None = None) -> None:
         self.net = net.eval()
+        self.camera = camera
+        """The camera its training frames came from (None if unknown): evaluate with it."""
         for p in self.net.parameters():
             p.requires_grad_(False)
         cfg = net.cfg
@@ -564,4 +566,6 @@ def load_model(directory: str | Path | None = None) -> TinyWAM:
     directory = REFERENCE_DIR if directory is None else Path(directory)
     if not (directory / WEIGHTS_FILE).exists():
         raise FileNotFoundError(f"no TinyWAM checkpoint in {directory} ({WEIGHTS_FILE} missing)")
-    return TinyWAM(load_net(directory), name=f"tiny-wam:{directory.name}")
+    _, meta = load_config(directory)
+    camera = meta.get("dataset", {}).get("camera")
+    return TinyWAM(load_net(directory), name=f"tiny-wam:{directory.name}", camera=camera)

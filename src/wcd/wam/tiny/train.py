@@ -524,6 +524,7 @@ def train(
     resume: bool = False,
     progress: bool = True,
     stop_after: int | None = None,
+    meta: dict[str, Any] | None = None,
 ) -> TinyWAMNet:
     """Train a TinyWAM on `demos` and save it to `out` (`model.safetensors`, `config.json`).
 
@@ -536,6 +537,8 @@ def train(
         progress: show tqdm progress bars.
         stop_after: stop (after saving the state) once this many steps of the whole run are
             done, counting AE steps then WAM steps: an interruption, for tests.
+        meta: more JSON metadata for the saved model's config.json (e.g. the dataset's camera,
+            so that evaluation renders what the model was trained on).
 
     Returns:
         The trained network (EMA weights), in eval mode.
@@ -677,6 +680,7 @@ def train(
                 "train_hard": len(split.train_hard),
                 "val": len(split.val),
             },
+            **(meta or {}),
         },
     )
     return net.eval()
