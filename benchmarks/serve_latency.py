@@ -11,7 +11,8 @@ Per N it prints, over `episodes` x `steps` decision steps after one warm-up epis
 infer (decision) and feedback (audit + predictor update) latency, p50 and p99 in ms, client-side
 round trip for the server and call time for the in-process planner; requests per second (infer
 and feedback requests over their total time); the server's own compute (`server_timing`); and
-the socket's overhead as server / in-process ratios.
+the socket's overhead as server / in-process ratios, and the socket's own share of each infer
+(client round trip minus the server's compute for it).
 """
 
 from __future__ import annotations
@@ -184,6 +185,11 @@ def main() -> None:
                 f"{pct(r['feedback'], 50):>12.2f} {pct(r['feedback'], 99):>7.2f} "
                 f"{r['rps']:>7.1f} {compute}"
             )
+        overhead = [a - b for a, b in zip(far["infer"], far["server"], strict=True)]
+        print(
+            f"{n:>2} socket share of an infer (round trip - server compute): "
+            f"p50 {pct(overhead, 50):.2f} ms, p99 {pct(overhead, 99):.2f} ms"
+        )
         ratios.append(
             (
                 n,
