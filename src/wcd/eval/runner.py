@@ -59,12 +59,13 @@ class GroupRunner:
     def __init__(
         self, sweep: SweepConfig, group: Group, state_dir: str | Path | None = None, done: int = 0
     ) -> None:
-        from wcd.envs import MetaWorldEnv
         from wcd.online.state import TaskStateStore
+        from wcd.wam.tiny.evaluate import make_env
 
         self.sweep, self.group = sweep, group
         self.wam = load_backbone(sweep.checkpoint, sweep.threads)
-        self.env = MetaWorldEnv(group.task, max_steps=sweep.max_steps)
+        # rendered from the camera the backbone was trained on
+        self.env = make_env(self.wam, group.task, max_steps=sweep.max_steps)
         config = group.planner_config(sweep)
         spec = self.wam.spec
         k, c = spec.latent_shape[:2]
@@ -153,12 +154,11 @@ def pilot_jobs(sweep: SweepConfig, tasks: tuple[str, ...]) -> list[tuple[str, st
 def run_pilot(sweep: SweepConfig, job: tuple[str, str, int, int]) -> dict[str, Any]:
     """Branch one prefix (`wcd.wam.tiny.evaluate.branch_prefix`): every candidate executed from
     the same state, its hindsight error, and the branch finished by Base to success or budget."""
-    from wcd.envs import MetaWorldEnv
-    from wcd.wam.tiny.evaluate import branch_prefix
+    from wcd.wam.tiny.evaluate import branch_prefix, make_env
 
     task, scene, seed, prefix = job
     wam = load_backbone(sweep.checkpoint, sweep.threads)
-    env = MetaWorldEnv(task, max_steps=sweep.max_steps)
+    env = make_env(wam, task, max_steps=sweep.max_steps)
     t0 = time.perf_counter()
     try:
         res = branch_prefix(wam, env, seed, scene, prefix, n=sweep.pilot_n)
