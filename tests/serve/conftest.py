@@ -7,6 +7,8 @@ backbone only has to be deterministic; a random TinyWAM is as good for that as a
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import pytest
 import torch
 
@@ -35,9 +37,12 @@ def tiny_wam() -> TinyWAM:
 
 
 @pytest.fixture(scope="session")
-def wam() -> TinyWAM:
+def wam() -> Iterator[TinyWAM]:
+    # one torch thread: in-process and served runs then do the same arithmetic in the same order
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    return tiny_wam()
+    yield tiny_wam()
+    torch.set_num_threads(threads)
 
 
 def planner_config(n: int = 4, warmup: int = 3) -> PlannerConfig:
