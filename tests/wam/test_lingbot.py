@@ -91,8 +91,10 @@ def build(guidance: float = 3.0, dtype: torch.dtype = torch.float32, seed: int =
 
 @pytest.fixture(scope="module")
 def wam():
+    threads = torch.get_num_threads()
     torch.set_num_threads(1)
-    return build()
+    yield build()
+    torch.set_num_threads(threads)
 
 
 def episode_cache(wam, seed: int = 0):
