@@ -10,6 +10,8 @@ Needs LingBot-VA's source (not part of WCD) and the `lingbot` extra:
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 import torch
 
@@ -35,7 +37,7 @@ def text_encoder(prompt: str) -> torch.Tensor:
     return torch.randn(6, TEXT_DIM, generator=g)
 
 
-def build(guidance: float = 3.0, dtype: torch.dtype = torch.float32, seed: int = 0):
+def build(guidance: float = 3.0, dtype: torch.dtype = torch.float32, seed: int = 0, **config):
     pytest.importorskip("diffusers")
     pytest.importorskip("einops")
     from diffusers import AutoencoderKLWan
@@ -86,6 +88,7 @@ def build(guidance: float = 3.0, dtype: torch.dtype = torch.float32, seed: int =
         guidance_scale=guidance,
         attn_window=8,
     )
+    cfg = replace(cfg, **config)
     return LingBotWAM(transformer, vae, text_encoder, cfg, modules=lb)
 
 
@@ -408,3 +411,86 @@ def test_attention_in_head_groups_equals_all_heads_at_once() -> None:
         q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2)
     ).transpose(1, 2)
     torch.testing.assert_close(whole, ref, rtol=1e-5, atol=1e-5)
+
+
+ROBOTWIN_CAMERAS = (
+    "observation.images.cam_high",
+    "observation.images.cam_left_wrist",
+    "observation.images.cam_right_wrist",
+)
+
+
+def test_robotwin_t_layout_encodes_each_camera_and_tiles_the_latents() -> None:
+    """LingBot-VA's RoboTwin layout: the wrist cameras at half size side by side on top, the head
+    camera below; each camera resized bilinearly and encoded on its own."""
+    import numpy as np
+
+    wam = build(seed=7, height=64, width=64, cameras=ROBOTWIN_CAMERAS, layout="robotwin_tshape")
+    assert wam.spec.frame_shape == (96, 64, 3) and wam.spec.latent_shape[2:] == (6, 4)
+    rng = np.random.default_rng(0)
+    cams = {k: rng.integers(0, 256, (60, 80, 3), dtype=np.uint8) for k in ROBOTWIN_CAMERAS}
+    canvas = wam.compose_observation(cams)
+
+    def resized(img, size):
+        x = torch.from_numpy(img).permute(2, 0, 1)[None].float()
+        x = torch.nn.functional.interpolate(x, size=size, mode="bilinear", align_corners=False)
+        return x[0].round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0).numpy()
+
+    assert np.array_equal(canvas[32:, :], resized(cams[ROBOTWIN_CAMERAS[0]], (64, 64)))
+    assert np.array_equal(canvas[:32, :32], resized(cams[ROBOTWIN_CAMERAS[1]], (32, 32)))
+    assert np.array_equal(canvas[:32, 32:], resized(cams[ROBOTWIN_CAMERAS[2]], (32, 32)))
+    z = wam.encode(canvas[None])  # [1, C, 6, 4]
+
+    def alone(img):
+        clip = torch.from_numpy(img).permute(2, 0, 1)[None, :, None].float() / 127.5 - 1.0
+        mu = wam.vae.encode(clip).latent_dist.mean
+        return ((mu - 0.1) / 2.0)[0, :, 0]  # the test VAE's latents_mean / latents_std
+
+    torch.testing.assert_close(z[0, :, 2:], alone(canvas[32:]))
+    torch.testing.assert_close(z[0, :, :2, :2], alone(canvas[:32, :32]))
+    torch.testing.assert_close(z[0, :, :2, 2:], alone(canvas[:32, 32:]))
+
+
+def test_served_robotwin_layout_takes_the_three_cameras_at_any_size() -> None:
+    pytest.importorskip("websockets")
+    import numpy as np
+
+    from wcd.planner import PlannerConfig
+    from wcd.serve import BackgroundServer, PolicyClient, ServerConfig, packb
+
+    wam = build(seed=8, height=64, width=64, cameras=ROBOTWIN_CAMERAS, layout="robotwin_tshape")
+    rng = np.random.default_rng(1)
+
+    def cams(h, w):
+        return {k: rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for k in ROBOTWIN_CAMERAS}
+
+    with BackgroundServer(wam, ServerConfig(port=0), PlannerConfig(n_candidates=2)) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            assert set(client.metadata["observation"]) == set(ROBOTWIN_CAMERAS)
+            client.request({"reset": True, "prompt": "stack the blocks"})
+            ret = client.request({"obs": cams(60, 80), "prompt": "stack the blocks"})
+            assert ret["action"].shape == (4, 3, 4)
+            out = client.send_raw(
+                packb(
+                    {
+                        "obs": [cams(60, 80) for _ in range(7)],
+                        "compute_kv_cache": True,
+                        "state": ret["action"],
+                    }
+                )
+            )
+            assert out["error"]["code"] == "bad_request"  # 7 frames: not whole latent frames
+            missing = cams(60, 80)
+            del missing[ROBOTWIN_CAMERAS[2]]
+            out = client.send_raw(
+                packb({"obs": [missing] * 8, "compute_kv_cache": True, "state": ret["action"]})
+            )
+            assert out["error"]["code"] == "bad_observation"
+            reply = client.request(
+                {
+                    "obs": [cams(48, 64) for _ in range(8)],
+                    "compute_kv_cache": True,
+                    "state": ret["action"],
+                }
+            )
+            assert len(reply["record"]["frame_errors"]) == 2

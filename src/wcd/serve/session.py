@@ -114,6 +114,12 @@ class Session:
         # the backbone's own action units at the boundary (e.g. LingBot-VA's quantile scaling)
         self._to_robot = getattr(model, "to_robot_actions", lambda a: a)
         self._from_robot = getattr(model, "from_robot_actions", lambda a: a)
+        # a backbone that composes its frame from several cameras names them (LingBot-VA)
+        self._cameras: tuple[str, ...] = (
+            tuple(getattr(model, "observation_keys", ()))
+            if hasattr(model, "compose_observation")
+            else ()
+        )
         self.task: str | None = None
         self.seed: int | None = None
         self.step = 0
@@ -129,6 +135,8 @@ class Session:
             key: {"shape": list(spec.frame_shape), "dtype": self.frame_dtype.str}
             for key in self.config.image_keys
         }
+        if self._cameras:  # any size: the backbone resizes each camera itself
+            obs = {key: {"shape": [-1, -1, 3], "dtype": "|u1"} for key in self._cameras}
         if spec.state_dim:
             obs[self.config.state_key] = {"shape": [spec.state_dim], "dtype": "<f4"}
         return {
@@ -460,6 +468,37 @@ class Session:
                 return obs[name]
         raise ProtocolError("bad_observation", f"the observation has no image under {key!r}")
 
+    def _composed(self, obs: dict[str, Any]) -> np.ndarray:
+        """Frames [T, *frame_shape] from a backbone's own cameras (any size, uint8 [H, W, 3] or
+        [T, H, W, 3] each), composed by the backbone (e.g. LingBot-VA's RoboTwin layout)."""
+        images = {}
+        for key in self._cameras:
+            img = obs.get(key)
+            if not isinstance(img, np.ndarray) or img.dtype != np.uint8:
+                got = type(img).__name__ if not isinstance(img, np.ndarray) else img.dtype
+                raise ProtocolError(
+                    "bad_observation", f"camera {key!r} must be a uint8 array, got {got}"
+                )
+            if img.ndim == 3:
+                img = img[None]
+            if img.ndim != 4 or img.shape[-1] != 3 or min(img.shape) < 1:
+                raise ProtocolError(
+                    "bad_observation", f"camera {key!r} must be [H, W, 3] or [T, H, W, 3]"
+                )
+            images[key] = img
+        t = {img.shape[0] for img in images.values()}
+        if len(t) != 1:
+            raise ProtocolError("bad_observation", "the cameras hold different numbers of frames")
+        try:
+            return np.stack(
+                [
+                    self.model.compose_observation({k: v[i] for k, v in images.items()})
+                    for i in range(t.pop())
+                ]
+            )
+        except ValueError as exc:
+            raise ProtocolError("bad_observation", str(exc)) from None
+
     def _observation(self, obs: Any, first: bool, single: bool = False) -> Observation:
         """Validate an observation map (frames [H, W, 3] or [T, H, W, 3], state [S] or [T, S])."""
         if not isinstance(obs, dict):
@@ -470,6 +509,9 @@ class Session:
             )
         shape = tuple(self.spec.frame_shape)
         keys = self.config.image_keys
+        if self._cameras:
+            frames = self._composed(obs)
+            keys = ()
         images = []
         for i, key in enumerate(keys):
             img = self._image(obs, key, IMAGE_ALIASES if i == 0 else ())
@@ -485,7 +527,8 @@ class Session:
             if img.ndim == len(shape):
                 img = img[None]
             images.append(img)
-        frames = images[0] if len(images) == 1 else np.concatenate(images, axis=2)
+        if images:
+            frames = images[0] if len(images) == 1 else np.concatenate(images, axis=2)
         if frames.ndim != len(shape) + 1 or tuple(frames.shape[1:]) != shape or frames.shape[0] < 1:
             raise ProtocolError(
                 "bad_observation",

@@ -49,7 +49,7 @@ import types
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -61,6 +61,8 @@ from wcd.wam.protocol import WAMSpec
 
 ENV_VAR = "WCD_LINGBOT_SRC"
 """Environment variable naming a checkout of github.com/Robbyant/lingbot-va."""
+
+CameraLayout = Literal["width", "robotwin_tshape"]
 
 ROBOTWIN_ACTION_CHANNELS = (*range(0, 7), 28, *range(7, 14), 29)
 """LingBot-VA's active channels of its 30-D action vector on RoboTwin (and Franka)."""
@@ -190,16 +192,42 @@ class LingBotConfig:
     server boundary. None: actions are served in the model's normalized space."""
     action_q99: tuple[float, ...] | None = None
     """Per-channel 99th percentiles (LingBot-VA's norm_stat q99)."""
+    cameras: tuple[str, ...] = ("observation.images.cam_high",)
+    """Observation keys of the cameras, in LingBot-VA's order (obs_cam_keys)."""
+    layout: CameraLayout = "width"
+    """How camera latents are tiled: width (side by side, every camera height x width) or
+    robotwin_tshape (the first camera height x width below the others at half size, side by
+    side; RoboTwin: cam_high below the two wrist cameras)."""
 
     def __post_init__(self) -> None:
         if self.height % 32 or self.width % 32:
             raise ValueError("height and width must be multiples of 32 (16x VAE, 2x2 patches)")
         if min(self.frames, self.action_per_frame, self.frames_per_latent) < 1:
             raise ValueError("frames, action_per_frame and frames_per_latent must be >= 1")
+        if not self.cameras:
+            raise ValueError("at least one camera")
+        if self.layout == "robotwin_tshape" and (len(self.cameras) != 3 or self.height % 64):
+            raise ValueError("robotwin_tshape takes 3 cameras and a height divisible by 64")
+
+    def camera_sizes(self) -> list[tuple[int, int]]:
+        """(height, width) in pixels each camera is resized to, in `cameras` order."""
+        if self.layout == "robotwin_tshape":
+            half = (self.height // 2, self.width // 2)
+            return [(self.height, self.width), half, half]
+        return [(self.height, self.width)] * len(self.cameras)
+
+    @property
+    def frame_size(self) -> tuple[int, int]:
+        """(height, width) of the canvas the cameras are tiled into (one frame)."""
+        if self.layout == "robotwin_tshape":
+            return self.height * 3 // 2, self.width
+        return self.height, self.width * len(self.cameras)
 
     @property
     def latent_size(self) -> tuple[int, int]:
-        return self.height // 16, self.width // 16
+        """(h, w) of one latent frame: the canvas / 16."""
+        h, w = self.frame_size
+        return h // 16, w // 16
 
 
 # ------------------------------------------------------------------------------ attention
@@ -452,7 +480,7 @@ class LingBotWAM:
             name=name,
             latent_shape=(cfg.frames, self.channels, h, w),
             action_shape=(n_act, len(cfg.action_channels)),
-            frame_shape=(cfg.height, cfg.width, 3),
+            frame_shape=(*cfg.frame_size, 3),
             video_schedule=FlowSchedule(cfg.video_steps, cfg.video_shift),
             action_schedule=FlowSchedule(cfg.action_steps, cfg.action_shift),
             state_dim=cfg.state_dim,
@@ -582,15 +610,47 @@ class LingBotWAM:
             negative = torch.as_tensor(self.text_encoder("")).to(self.device, self.dtype)[None]
         return LingBotCache(task=task, prompt=prompt, negative=negative)
 
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """The camera keys `compose_observation` reads."""
+        return self.config.cameras
+
+    def compose_observation(self, images: dict[str, np.ndarray]) -> np.ndarray:
+        """One frame's camera images (uint8 [H_i, W_i, 3] each, any size) -> the canvas
+        [*frame_size, 3]: each camera resized bilinearly as LingBot-VA resizes it, then tiled."""
+        cfg = self.config
+        h, w = cfg.frame_size
+        canvas = torch.zeros(3, h, w)
+        for i, (key, size) in enumerate(zip(cfg.cameras, cfg.camera_sizes(), strict=True)):
+            img = np.asarray(images[key])
+            if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3 or min(img.shape) < 1:
+                raise ValueError(
+                    f"camera {key!r} must be uint8 [H, W, 3], got {img.dtype} {img.shape}"
+                )
+            x = torch.from_numpy(np.ascontiguousarray(img)).permute(2, 0, 1)[None].float()
+            x = torch.nn.functional.interpolate(x, size=size, mode="bilinear", align_corners=False)
+            top, left = self._camera_origin(i)
+            canvas[:, top : top + size[0], left : left + size[1]] = x[0]
+        return canvas.round().clamp(0, 255).to(torch.uint8).permute(1, 2, 0).numpy()
+
+    def _camera_origin(self, i: int) -> tuple[int, int]:
+        """Top-left pixel of camera i in the canvas."""
+        cfg = self.config
+        if cfg.layout == "robotwin_tshape":
+            return (cfg.height // 2, 0) if i == 0 else (0, (i - 1) * (cfg.width // 2))
+        return 0, i * cfg.width
+
     @torch.no_grad()
     def encode(self, frames: np.ndarray | Tensor) -> Tensor:
-        """Frames uint8 [T, H, W, 3] -> latents [T', C, h, w]: T = 1 gives one latent frame,
-        otherwise T must be a multiple of frames_per_latent (T' = T / frames_per_latent)."""
+        """Canvas frames uint8 [T, *frame_size, 3] -> latents [T', C, h, w]. Each camera is
+        encoded on its own and the latents are tiled, as LingBot-VA does. T = 1 gives one latent
+        frame, otherwise T must be a multiple of frames_per_latent (T' = T / frames_per_latent)."""
         x = torch.as_tensor(np.asarray(frames))
         cfg = self.config
         if x.ndim != 4 or tuple(x.shape[1:]) != self.spec.frame_shape or x.dtype != torch.uint8:
             raise ValueError(
-                f"frames must be uint8 [T, {cfg.height}, {cfg.width}, 3], got {x.dtype} {tuple(x.shape)}"
+                f"frames must be uint8 [T, {', '.join(map(str, self.spec.frame_shape))}], "
+                f"got {x.dtype} {tuple(x.shape)}"
             )
         t, r = x.shape[0], cfg.frames_per_latent
         if t > 1 and t % r:
@@ -598,13 +658,26 @@ class LingBotWAM:
         clip = x.permute(3, 0, 1, 2)[None].float() / 127.5 - 1.0  # [1, 3, T, H, W] in [-1, 1]
         if t > 1:  # the causal VAE encodes its first frame alone: repeat one in front, drop it
             clip = torch.cat([clip[:, :, :1], clip], dim=2)
+        parts = []
+        for i, size in enumerate(cfg.camera_sizes()):
+            top, left = self._camera_origin(i)
+            parts.append(self._encode_clip(clip[..., top : top + size[0], left : left + size[1]]))
+        latents = torch.zeros(1, self.channels, parts[0].shape[2], *cfg.latent_size)
+        for i, (part, size) in enumerate(zip(parts, cfg.camera_sizes(), strict=True)):
+            top, left = self._camera_origin(i)
+            top, left = top // 16, left // 16
+            latents[..., top : top + size[0] // 16, left : left + size[1] // 16] = part
+        if t > 1:
+            latents = latents[:, :, 1:]
+        return latents[0].permute(1, 0, 2, 3).contiguous()  # [T', C, h, w]
+
+    def _encode_clip(self, clip: Tensor) -> Tensor:
+        """One camera's clip [1, 3, T, H, W] in [-1, 1] -> normalized mean latents [1, C, T', h, w]."""
         p = next(self.vae.parameters())
         mu = self.vae.encode(clip.to(p.device, p.dtype)).latent_dist.mean.float().cpu()
-        if t > 1:
-            mu = mu[:, :, 1:]
         mean = self.latents_mean.view(1, -1, 1, 1, 1)
         std = self.latents_std.view(1, -1, 1, 1, 1)
-        return ((mu - mean) / std)[0].permute(1, 0, 2, 3).contiguous()  # [T', C, h, w]
+        return (mu - mean) / std
 
     @torch.no_grad()
     def commit(
