@@ -326,3 +326,23 @@ def test_a_corrupt_state_file_stops_the_server_at_start(wam, tmp_path) -> None:
     (state / "drawer-close-00000000.safetensors").write_bytes(b"not a state file")
     with pytest.raises(ValueError, match="not a readable WCD task state"):
         PolicyServer(wam, ServerConfig(port=0, state_dir=str(state)), planner_config(2))
+
+
+def test_openpi_style_flat_observation_keys_without_a_reset(wam, env) -> None:
+    """openpi clients send flat keys and never a reset: a default task starts the episode, and the
+    reply is openpi's `actions` [L, A]."""
+    from wcd.serve.session import SessionConfig
+
+    cfg = ServerConfig(port=0, session=SessionConfig(default_task=TASK))
+    obs, _ = env.reset(seed=0)
+    with BackgroundServer(wam, cfg, planner_config(2)) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            reply = client.request(
+                {
+                    "observation/image": obs["image"],
+                    "observation/state": obs["state"],
+                    "prompt": "x",
+                }
+            )
+            assert reply["actions"].shape == (8, 4) and reply["actions"].dtype == np.float32
+            assert client.status()["task"] == TASK and client.status()["pending"]

@@ -336,6 +336,10 @@ class Session:
                 source = source[-1] if source else None
             observation = self._observation(source, first=True)
         decision = self._act(observation, msg)
+        if "obs" not in msg:  # openpi's flat keys: openpi's reply, the chunk as actions [L, A]
+            self._padded_pending = False
+            actions = np.ascontiguousarray(self._to_robot(decision.actions), dtype=np.float32)
+            return {"actions": actions, **self._summary(decision, msg)}
         spec = self.spec
         k = spec.frames_per_chunk
         per = spec.chunk_length // k
