@@ -8,8 +8,8 @@ Two dialects share one session, told apart per message:
   ``reset: True`` and a ``prompt`` resets; ``compute_kv_cache: True`` with ``obs`` (the key-frame
   observation maps) and ``state`` (the executed action array) is the feedback; anything else is
   an infer whose reply is ``{"action": [A, F, N]}`` (action channels, latent frames, actions per
-  latent frame). Flat openpi keys (``observation/image``, ``observation/state``) are accepted as
-  the observation of an infer.
+  latent frame). An infer with openpi's flat keys (``observation/image``,
+  ``observation/state``) gets openpi's reply, ``{"actions": [L, A]}``.
 
 Every failure is a `ProtocolError` with a stable ``code``; the session validates a message fully
 before it touches the planner, so a refused message changes nothing: not the episode, not the
