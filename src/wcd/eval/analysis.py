@@ -348,6 +348,9 @@ def outcome_spread(episodes: list[Episode]) -> dict[str, Any]:
     action chunks (mean over entries of the std across candidates), and how often some branches
     succeed within the chunk while others do not."""
     real, imagined, actions, mixed = [], [], [], []
+    travel_rho: list[float] = []
+    travel_chosen: list[float] = []
+    travel_mean: list[float] = []
     for e in episodes:
         for d in e.get("decisions", []):
             b = d.get("branch")
@@ -358,6 +361,14 @@ def outcome_spread(episodes: list[Episode]) -> dict[str, Any]:
             actions.append(b["action_spread"])
             s = b["chunk_success"]
             mixed.append(0 < sum(s) < len(s))
+            travel = b.get("hand_travel")
+            h = (d.get("scores") or {}).get("hindsight")
+            if travel and h and len(travel) == len(h):
+                rho = spearman(h, travel)
+                if math.isfinite(rho):
+                    travel_rho.append(rho)
+                travel_chosen.append(travel[int(d["chosen"])])
+                travel_mean.append(float(np.mean(travel)))
     if not real:
         return {"steps": 0}
     return {
@@ -369,6 +380,10 @@ def outcome_spread(episodes: list[Episode]) -> dict[str, Any]:
         "chunk_success_mixed": rate(sum(mixed), len(mixed)),
         "real_spread": real,
         "imagined_spread": imagined,
+        # does a low hindsight error mean a candidate that moves the hand less?
+        "hindsight_vs_travel_spearman": float(np.mean(travel_rho)) if travel_rho else math.nan,
+        "travel_chosen_mean": float(np.mean(travel_chosen)) if travel_chosen else math.nan,
+        "travel_all_mean": float(np.mean(travel_mean)) if travel_mean else math.nan,
     }
 
 

@@ -8,7 +8,8 @@ Restoring is bitwise (see `wcd.envs.branching`), so branching never changes the 
 executed candidate's hindsight error equals the planner's backward error for it exactly.
 
 Each call also logs how much the branches' *real* outcomes differ (spread of the realized
-latent futures, of the action chunks, and which branches succeeded within the chunk): a score can
+latent futures, of the action chunks, how far the hand moved in each branch, and which branches
+succeeded within the chunk): a score can
 rank the imagined videos' accuracy well and still not change what happens when the candidates'
 actions barely differ.
 """
@@ -57,6 +58,8 @@ class BranchHindsight:
         errors: list[float] = []
         reals: list[Tensor] = []
         succeeded: list[bool] = []
+        travel: list[float] = []
+        start = env.privileged_obs[:3]  # hand xyz, as in the proprioception
         try:
             for i in range(candidates.n):
                 env.restore(snap)
@@ -68,6 +71,7 @@ class BranchHindsight:
                 errors.append(float(torch.nanmean(err)))
                 reals.append(real.detach())
                 succeeded.append(bool(chunk.successes.any()))
+                travel.append(float(((chunk.states[-1, :3] - start) ** 2).sum() ** 0.5))
         finally:
             env.restore(snap)
         common = min(r.shape[0] for r in reals)  # branches that ended early have fewer frames
@@ -77,6 +81,9 @@ class BranchHindsight:
                 "imagined_spread": _spread(candidates.video[:, :common].detach()),
                 "action_spread": _spread(candidates.actions.detach()),
                 "chunk_success": succeeded,
+                # metres the hand moved over each branch's chunk: does a low hindsight error
+                # just mean a candidate that barely moves?
+                "hand_travel": travel,
             }
         )
         return torch.tensor(errors, dtype=torch.float64)

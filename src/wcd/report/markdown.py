@@ -294,6 +294,14 @@ def build_report(root: str | Path, out: str | Path | None = None) -> Path:
             f"branches succeed within the chunk and others do not: {pct(sp['chunk_success_mixed'])}.",
             "",
         ]
+        if math.isfinite(sp.get("hindsight_vs_travel_spearman", math.nan)):
+            md += [
+                "Hand travel over the chunk: mean within-step Spearman between hindsight error "
+                f"and the metres the hand moved {_num(sp['hindsight_vs_travel_spearman'])}; the "
+                f"executed candidate moved {_num(sp['travel_chosen_mean'])} m on average, the "
+                f"average candidate {_num(sp['travel_all_mean'])} m.",
+                "",
+            ]
         F.spread_plot(sp, figs / "spread.png")
         md += ["![spread](figures/spread.png)", ""]
 
