@@ -21,7 +21,7 @@ from typing import Any
 
 from wcd.cli import UserError
 
-DEFAULT_TASKS = "drawer-close,button-press-topdown"
+DEFAULT_TASKS = "door-open,button-press-topdown"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -59,7 +59,7 @@ class TrainConfig:
     """Frames per autoencoder batch."""
     ae_lr: float = 2e-3
     """Peak learning rate of the autoencoder stage."""
-    wam_steps: int = 6000
+    wam_steps: int = 3500
     """Optimizer steps of the WAM stage (video and action flow together)."""
     wam_batch: int = 64
     """Windows per WAM batch."""

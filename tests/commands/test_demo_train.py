@@ -1,0 +1,56 @@
+"""`wcd demo` and `wcd train` end to end (short runs)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from wcd.cli import main
+from wcd.wam.tiny import REFERENCE_DIR
+from wcd.wam.tiny.model import WEIGHTS_FILE
+
+
+@pytest.mark.skipif(not (REFERENCE_DIR / WEIGHTS_FILE).exists(), reason="no reference checkpoint")
+def test_demo_runs_both_planners_and_writes_a_picture_per_episode(tmp_path, capsys) -> None:
+    pytest.importorskip("matplotlib")
+    rc = main(
+        [
+            "demo",
+            "--tasks",
+            "drawer-close",
+            "--scenes",
+            "hard",
+            "--seeds",
+            "3",
+            "--n",
+            "2",
+            "--max-steps",
+            "16",
+            "--out",
+            str(tmp_path),
+        ]
+    )
+    assert rc == 0
+    out = capsys.readouterr().out
+    assert "base success" in out and "drawer-close" in out
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == [
+        "drawer-close-hard-3-base.png",
+        "drawer-close-hard-3-wcd.png",
+    ]
+
+
+def test_demo_refuses_a_task_the_model_does_not_know(tmp_path, capsys) -> None:
+    if not (REFERENCE_DIR / WEIGHTS_FILE).exists():
+        pytest.skip("no reference checkpoint")
+    assert main(["demo", "--tasks", "assembly", "--out", str(tmp_path)]) == 2
+    assert "not on assembly" in capsys.readouterr().err
+
+
+def test_train_refuses_a_missing_dataset_and_an_existing_run(tmp_path, capsys) -> None:
+    assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "r")]) == 2
+    assert "cannot read the dataset" in capsys.readouterr().err
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "train_state.json").write_text(json.dumps({}))
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
+    assert "--resume" in capsys.readouterr().err
