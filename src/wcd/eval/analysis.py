@@ -244,7 +244,9 @@ def selection_quality(episodes: list[Episode]) -> dict[str, Any]:
     for e, d in _steps_with_hindsight(episodes):
         h = np.asarray(d["scores"]["hindsight"], dtype=np.float64)
         ep = f"{e['group']}#{e['episode']}"
-        names = {**{s: (d["scores"] or {}).get(s) for s in SCORES}}
+        names = {s: (d["scores"] or {}).get(s) for s in SCORES}
+        if e["variant"] == "oracle":
+            names.pop("fused")  # Oracle-N's fused score is the hindsight error itself
         if d.get("all_frame_errors"):
             names["imagined_vs_executed"] = [
                 float(np.nanmean(row)) if row else math.nan for row in d["all_frame_errors"]
