@@ -9,7 +9,8 @@ Stage 2 (WAM): the video flow and the action flow on (history, future, actions) 
 every control step of every episode (all phase offsets of the latent stride), flow matching in the
 native sigma convention: x_sigma = (1 - sigma) x + sigma eps, target v = eps - x, sigma drawn
 uniformly and passed through the inference schedule's shift. The action flow is conditioned on
-the real future latents (plus a little noise, since at run time it sees imagined ones).
+the real future latents (plus a little noise, since at run time it sees imagined ones) and learns
+the executed actions (inverse dynamics) or the experts' clean labels (`action_target`).
 
 Scene protocols (`TrainConfig.protocol`), applied to both stages:
 - ``limited-randomization``: the first `clean_fraction` of the steps draw clean (easy) scenes
@@ -28,7 +29,7 @@ import json
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Protocol
 
@@ -684,8 +685,3 @@ def train(
         },
     )
     return net.eval()
-
-
-def with_steps(cfg: TrainConfig, ae_steps: int, wam_steps: int) -> TrainConfig:
-    """A copy of `cfg` with other stage lengths (a convenience for tests and smoke runs)."""
-    return replace(cfg, ae_steps=ae_steps, wam_steps=wam_steps)
