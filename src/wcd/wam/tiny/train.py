@@ -67,7 +67,7 @@ class TrainConfig:
     wam_lr: float = 1e-3
     """Peak learning rate of the WAM stage."""
     warmup: int = 200
-    """Linear warm-up steps of each stage; then cosine decay to 10 % of the peak."""
+    """Linear warm-up steps of each stage; then cosine decay to a tenth of the peak."""
     weight_decay: float = 1e-4
     """AdamW weight decay."""
     grad_clip: float = 1.0
