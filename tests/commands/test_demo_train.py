@@ -54,3 +54,11 @@ def test_train_refuses_a_missing_dataset_and_an_existing_run(tmp_path, capsys) -
     (tmp_path / "r" / "train_state.json").write_text(json.dumps({}))
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
     assert "--resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("verb", ["train", "demo"])
+def test_help_lists_the_options(verb, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([verb, "--help"])
+    assert exc.value.code == 0
+    assert "--out" in capsys.readouterr().out
