@@ -87,7 +87,8 @@ class SweepConfig:
     threads: int = 1
     """Torch threads per worker (workers x threads should not exceed the cores)."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
-    """Planner settings shared by all variants (selector, N and score_all are set per variant)."""
+    """Planner settings shared by all variants (selector, N and score_all are set per variant,
+    the seed by `seed`)."""
 
     def __post_init__(self) -> None:
         bad = [v for v in self.variants if v not in VARIANTS]
