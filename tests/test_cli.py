@@ -34,7 +34,7 @@ class Outer:
     rate: float = 0.5
     """A rate in [0, 1]."""
     on: bool = False
-    """Switch it on."""
+    """Switch it on (100 % of the time)."""
     mode: str = "a"
     """Which mode."""
     sizes: tuple[int, ...] = (1, 2)
@@ -58,7 +58,7 @@ def test_config_overrides_from_the_command_line():
 def test_field_docstrings_become_help_and_bad_values_are_rejected(capsys):
     assert field_docs(Outer)["rate"] == "A rate in [0, 1]."
     _, parser = parse([])
-    assert "Switch it on." in parser.format_help()
+    assert "Switch it on (100 % of the time)." in parser.format_help()
     with pytest.raises(SystemExit):
         parse(["--cfg.on", "maybe"])
     assert "expected a boolean" in capsys.readouterr().err

@@ -103,7 +103,8 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str) -> 
             dest=name,
             type=parse,
             default=None,
-            help=f"{docs.get(f.name, '')} [default: {default}]",
+            # argparse formats help with %-interpolation: a literal % in a docstring must be doubled
+            help=f"{docs.get(f.name, '')} [default: {default}]".replace("%", "%%"),
             **extra,
         )
 
