@@ -194,6 +194,18 @@ def _execute(wam: Any, env: Any, cache: Any, actions: np.ndarray) -> tuple[Any, 
     return chunk, cache, latents
 
 
+def _start(wam: Any, env: Any, seed: int, scene: str, max_steps: int | None) -> tuple[Any, int]:
+    """Reset the environment and a fresh cache holding its first frame; also the step budget."""
+    obs, _ = env.reset(seed=int(seed), options={"scene": scene})
+    cache = wam.commit(
+        wam.reset(env.task),
+        wam.encode(obs["image"][None]),
+        torch.as_tensor(obs["state"][None]),
+        None,
+    )
+    return cache, max_steps if max_steps is not None else env.config.max_steps
+
+
 def branch_prefix(
     wam: Any, env: Any, seed: int, scene: str, prefix: int, n: int = 8, max_steps: int | None = None
 ) -> BranchResult | None:
@@ -202,14 +214,7 @@ def branch_prefix(
     Base. None if the episode ended before the prefix."""
     from wcd.online.audit import frame_errors
 
-    obs, _ = env.reset(seed=int(seed), options={"scene": scene})
-    cache = wam.commit(
-        wam.reset(env.task),
-        wam.encode(obs["image"][None]),
-        torch.as_tensor(obs["state"][None]),
-        None,
-    )
-    budget = max_steps if max_steps is not None else env.config.max_steps
+    cache, budget = _start(wam, env, seed, scene, max_steps)
     steps = 0
     for m in range(prefix):
         c = _base_chunk(wam, cache, seed, m)
@@ -254,14 +259,7 @@ def run_base_episode(
     `PlannerConfig(n_candidates=1, selector="random")` (same noise streams, candidate 0), minus
     the audit, features and predictor updates that Base does not use. For long measurements."""
     t0 = time.perf_counter()
-    obs, _ = env.reset(seed=int(seed), options={"scene": scene})
-    cache = wam.commit(
-        wam.reset(env.task),
-        wam.encode(obs["image"][None]),
-        torch.as_tensor(obs["state"][None]),
-        None,
-    )
-    budget = max_steps if max_steps is not None else env.config.max_steps
+    cache, budget = _start(wam, env, seed, scene, max_steps)
     steps, m, success = 0, 0, False
     seconds = []
     while steps < budget:
