@@ -26,6 +26,8 @@ import numpy as np
 import torch
 from websockets.exceptions import ConnectionClosed
 
+from wcd.testing.fuzz import mutate
+
 TASK = "drawer-close"
 
 
@@ -44,21 +46,6 @@ def small_wam():
         action_steps=3,
     )
     return TinyWAM(TinyWAMNet(cfg).eval(), name="tiny-wam:fuzz")
-
-
-def mutate(data: bytes, rng: random.Random) -> bytes:
-    b = bytearray(data)
-    for _ in range(rng.randint(1, 6)):
-        op = rng.random()
-        if op < 0.4 and b:
-            b[rng.randrange(len(b))] = rng.randrange(256)
-        elif op < 0.6 and b:
-            del b[rng.randrange(len(b))]
-        elif op < 0.8:
-            b.insert(rng.randrange(len(b) + 1), rng.randrange(256))
-        else:
-            b = b[: rng.randrange(len(b) + 1)]
-    return bytes(b)
 
 
 def random_value(rng: random.Random, depth: int = 0):
@@ -157,7 +144,7 @@ def main() -> int:
             if op < 0.25:
                 data: bytes | str = bytes(rng.randrange(256) for _ in range(rng.randint(0, 64)))
             elif op < 0.5:
-                data = mutate(rng.choice(valid), rng)
+                data = mutate(rng.choice(valid), rng, max_edits=6)
             elif op < 0.7:
                 value = random_value(rng)
                 if rng.random() < 0.7:  # mostly maps: they reach the message dispatch

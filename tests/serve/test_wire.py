@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from wcd.serve.wire import WireError, packb, unpackb
+from wcd.testing.fuzz import mutate
 
 
 def test_arrays_round_trip_with_dtype_and_shape() -> None:
@@ -76,22 +77,6 @@ def test_wrong_byte_count_bad_shape_ext_types_and_garbage_are_refused() -> None:
         deep = [deep]
     with pytest.raises(WireError, match="deeper"):
         unpackb(msgpack.packb(deep))
-
-
-def mutate(data: bytes, rng: random.Random) -> bytes:
-    """A malformed variant of a valid message: flipped, dropped, inserted or truncated bytes."""
-    b = bytearray(data)
-    for _ in range(rng.randint(1, 4)):
-        op = rng.random()
-        if op < 0.4 and b:
-            b[rng.randrange(len(b))] = rng.randrange(256)
-        elif op < 0.6 and b:
-            del b[rng.randrange(len(b))]
-        elif op < 0.8:
-            b.insert(rng.randrange(len(b) + 1), rng.randrange(256))
-        else:
-            b = b[: rng.randrange(len(b) + 1)]
-    return bytes(b)
 
 
 def test_fuzzed_messages_decode_or_raise_wire_error_only() -> None:
