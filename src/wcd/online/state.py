@@ -159,6 +159,26 @@ def atomic_save_safetensors(
         os.close(dir_fd)
 
 
+def remove_stale_temporaries(directory: Path) -> list[Path]:
+    """Delete the temporary files of saves whose writer died (its process no longer exists)."""
+    removed = []
+    for tmp in directory.glob(".*.tmp"):
+        try:
+            pid = int(tmp.name.rsplit(".", 2)[-2])
+        except ValueError:
+            continue
+        try:
+            os.kill(pid, 0)  # signal 0: only asks whether the process exists
+            continue
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue  # it exists, under another user
+        tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed
+
+
 def task_filename(task: str) -> str:
     """A file name for a task's state: safe characters plus a short hash (distinct tasks never collide)."""
     safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", task)[:80]
@@ -184,6 +204,8 @@ class TaskStateStore:
         self.directory = None if directory is None else Path(directory)
         self.seed = seed
         self._states: dict[str, TaskState] = {}
+        if self.directory is not None and self.directory.is_dir():
+            remove_stale_temporaries(self.directory)
 
     def path(self, task: str) -> Path:
         if self.directory is None:
