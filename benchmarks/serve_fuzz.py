@@ -111,7 +111,7 @@ def main() -> int:
     from wcd.envs import MetaWorldEnv
     from wcd.planner import PlannerConfig
     from wcd.serve import BackgroundServer, PolicyClient, ServerConfig, packb
-    from wcd.serve.runtime import key_frame_indices
+    from wcd.wam.protocol import key_frame_indices
 
     rng = random.Random(args.seed)
     env = MetaWorldEnv(TASK)

@@ -23,8 +23,7 @@ from torch import Tensor
 
 from wcd.online.audit import frame_errors
 from wcd.planner import Decision, HindsightFn, Planner
-from wcd.wam.protocol import Candidates, Observation
-from wcd.wam.tiny.evaluate import key_frame_indices
+from wcd.wam.protocol import Candidates, Observation, key_frame_indices
 
 
 def _spread(x: Tensor) -> float:

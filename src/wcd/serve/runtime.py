@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from wcd.serve.client import PolicyClient
+from wcd.wam.protocol import key_frame_indices
 
 
 @dataclass
@@ -36,13 +37,6 @@ class RemoteEpisode:
     seconds: float = 0.0
     round_trip_ms: list[float] = field(default_factory=list)
     """Client-side milliseconds of every infer and feedback request."""
-
-
-def key_frame_indices(n: int, stride: int, frames: int) -> list[int]:
-    """Indices, among the n frames seen along a chunk, of the latent frames' real frames (the
-    last frame stands in when the episode ended before the first key frame)."""
-    idx = [k * stride - 1 for k in range(1, frames + 1) if k * stride - 1 < n]
-    return idx or [n - 1]
 
 
 def run_remote_episode(

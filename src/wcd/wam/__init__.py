@@ -8,6 +8,7 @@ from wcd.wam.protocol import (
     WAMSpec,
     WorldActionModel,
     check_latents,
+    key_frame_indices,
 )
 from wcd.wam.sampling import candidate_noise, derive_seed, propose
 
@@ -21,5 +22,6 @@ __all__ = [
     "candidate_noise",
     "check_latents",
     "derive_seed",
+    "key_frame_indices",
     "propose",
 ]

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from wcd.wam.tiny.evaluate import key_frame_indices, wilson
+from wcd.wam.protocol import key_frame_indices
+from wcd.wam.tiny.evaluate import wilson
 
 
 def test_key_frames_are_the_frames_after_every_stride_th_action() -> None:

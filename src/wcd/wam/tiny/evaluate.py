@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from wcd.planner import Planner, StepRecord
-from wcd.wam.protocol import Observation
+from wcd.wam.protocol import Observation, key_frame_indices
 
 
 @dataclass
@@ -67,12 +67,6 @@ def make_env(wam: Any, task: str, **overrides: Any) -> Any:
     if camera is not None:
         overrides.setdefault("camera", camera)
     return MetaWorldEnv(task, **overrides)
-
-
-def key_frame_indices(n: int, stride: int, frames: int) -> list[int]:
-    """Indices (into the n frames observed along a chunk) of the latent frames' real frames."""
-    idx = [k * stride - 1 for k in range(1, frames + 1) if k * stride - 1 < n]
-    return idx or [n - 1]
 
 
 def run_episode(
