@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -9,7 +10,11 @@ import numpy as np
 
 
 class _Env(Protocol):
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]: ...
+    def step(
+        self, action: np.ndarray, *, render: bool = True
+    ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]: ...
+
+    def render(self) -> np.ndarray | None: ...
 
 
 @dataclass
@@ -17,7 +22,8 @@ class ChunkResult:
     """The outcome of executing up to K actions; n = how many ran before the episode ended."""
 
     frames: np.ndarray
-    """uint8 [n, H, W, 3]: frame i is observed after action i ([n, 0, 0, 3] without images)."""
+    """uint8 [m, H, W, 3]: the rendered frames, frame j observed after action `frame_steps[j]`
+    (m = n when every step was rendered; [n, 0, 0, 3] without images)."""
     states: np.ndarray
     """float32 [n, 4]: proprioception after each action."""
     rewards: np.ndarray
@@ -30,6 +36,8 @@ class ChunkResult:
     """The episode ran out of its step budget."""
     infos: list[dict[str, Any]] = field(default_factory=list)
     """The step infos."""
+    frame_steps: np.ndarray | None = None
+    """int [m]: the action index each frame follows (None: every action, frame i after action i)."""
 
     @property
     def n(self) -> int:
@@ -41,28 +49,58 @@ class ChunkResult:
         """Whether the episode is over."""
         return self.terminated or self.truncated
 
+    def frames_after(self, steps: Sequence[int]) -> np.ndarray:
+        """The frames observed after the actions `steps`, uint8 [len(steps), H, W, 3].
 
-def execute_chunk(env: _Env, actions: np.ndarray) -> ChunkResult:
+        Raises KeyError for a step that was not rendered (see `execute_chunk`'s `render_at`).
+        """
+        if self.frame_steps is None:
+            return self.frames[list(steps)]
+        where = {int(s): j for j, s in enumerate(self.frame_steps)}
+        missing = [int(s) for s in steps if int(s) not in where]
+        if missing:
+            raise KeyError(f"no frame was rendered after actions {missing} of this chunk")
+        return self.frames[[where[int(s)] for s in steps]]
+
+
+def execute_chunk(
+    env: _Env, actions: np.ndarray, render_at: Collection[int] | None = None
+) -> ChunkResult:
     """Step `env` through `actions` [K, 4], stopping early if the episode ends.
 
     Returns the frame observed after every executed action (frame 0 after action 0), so that a
     world model's imagined chunk can be compared frame by frame with what really happened.
+
+    Args:
+        env: the environment.
+        actions: [K, action_dim].
+        render_at: render only after these action indices, and after the last executed action
+            (the next decision's observation); None renders every step. Rendering is most of
+            a step's cost, and a planner only looks at its key frames.
     """
     actions = np.asarray(actions, dtype=np.float32)
     if actions.ndim != 2:
         raise ValueError(f"actions must be [K, action_dim], got shape {actions.shape}")
-    frames, states, rewards, successes, infos = [], [], [], [], []
+    frames, frame_steps, states, rewards, successes, infos = [], [], [], [], [], []
     terminated = truncated = False
-    for action in actions:
-        obs, reward, terminated, truncated, info = env.step(action)
+    for i, action in enumerate(actions):
+        render = render_at is None or i in render_at or i == len(actions) - 1
+        obs, reward, terminated, truncated, info = env.step(action, render=render)
         if "image" in obs:
             frames.append(obs["image"])
+            frame_steps.append(i)
         states.append(obs["state"])
         rewards.append(reward)
         successes.append(bool(info.get("is_success", False)))
         infos.append(info)
         if terminated or truncated:
             break
+    if render_at is not None and (not frame_steps or frame_steps[-1] != len(states) - 1):
+        # the episode ended on a step that was not rendered: its frame is the last observation
+        image = env.render()
+        if image is not None:
+            frames.append(image)
+            frame_steps.append(len(states) - 1)
     return ChunkResult(
         frames=np.stack(frames) if frames else np.zeros((len(states), 0, 0, 3), np.uint8),
         states=np.stack(states).astype(np.float32),
@@ -71,4 +109,21 @@ def execute_chunk(env: _Env, actions: np.ndarray) -> ChunkResult:
         terminated=bool(terminated),
         truncated=bool(truncated),
         infos=infos,
+        frame_steps=None if render_at is None else np.asarray(frame_steps, dtype=np.int64),
     )
+
+
+def execute_key_frames(
+    env: _Env, actions: np.ndarray, stride: int, frames: int
+) -> tuple[ChunkResult, np.ndarray, np.ndarray]:
+    """Execute `actions` [K, 4] rendering only what a planner looks at: the key frames (one
+    every `stride` actions, `frames` of them, see `key_frame_indices`) and the last frame.
+
+    Returns (the chunk, key frames uint8 [k, H, W, 3], proprioception at them float32 [k, 4]);
+    k < `frames` when the episode ended early.
+    """
+    from wcd.wam.protocol import key_frame_indices
+
+    chunk = execute_chunk(env, actions, key_frame_indices(len(actions), stride, frames))
+    idx = key_frame_indices(chunk.n, stride, frames)
+    return chunk, chunk.frames_after(idx), chunk.states[idx]

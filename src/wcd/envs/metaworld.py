@@ -25,6 +25,7 @@ branching API; see `wcd.envs.branching` and `wcd.envs.chunk`.
 from __future__ import annotations
 
 import functools
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
@@ -214,9 +215,13 @@ class MetaWorldEnv(gym.Env):
         return self._obs(), info
 
     def step(
-        self, action: np.ndarray
+        self, action: np.ndarray, *, render: bool = True
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
-        """Apply one action [4] in [-1, 1]; returns (obs, reward, terminated, truncated, info)."""
+        """Apply one action [4] in [-1, 1]; returns (obs, reward, terminated, truncated, info).
+
+        With ``render=False`` the camera is skipped (obs has no "image"); `render()` draws the
+        frame of this state later if it is wanted after all.
+        """
         if self._done:
             raise RuntimeError("the episode is over: call reset() first")
         action = np.clip(np.asarray(action, dtype=np.float32).reshape(4), -1.0, 1.0)
@@ -225,19 +230,24 @@ class MetaWorldEnv(gym.Env):
         self.steps += 1
         success = bool(raw_info.get("success", 0.0))
         self.succeeded = self.succeeded or success
-        self._image = self._render()
+        self._image = self._render() if render else None
         terminated = success and self.config.terminate_on_success
         truncated = not terminated and self.steps >= self.config.max_steps
         self._done = terminated or truncated
         return self._obs(), float(reward), terminated, truncated, self._info(success)
 
     def render(self) -> np.ndarray | None:
-        """The last rendered image, uint8 [H, W, 3] (None when images are off)."""
+        """The camera image of the current state, uint8 [H, W, 3] (None when images are off)."""
+        if self._image is None:
+            self._image = self._render()
         return None if self._image is None else self._image.copy()
 
-    def step_chunk(self, actions: np.ndarray) -> ChunkResult:
-        """Execute an action chunk [K, 4]; the frames observed along it (see `execute_chunk`)."""
-        return execute_chunk(self, actions)
+    def step_chunk(
+        self, actions: np.ndarray, render_at: Collection[int] | None = None
+    ) -> ChunkResult:
+        """Execute an action chunk [K, 4]; the frames observed along it (see `execute_chunk`:
+        `render_at` limits rendering to those steps and the last)."""
+        return execute_chunk(self, actions, render_at)
 
     def snapshot(self) -> branching.Snapshot:
         """The full simulator and environment state, restorable in any instance of this task."""

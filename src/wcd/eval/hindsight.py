@@ -21,9 +21,10 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from wcd.envs.chunk import execute_key_frames
 from wcd.online.audit import frame_errors
 from wcd.planner import Decision, HindsightFn, Planner
-from wcd.wam.protocol import Candidates, Observation, key_frame_indices
+from wcd.wam.protocol import Candidates, Observation
 
 
 def _spread(x: Tensor) -> float:
@@ -38,7 +39,7 @@ class BranchHindsight:
     """The hindsight hook of `Planner.act`: candidates -> [N] hindsight errors (privileged).
 
     Args:
-        env: a `wcd.envs.MetaWorldEnv` at the decision step's state (snapshot/restore, step_chunk).
+        env: a `wcd.envs.MetaWorldEnv` at the decision step's state (snapshot/restore, step).
         wam: the backbone (its `encode` is E, its spec gives K and the frame stride).
     """
 
@@ -63,9 +64,8 @@ class BranchHindsight:
             for i in range(candidates.n):
                 env.restore(snap)
                 actions = candidates.actions[i].detach().to(torch.float32).numpy()
-                chunk = env.step_chunk(actions)
-                idx = key_frame_indices(chunk.n, self.stride, self.frames)
-                real = self.wam.encode(chunk.frames[idx])
+                chunk, key_frames, _ = execute_key_frames(env, actions, self.stride, self.frames)
+                real = self.wam.encode(key_frames)
                 err = frame_errors(candidates.video[i].detach(), real.detach())
                 errors.append(float(torch.nanmean(err)))
                 reals.append(real.detach())

@@ -21,8 +21,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from wcd.envs.chunk import execute_key_frames
 from wcd.planner import Planner, StepRecord
-from wcd.wam.protocol import Observation, key_frame_indices
+from wcd.wam.protocol import Observation
 
 
 @dataclass
@@ -82,7 +83,8 @@ def run_episode(
 
     Args:
         planner: a planner over a backbone whose spec matches the environment (64x64, 4-D actions).
-        env: a `wcd.envs.MetaWorldEnv` (anything with reset/step_chunk and a `task`).
+        env: a `wcd.envs.MetaWorldEnv` (anything with reset, step(action, render=), render()
+            and a `task`).
         seed: the episode seed of both the environment and the planner.
         scene: "easy" or "hard".
         keep: keep every candidate's imagined latents and the real frames (for pictures).
@@ -103,19 +105,19 @@ def run_episode(
         actions = decision.actions
         if max_steps is not None:
             actions = actions[: max(max_steps - steps, 1)]
-        chunk = env.step_chunk(actions)
+        chunk, key_frames, key_states = execute_key_frames(
+            env, actions, stride, spec.frames_per_chunk
+        )
         steps += chunk.n
         success = success or bool(chunk.successes.any())
-        idx = key_frame_indices(chunk.n, stride, spec.frames_per_chunk)
         record = planner.observe(
-            Observation(frames=chunk.frames[idx], state=chunk.states[idx]),
-            executed_actions=actions[: chunk.n],
+            Observation(frames=key_frames, state=key_states), executed_actions=actions[: chunk.n]
         )
         result.decisions.append(
             DecisionLog(
                 record=record,
                 imagined=decision.candidates.video.detach().clone() if keep else None,
-                real_frames=chunk.frames[idx] if keep else chunk.frames[:0],
+                real_frames=key_frames if keep else key_frames[:0],
                 before=last if keep else last[:0],
             )
         )
@@ -179,11 +181,10 @@ def _execute(wam: Any, env: Any, cache: Any, actions: np.ndarray) -> tuple[Any, 
     """Run a chunk; commit what was seen. Returns (chunk result, new cache, real key latents)."""
     spec = wam.spec
     stride = spec.chunk_length // spec.frames_per_chunk
-    chunk = env.step_chunk(actions)
-    idx = key_frame_indices(chunk.n, stride, spec.frames_per_chunk)
-    latents = wam.encode(chunk.frames[idx])
+    chunk, key_frames, key_states = execute_key_frames(env, actions, stride, spec.frames_per_chunk)
+    latents = wam.encode(key_frames)
     cache = wam.commit(
-        cache, latents, torch.as_tensor(chunk.states[idx]), torch.as_tensor(actions[: chunk.n])
+        cache, latents, torch.as_tensor(key_states), torch.as_tensor(actions[: chunk.n])
     )
     return chunk, cache, latents
 
