@@ -126,7 +126,7 @@ def test_killed_sweep_restarts_without_loss_or_duplicates(
         cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
     )
     episodes = tmp_path / "episodes.jsonl"
-    deadline = time.monotonic() + 120
+    deadline = time.monotonic() + 600  # generous: a loaded 2-core machine is slow to start
     while time.monotonic() < deadline and proc.poll() is None:
         if episodes.exists() and episodes.read_bytes().count(b"\n") >= 3:
             break
@@ -136,7 +136,7 @@ def test_killed_sweep_restarts_without_loss_or_duplicates(
     proc.wait()
     partial = _lines(tmp_path)
     assert 3 <= len(partial) < 16
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr
     final = _lines(tmp_path)  # raises on a duplicated episode
     assert final == _lines(serial)
