@@ -11,7 +11,9 @@ from wcd.planner import PlannerConfig
 
 
 def test_wcd_help_lists_every_verb():
-    out = subprocess.run([sys.executable, "-m", "wcd.cli", "--help"], capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [sys.executable, "-m", "wcd.cli", "--help"], capture_output=True, text=True, check=True
+    ).stdout
     for verb in VERBS:
         assert verb in out
 
@@ -50,7 +52,9 @@ def parse(argv):
 
 
 def test_config_overrides_from_the_command_line():
-    cfg, _ = parse(["--cfg.rate", "0.25", "--cfg.on", "true", "--cfg.sizes", "4,5,6", "--cfg.inner.depth", "7"])
+    cfg, _ = parse(
+        ["--cfg.rate", "0.25", "--cfg.on", "true", "--cfg.sizes", "4,5,6", "--cfg.inner.depth", "7"]
+    )
     assert cfg == Outer(rate=0.25, on=True, sizes=(4, 5, 6), inner=Inner(depth=7))
     assert parse([])[0] == Outer()  # nothing given: the dataclass defaults
 
@@ -69,7 +73,9 @@ def test_planner_config_round_trips_and_literals_are_choices(capsys):
     assert from_dict(PlannerConfig, to_dict(cfg)) == cfg
     parser = argparse.ArgumentParser()
     add_config_args(parser, PlannerConfig, "planner")
-    args = parser.parse_args(["--planner.surprisal.mode", "replay", "--planner.predictor.warmup", "4"])
+    args = parser.parse_args(
+        ["--planner.surprisal.mode", "replay", "--planner.predictor.warmup", "4"]
+    )
     built = config_from_args(PlannerConfig, args, "planner")
     assert built.surprisal.mode == "replay" and built.predictor.warmup == 4
     with pytest.raises(SystemExit):
