@@ -7,7 +7,8 @@ Importing this package chooses a headless OpenGL backend for MuJoCo (EGL, else O
     env = gymnasium.make("wcd/MetaWorld-pick-place-v0", camera="corner2", scene="hard")
 
 Public API: `MetaWorldEnv`, `EnvConfig`, `HardSceneConfig`, `Snapshot`, `ChunkResult`,
-`execute_chunk` and `execute_key_frames`, the task sets `MT10` and `MT50`, `resolve_tasks`, `instruction`, `make_expert`.
+`execute_chunk` and `execute_key_frames`, the task sets `MT10` and `MT50`, `resolve_tasks`,
+`instruction`, `make_expert`.
 """
 
 from __future__ import annotations
