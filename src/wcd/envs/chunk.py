@@ -84,7 +84,7 @@ def execute_chunk(
     frames, frame_steps, states, rewards, successes, infos = [], [], [], [], [], []
     terminated = truncated = False
     for i, action in enumerate(actions):
-        render = render_at is None or i in render_at or i == len(actions) - 1
+        render = render_at is None or i in render_at
         obs, reward, terminated, truncated, info = env.step(action, render=render)
         if "image" in obs:
             frames.append(obs["image"])
@@ -96,7 +96,7 @@ def execute_chunk(
         if terminated or truncated:
             break
     if render_at is not None and (not frame_steps or frame_steps[-1] != len(states) - 1):
-        # the episode ended on a step that was not rendered: its frame is the last observation
+        # the last executed step's frame is the next observation: draw it if it was skipped
         image = env.render()
         if image is not None:
             frames.append(image)
