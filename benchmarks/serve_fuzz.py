@@ -108,10 +108,10 @@ def main() -> int:
     args = parser.parse_args()
     torch.set_num_threads(1)
 
+    from wcd.base.keyframes import key_frame_indices
     from wcd.envs import MetaWorldEnv
     from wcd.planner import PlannerConfig
     from wcd.serve import BackgroundServer, PolicyClient, ServerConfig, packb
-    from wcd.wam.protocol import key_frame_indices
 
     rng = random.Random(args.seed)
     env = MetaWorldEnv(TASK)

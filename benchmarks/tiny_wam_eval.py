@@ -112,7 +112,7 @@ def _run(
 
 
 def report_success(results: list[dict]) -> None:
-    from wcd.wam.tiny.evaluate import wilson
+    from wcd.base.stats import wilson
 
     tasks = sorted({r["task"] for r in results}, key=[r["task"] for r in results].index)
     print(f"\n{'task':<24} {'easy':>22} {'hard':>22}")

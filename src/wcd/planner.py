@@ -30,11 +30,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from wcd.base.seeds import derive_seed
 from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.predictor import PredictorConfig
 from wcd.online.state import TaskState, TaskStateStore
 from wcd.scores.effort import path_effort
-from wcd.scores.features import Features, candidate_features
+from wcd.scores.features import Features, candidate_features, feature_dims
 from wcd.scores.surprisal import (
     Surprisal,
     SurprisalAccumulator,
@@ -44,7 +45,7 @@ from wcd.scores.surprisal import (
 )
 from wcd.select import Choice, SelectorName, StepScores, make_selector
 from wcd.wam.protocol import Candidates, Observation, WorldActionModel
-from wcd.wam.sampling import candidate_noise, derive_seed, propose
+from wcd.wam.sampling import candidate_noise, propose
 
 HindsightFn = Callable[[Candidates], Tensor]
 """Privileged hook: the hindsight error of every candidate ([N]), e.g. by branching a simulator."""
@@ -162,9 +163,7 @@ class Planner:
         self.model = model
         self.config = config or PlannerConfig()
         self.selector = make_selector(self.config.selector)
-        spec = model.spec
-        k, c = spec.latent_shape[:2]
-        self.dims = (spec.video_schedule.steps, 2 * k * c, k)
+        self.dims = feature_dims(model.spec)
         if store is not None and store.dims != self.dims:
             raise ValueError(
                 f"the state store expects feature sizes {store.dims}, the backbone gives {self.dims}"

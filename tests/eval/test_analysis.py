@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
+from wcd.base.stats import wilson
 from wcd.eval import analysis as A
-from wcd.eval.stats import wilson
 from wcd.eval.store import append_line, write_json
 
 # task -> horizon group, and successes out of 10 per variant

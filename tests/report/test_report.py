@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from tests.eval.test_analysis import results  # noqa: F401  (the hand-built results folder)
-from wcd.eval.stats import wilson
+from wcd.base.stats import wilson
 
 # the `wcd` command of this interpreter (running wcd.cli as __main__ would duplicate its
 # UserError class)

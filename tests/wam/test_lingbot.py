@@ -31,7 +31,7 @@ TEXT_DIM = 16
 
 def text_encoder(prompt: str) -> torch.Tensor:
     """A deterministic stand-in for UMT5: [6, TEXT_DIM] per prompt."""
-    from wcd.wam.sampling import derive_seed
+    from wcd.base.seeds import derive_seed
 
     g = torch.Generator().manual_seed(derive_seed("text", prompt))
     return torch.randn(6, TEXT_DIM, generator=g)

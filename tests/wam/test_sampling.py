@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from wcd.wam import candidate_noise, derive_seed, propose
+from wcd.wam import candidate_noise, propose
 from wcd.wam.protocol import WorldActionModel
 
 
@@ -14,12 +14,6 @@ def test_candidate_noise_is_seeded_and_prefix_stable():
     assert not torch.equal(a[0], a[1])
     assert not torch.equal(a, candidate_noise(7, 4, 8, (2, 4, 1, 1), "video"))
     assert not torch.equal(a, candidate_noise(7, 3, 8, (2, 4, 1, 1), "action"))
-
-
-def test_derive_seed_is_stable_and_distinct():
-    assert derive_seed(1, "a") == derive_seed(1, "a")
-    assert derive_seed(1, "a") != derive_seed(1, "b") != derive_seed(2, "a")
-    assert 0 <= derive_seed("x") < 2**63
 
 
 def test_propose_shapes_and_that_the_mixture_backbone_is_a_protocol_instance(mixture):

@@ -8,6 +8,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from wcd.base.keyframes import key_frame_indices
+
 
 class _Env(Protocol):
     def step(
@@ -122,8 +124,6 @@ def execute_key_frames(
     Returns (the chunk, key frames uint8 [k, H, W, 3], proprioception at them float32 [k, 4]);
     k < `frames` when the episode ended early.
     """
-    from wcd.wam.protocol import key_frame_indices
-
     chunk = execute_chunk(env, actions, key_frame_indices(len(actions), stride, frames))
     idx = key_frame_indices(chunk.n, stride, frames)
     return chunk, chunk.frames_after(idx), chunk.states[idx]

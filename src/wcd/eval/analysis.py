@@ -1,7 +1,7 @@
 """Analyses of a sweep's JSON lines: pure functions from records to tables (dicts and lists).
 
 Every rate comes with a 95 % Wilson interval; differences between variants are paired by episode
-(same task, scene and seed) with Newcombe's interval (`wcd.eval.stats.newcombe_paired`); means
+(same task, scene and seed) with Newcombe's interval (`wcd.base.stats.newcombe_paired`); means
 over decision steps come with a bootstrap interval that resamples whole episodes. Rates over a
 horizon group or overall pool the episodes of its tasks (equal to the mean of the task rates when
 every task has the same number of episodes, as in a finished sweep).
@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from wcd.base.stats import cluster_bootstrap, newcombe_paired, spearman, wilson
 from wcd.eval.config import VARIANT_LABELS, VARIANTS
-from wcd.eval.stats import cluster_bootstrap, newcombe_paired, spearman, wilson
 
 Episode = dict[str, Any]
 COLUMNS = ("H1", "H2", "H3", "overall")

@@ -16,8 +16,8 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from wcd.base.seeds import derive_seed
 from wcd.planner import PlannerConfig
-from wcd.wam.sampling import derive_seed
 
 # variant -> (selector, whether N is forced to 1)
 VARIANTS: dict[str, tuple[str, bool]] = {

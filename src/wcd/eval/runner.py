@@ -60,6 +60,7 @@ class GroupRunner:
         self, sweep: SweepConfig, group: Group, state_dir: str | Path | None = None, done: int = 0
     ) -> None:
         from wcd.online.state import TaskStateStore
+        from wcd.scores.features import feature_dims
         from wcd.wam.tiny.evaluate import make_env
 
         self.sweep, self.group = sweep, group
@@ -67,10 +68,9 @@ class GroupRunner:
         # rendered from the camera the backbone was trained on
         self.env = make_env(self.wam, group.task, max_steps=sweep.max_steps)
         config = group.planner_config(sweep)
-        spec = self.wam.spec
-        k, c = spec.latent_shape[:2]
-        dims = (spec.video_schedule.steps, 2 * k * c, k)
-        store = TaskStateStore(config.predictor, dims, directory=state_dir, seed=config.seed)
+        store = TaskStateStore(
+            config.predictor, feature_dims(self.wam.spec), directory=state_dir, seed=config.seed
+        )
         self.planner = BranchingPlanner(self.wam, config, store=store)
         self.hook: BranchHindsight | None = None
         if group.branches(sweep):
@@ -206,7 +206,7 @@ def expert_lengths(task: str, episodes: int, seed: int, max_steps: int) -> list[
 
 
 def derive_expert_seed(seed: int, task: str, i: int) -> int:
-    from wcd.wam.sampling import derive_seed
+    from wcd.base.seeds import derive_seed
 
     return derive_seed(seed, "expert-horizon", task, i) % (2**31 - 1)
 

@@ -22,11 +22,11 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 from torch import Tensor
 
+from wcd.base.seeds import derive_seed
 from wcd.config import from_dict
 from wcd.online.buffer import ReplayBuffer
 from wcd.online.predictor import OnlinePredictor, PredictorConfig
 from wcd.scores.features import Features
-from wcd.wam.sampling import derive_seed
 
 FORMAT_VERSION = 1
 

@@ -1,7 +1,7 @@
 """Candidate scores (lower is better for all of them) and planning-time features."""
 
 from wcd.scores.effort import path_effort
-from wcd.scores.features import Features, candidate_features
+from wcd.scores.features import Features, candidate_features, feature_dims
 from wcd.scores.normalize import argmin_choice, fuse, zscore
 from wcd.scores.surprisal import (
     Surprisal,
@@ -24,6 +24,7 @@ __all__ = [
     "candidate_features",
     "draw_probes",
     "exact_divergence",
+    "feature_dims",
     "fuse",
     "hutchinson_divergence",
     "path_effort",

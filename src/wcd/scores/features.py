@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from wcd.wam.protocol import Candidates
+from wcd.wam.protocol import Candidates, WAMSpec
 
 
 @dataclass
@@ -32,6 +32,14 @@ class Features:
     def select(self, index: int | list[int]) -> Features:
         idx = torch.as_tensor([index] if isinstance(index, int) else index, dtype=torch.long)
         return Features(dynamics=self.dynamics[idx], motion=self.motion[idx])
+
+
+def feature_dims(spec: WAMSpec) -> tuple[int, int, int]:
+    """The sizes of phi and of the predictor's output for a backbone: (R video solver steps,
+    2 K C motion features, K predicted per-frame errors). The online predictor and its saved
+    state are built for exactly these sizes."""
+    k, c = spec.latent_shape[:2]
+    return (spec.video_schedule.steps, 2 * k * c, k)
 
 
 def candidate_features(candidates: Candidates, last_real: Tensor | None) -> Features:

@@ -17,8 +17,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from wcd.base.keyframes import key_frame_indices
 from wcd.serve.client import PolicyClient
-from wcd.wam.protocol import key_frame_indices
 
 
 @dataclass

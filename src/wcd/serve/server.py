@@ -39,7 +39,8 @@ from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from wcd.online.state import TaskState, TaskStateStore
-from wcd.planner import Planner, PlannerConfig
+from wcd.planner import PlannerConfig
+from wcd.scores.features import feature_dims
 from wcd.serve.session import ProtocolError, Session, SessionConfig
 from wcd.serve.wire import WireError, packb, unpackb
 from wcd.wam.protocol import WorldActionModel
@@ -102,10 +103,9 @@ class PolicyServer:
         self.model = model
         self.config = config or ServerConfig()
         self.planner_config = planner or PlannerConfig()
-        dims = Planner(model, self.planner_config).dims
         self.store = TaskStateStore(
             self.planner_config.predictor,
-            dims,
+            feature_dims(model.spec),
             directory=self.config.state_dir,
             seed=self.planner_config.seed,
         )

@@ -8,9 +8,8 @@ from wcd.wam.protocol import (
     WAMSpec,
     WorldActionModel,
     check_latents,
-    key_frame_indices,
 )
-from wcd.wam.sampling import candidate_noise, derive_seed, propose
+from wcd.wam.sampling import candidate_noise, propose
 
 __all__ = [
     "ActionCondition",
@@ -21,7 +20,5 @@ __all__ = [
     "WorldActionModel",
     "candidate_noise",
     "check_latents",
-    "derive_seed",
-    "key_frame_indices",
     "propose",
 ]

@@ -149,14 +149,6 @@ class Candidates:
         )
 
 
-def key_frame_indices(n: int, stride: int, frames: int) -> list[int]:
-    """Indices, among the n frames observed along an executed chunk, of the real frames that the
-    K imagined latent frames stand for (one every `stride` control steps); when the episode ended
-    before the first key frame, the last observed frame stands in."""
-    idx = [k * stride - 1 for k in range(1, frames + 1) if k * stride - 1 < n]
-    return idx or [n - 1]
-
-
 def check_latents(name: str, x: Tensor, shape: tuple[int, ...]) -> None:
     """Raise a ValueError naming `name` unless x is [N, *shape] with N >= 1 and finite."""
     if not isinstance(x, Tensor):

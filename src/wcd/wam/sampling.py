@@ -8,19 +8,12 @@ seed, so candidate n of an N-candidate step is the same sample as candidate n of
 
 from __future__ import annotations
 
-import hashlib
-
 import torch
 from torch import Tensor
 
+from wcd.base.seeds import derive_seed
 from wcd.flow import StepHook, sample
 from wcd.wam.protocol import Cache, Candidates, WorldActionModel, check_latents
-
-
-def derive_seed(*parts: int | str) -> int:
-    """A 63-bit seed from any tuple of ints and strings (stable across runs and platforms)."""
-    digest = hashlib.blake2b(repr(parts).encode(), digest_size=8).digest()
-    return int.from_bytes(digest, "little") & ((1 << 63) - 1)
 
 
 def candidate_noise(seed: int, step: int, n: int, shape: tuple[int, ...], stream: str) -> Tensor:

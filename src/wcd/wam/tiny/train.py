@@ -40,9 +40,9 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from wcd.base.seeds import derive_seed
 from wcd.config import from_dict, to_dict
 from wcd.flow import shift_sigma
-from wcd.wam.sampling import derive_seed
 from wcd.wam.tiny.model import TinyWAMConfig, TinyWAMNet, save_model
 
 Protocol_ = Literal["limited-randomization", "all", "clean"]

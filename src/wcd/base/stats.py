@@ -18,9 +18,18 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from wcd.wam.tiny.evaluate import wilson
-
 __all__ = ["cluster_bootstrap", "newcombe_paired", "rankdata", "spearman", "wilson"]
+
+
+def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """The Wilson score interval of a binomial proportion (95 % by default)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
 
 
 def newcombe_paired(

@@ -1,11 +1,12 @@
-"""Helpers of the TinyWAM measurements: key-frame alignment and Wilson intervals."""
+"""Base helpers: key-frame alignment, Wilson intervals and derived seeds."""
 
 from __future__ import annotations
 
 import pytest
 
-from wcd.wam.protocol import key_frame_indices
-from wcd.wam.tiny.evaluate import wilson
+from wcd.base.keyframes import key_frame_indices
+from wcd.base.seeds import derive_seed
+from wcd.base.stats import wilson
 
 
 def test_key_frames_are_the_frames_after_every_stride_th_action() -> None:
@@ -20,3 +21,11 @@ def test_wilson_interval_matches_known_values() -> None:
     lo, hi = wilson(0, 20)
     assert lo == 0.0 and hi == pytest.approx(0.1611, abs=1e-4)
     assert wilson(0, 0) == (0.0, 1.0)
+
+
+def test_derive_seed_is_stable_and_distinct() -> None:
+    assert derive_seed(1, "a") == derive_seed(1, "a")
+    assert derive_seed(1, "a") != derive_seed(1, "b") != derive_seed(2, "a")
+    assert 0 <= derive_seed("x") < 2**63
+    # a fixed value: seeds must not change between releases (recorded results depend on them)
+    assert derive_seed(0, "episode", 1) == 7603479332230375066

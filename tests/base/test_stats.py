@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from wcd.eval.stats import cluster_bootstrap, newcombe_paired, rankdata, spearman
+from wcd.base.stats import cluster_bootstrap, newcombe_paired, rankdata, spearman
 
 
 def test_newcombe_counts_difference_and_symmetry() -> None:
