@@ -128,7 +128,7 @@ def test_a_crash_mid_save_never_leaves_a_corrupt_state(tmp_path):
     assert torch.equal(loaded.predictor.predict(probe), old.predictor.predict(probe))
     # the dead writer's half-written temporary is cleaned up by the next store on that folder
     assert len(list(tmp_path.glob(".*.tmp"))) == 1
-    live = tmp_path / f".other.safetensors.{os.getpid()}.tmp"  # a save in progress: kept
+    live = tmp_path / f".other.safetensors.{os.getpid()}.0123abcd.tmp"  # a save in progress: kept
     live.write_bytes(b"")
     TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
     assert list(tmp_path.glob(".*.tmp")) == [live]

@@ -25,6 +25,8 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from wcd.base.atomic import atomic_write_json
+
 CODEBASE_VERSION = "v3.0"
 FPS = 80  # Meta-World: 5 substeps of 2.5 ms per control step
 CHUNKS_SIZE = 1000  # files per chunk folder
@@ -137,8 +139,5 @@ def read_json(path: Path) -> dict[str, Any]:
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write JSON atomically (a reader never sees a half-written file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
+    """Write JSON atomically and durably (a reader never sees a half-written file)."""
+    atomic_write_json(path, data, indent=2)

@@ -11,7 +11,6 @@ slot), so the result does not depend on which worker finished first, and removes
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +20,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from wcd.base.atomic import (
+    atomic_write_with,
+    fsync_file,
+    fsync_folder,
+    make_folders,
+    remove_stale_temporaries,
+)
 from wcd.data import format as fmt
 
 if TYPE_CHECKING:
@@ -96,10 +102,8 @@ def write_staged(
     }
     table = table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()})
     path = staged_path(root, ep.task, slot)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    pq.write_table(table, tmp)
-    tmp.replace(path)  # atomic: the episode appears complete or not at all
+    # atomic: the episode appears complete or not at all
+    atomic_write_with(path, lambda tmp: pq.write_table(table, tmp))
     return path
 
 
@@ -113,14 +117,13 @@ def read_staged_meta(path: Path) -> dict[str, Any]:
 
 
 def clean_partial(root: Path) -> int:
-    """Remove temporary files left by interrupted workers; returns how many."""
-    n = 0
+    """Remove the temporary files left by interrupted workers (those of live workers stay);
+    returns how many."""
     staging = root / STAGING
-    if staging.is_dir():
-        for tmp in staging.rglob(".*.tmp"):
-            tmp.unlink(missing_ok=True)
-            n += 1
-    return n
+    if not staging.is_dir():
+        return 0
+    folders = [staging, *(p for p in staging.iterdir() if p.is_dir() and not p.is_symlink())]
+    return sum(len(remove_stale_temporaries(folder)) for folder in folders)
 
 
 def _merge_stats(parts: list[dict[str, list[float]]]) -> dict[str, list[float]]:
@@ -216,6 +219,7 @@ def finalize(
     failures: dict[str, int] = {}
     index = 0
     ep_index = 0
+    data_files: list[Path] = []
     try:
         for task, row in zip(tasks, paths, strict=True):
             for path in row:
@@ -230,8 +234,9 @@ def finalize(
                         chunk, file = chunk + 1, 0
                 if writer is None:
                     out = root / fmt.DATA_PATH.format(chunk_index=chunk, file_index=file)
-                    out.parent.mkdir(parents=True, exist_ok=True)
+                    make_folders(out.parent)
                     writer = pq.ParquetWriter(out, schema)
+                    data_files.append(out)
                 table = table.replace_schema_metadata(None)
                 for name, values in (
                     ("episode_index", np.full(n, ep_index, np.int64)),
@@ -269,14 +274,20 @@ def finalize(
     finally:
         if writer is not None:
             writer.close()
+    # info.json (written last) marks the dataset complete and the staging is deleted after it:
+    # the frames it points to must be on the disk first
+    for path in data_files:
+        fsync_file(path)
+    for folder in dict.fromkeys(path.parent for path in data_files):
+        fsync_folder(folder)
 
-    ep_path = root / fmt.EPISODES_PATH.format(chunk_index=0, file_index=0)
-    ep_path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pylist(ep_rows), ep_path)
-    pq.write_table(
-        _tasks_table(unique_instr, [tasks[instructions.index(i)] for i in unique_instr]),
-        root / "meta" / "tasks.parquet",
+    ep_table = pa.Table.from_pylist(ep_rows)
+    atomic_write_with(
+        root / fmt.EPISODES_PATH.format(chunk_index=0, file_index=0),
+        lambda tmp: pq.write_table(ep_table, tmp),
     )
+    tasks_table = _tasks_table(unique_instr, [tasks[instructions.index(i)] for i in unique_instr])
+    atomic_write_with(root / "meta" / "tasks.parquet", lambda tmp: pq.write_table(tasks_table, tmp))
     stats = {key: _merge_stats(parts) for key, parts in stats_parts.items()}
     img = fmt.image_key(camera)
     # LeRobot keeps image statistics per channel with shape (3, 1, 1)

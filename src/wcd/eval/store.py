@@ -30,6 +30,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from wcd.base.atomic import atomic_write_json
+
 EPISODES = "episodes.jsonl"
 PILOT = "pilot.jsonl"
 SWEEP = "sweep.json"
@@ -98,15 +100,8 @@ def read_lines(path: str | Path) -> list[dict[str, Any]]:
 
 
 def write_json(path: str | Path, data: Any) -> None:
-    """Write a JSON file atomically (temporary file, fsync, rename)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "w") as fh:
-        json.dump(data, fh, indent=2, allow_nan=True)
-        fh.write("\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    """Write a JSON file (indented, NaN allowed) atomically and durably (`wcd.base.atomic`)."""
+    atomic_write_json(path, data, indent=2)
 
 
 class ResultsStore:

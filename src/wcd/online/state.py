@@ -5,14 +5,14 @@ random stream and the replay buffer. What does not: the backbone cache and the f
 which reset every episode (they live in the planner).
 
 A state is saved as one safetensors file (tensors plus a JSON header; no pickle) written
-atomically: a temporary file in the same folder, flushed and fsynced, then renamed over the old
-one. A crash mid-save leaves the previous file intact.
+atomically by `wcd.base.atomic`: a temporary file in the same folder, flushed and fsynced, then
+renamed over the old one. A crash mid-save leaves the previous file intact, and the next store
+opened on the folder deletes the dead writer's temporary.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import re
 from dataclasses import asdict
 from pathlib import Path
@@ -22,6 +22,7 @@ from safetensors import SafetensorError, safe_open
 from safetensors.torch import load_file, save_file
 from torch import Tensor
 
+from wcd.base.atomic import atomic_write_with, remove_stale_temporaries
 from wcd.base.seeds import derive_seed
 from wcd.config import from_dict
 from wcd.online.buffer import ReplayBuffer
@@ -141,42 +142,7 @@ def atomic_save_safetensors(
     tensors: dict[str, Tensor], metadata: dict[str, str], path: Path
 ) -> None:
     """Write a safetensors file so that `path` is always either the old or the new file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        save_file(tensors, str(tmp), metadata=metadata)
-        with open(tmp, "rb+") as fh:
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
-def remove_stale_temporaries(directory: Path) -> list[Path]:
-    """Delete the temporary files of saves whose writer died (its process no longer exists)."""
-    removed = []
-    for tmp in directory.glob(".*.tmp"):
-        try:
-            pid = int(tmp.name.rsplit(".", 2)[-2])
-        except ValueError:
-            continue
-        try:
-            os.kill(pid, 0)  # signal 0: only asks whether the process exists
-            continue
-        except ProcessLookupError:
-            pass
-        except PermissionError:
-            continue  # it exists, under another user
-        tmp.unlink(missing_ok=True)
-        removed.append(tmp)
-    return removed
+    atomic_write_with(path, lambda tmp: save_file(tensors, str(tmp), metadata=metadata))
 
 
 def task_filename(task: str) -> str:
@@ -205,6 +171,7 @@ class TaskStateStore:
         self.seed = seed
         self._states: dict[str, TaskState] = {}
         if self.directory is not None and self.directory.is_dir():
+            # the temporaries of saves whose writer died (a live writer's are kept)
             remove_stale_temporaries(self.directory)
 
     def path(self, task: str) -> Path:

@@ -27,6 +27,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,6 +41,7 @@ from safetensors.torch import load_file, save_file
 from torch import Tensor
 from tqdm.auto import tqdm
 
+from wcd.base.atomic import atomic_write_folder, remove_stale_temporaries
 from wcd.base.seeds import derive_seed
 from wcd.config import from_dict, to_dict
 from wcd.flow import shift_sigma
@@ -391,7 +393,12 @@ def _make_optimizer(net: TinyWAMNet, stage: str, cfg: TrainConfig) -> torch.opti
 def save_state(
     state: TrainState, directory: Path, model_cfg: TinyWAMConfig, cfg: TrainConfig
 ) -> None:
-    """Write the resumable state atomically (temporary files, then rename)."""
+    """Write the resumable state (`STATE_FILE` tensors, `STATE_META` JSON) as one unit.
+
+    The two files must agree (tensors of step k with the JSON of step k), so `directory` is
+    replaced whole by a copy holding both (`atomic_write_folder`, its other files carried over
+    as hard links): a crash at any point leaves the previous pair or the new one.
+    """
     tensors = {
         f"net.{k}": v.detach().clone().contiguous() for k, v in state.net.state_dict().items()
     }
@@ -409,12 +416,19 @@ def save_state(
         "model": to_dict(model_cfg),
         "train": to_dict(cfg),
     }
-    tmp = directory / (STATE_FILE + ".tmp")
-    save_file(tensors, str(tmp))
-    tmp.replace(directory / STATE_FILE)
-    tmp_meta = directory / (STATE_META + ".tmp")
-    tmp_meta.write_text(json.dumps(meta, indent=1))
-    tmp_meta.replace(directory / STATE_META)
+
+    def write(folder: Path) -> None:
+        save_file(tensors, str(folder / STATE_FILE))
+        (folder / STATE_META).write_text(json.dumps(meta, indent=1))
+
+    atomic_write_folder(directory, write, keep_other_entries=True)
+
+
+def _append_log(directory: Path, record: dict[str, Any]) -> None:
+    """Append one validation record to the run's log; opened per record because checkpoint
+    writes replace the run folder, so a handle held across them could point at an old copy."""
+    with (directory / LOG_FILE).open("a") as fh:
+        fh.write(json.dumps(record) + "\n")
 
 
 def load_state(directory: Path) -> tuple[TrainState, TinyWAMConfig, TrainConfig]:
@@ -545,7 +559,11 @@ def train(
         The trained network (EMA weights), in eval mode.
     """
     out = Path(out)
+    # a checkpoint write that died leaves its temporary folder beside `out` (or, between the
+    # renames of a swap, `out` moved aside): clean up, or put it back, before looking at `out`
+    remove_stale_temporaries(Path(os.path.realpath(out)).parent)
     out.mkdir(parents=True, exist_ok=True)
+    (out / LOG_FILE).touch()
     torch.set_num_threads(cfg.threads)
     state: TrainState | None = None
     if resume and (out / STATE_META).exists():
@@ -581,7 +599,6 @@ def train(
             ema={n: p.detach().clone() for n, p in _stage_params(net, "ae")},
             optimizer=_make_optimizer(net, "ae", cfg),
         )
-    log = (out / LOG_FILE).open("a")
     done_before = 0 if state.stage == "ae" else cfg.ae_steps
     for stage in ("ae", "wam"):
         total = cfg.ae_steps if stage == "ae" else cfg.wam_steps
@@ -609,7 +626,6 @@ def train(
             if stop_after is not None and done_before + state.step >= stop_after:
                 state.wall = wall0 + time.perf_counter() - t_resume
                 save_state(state, out, model_cfg, cfg)
-                log.close()
                 bar.close()
                 return net.eval()
             i = state.step
@@ -651,8 +667,7 @@ def train(
                     **val,
                 }
                 state.history.append(rec)
-                log.write(json.dumps(rec) + "\n")
-                log.flush()
+                _append_log(out, rec)
                 bar.write(
                     " ".join(
                         f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}"
@@ -663,25 +678,24 @@ def train(
                 state.wall = wall0 + time.perf_counter() - t_resume
                 save_state(state, out, model_cfg, cfg)
         bar.close()
-    log.close()
     net = copy.deepcopy(state.net)
     _swap_in_ema(net, state.ema)
     final = [r for r in state.history if r["stage"] == "wam"][-1:] + [
         r for r in state.history if r["stage"] == "ae"
     ][-1:]
-    save_model(
-        net,
-        out,
-        extra={
-            "train": to_dict(cfg),
-            "final_validation": final,
-            "train_wall_seconds": round(state.wall, 1),
-            "episodes": {
-                "train_clean": len(split.train_clean),
-                "train_hard": len(split.train_hard),
-                "val": len(split.val),
-            },
-            **(meta or {}),
+    extra = {
+        "train": to_dict(cfg),
+        "final_validation": final,
+        "train_wall_seconds": round(state.wall, 1),
+        "episodes": {
+            "train_clean": len(split.train_clean),
+            "train_hard": len(split.train_hard),
+            "val": len(split.val),
         },
+        **(meta or {}),
+    }
+    # weights and config as one unit: a reader never loads weights with another run's config
+    atomic_write_folder(
+        out, lambda folder: save_model(net, folder, extra=extra), keep_other_entries=True
     )
     return net.eval()
