@@ -80,3 +80,42 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
 def test_oracle_ignores_non_finite_hindsight():
     s = scores(hindsight=[float("nan"), 0.5, 0.1, float("inf")])
     assert make_selector("oracle").choose(s, 0.5, False, g()).index == 2
+
+
+def test_the_registry_is_the_evaluations_variants():
+    from typing import get_args
+
+    from wcd.eval.config import BASE, VARIANT_LABELS, VARIANTS
+    from wcd.select import SelectorName
+
+    # every selector is a variant and every variant but Base is a selector, in the same order
+    assert list(VARIANTS) == [BASE, *SELECTORS]
+    assert VARIANTS[BASE] == ("random", True)
+    assert all(VARIANTS[name] == (name, False) for name in SELECTORS)
+    assert all(selector in SELECTORS for selector, _ in VARIANTS.values())
+    assert list(VARIANT_LABELS) == list(VARIANTS)
+    assert all(VARIANT_LABELS[name] == cls.label for name, cls in SELECTORS.items())
+    assert set(get_args(SelectorName)) == set(SELECTORS)
+    assert [name for name, cls in SELECTORS.items() if cls.privileged] == ["oracle"]
+    assert all(make_selector(name).name == name for name in SELECTORS)
+
+
+def test_uniform_marks_the_picks_that_ignore_every_score():
+    for name in SELECTORS:
+        for warm in (False, True):
+            sel = make_selector(name)
+            if sel.uniform(warm):
+                assert sel.needs(warm) == set()  # a uniform pick needs no score
+                # and draws from the generator: a different seed, a different pick somewhere
+                picks = {
+                    sel.choose(StepScores(n=8), 0.5, warm, torch.Generator().manual_seed(s)).index
+                    for s in range(20)
+                }
+                assert len(picks) > 1
+            else:
+                assert (
+                    sel.choose(scores(**S), 0.5, warm, g()).index
+                    == sel.choose(scores(**S), 0.5, warm, torch.Generator().manual_seed(99)).index
+                )
+    assert [n for n in SELECTORS if make_selector(n).uniform(False)] == ["random", "predictor"]
+    assert [n for n in SELECTORS if make_selector(n).uniform(True)] == ["random"]

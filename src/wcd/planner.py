@@ -34,6 +34,7 @@ from wcd.base.seeds import derive_seed
 from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.predictor import PredictorConfig
 from wcd.online.state import TaskState, TaskStateStore
+from wcd.record import StepRecord
 from wcd.scores.effort import path_effort
 from wcd.scores.features import Features, candidate_features, feature_dims
 from wcd.scores.surprisal import (
@@ -91,37 +92,6 @@ class PlannerConfig:
 
 def _list(x: Tensor | None) -> list[float] | None:
     return None if x is None else [float(v) for v in x.detach().to(torch.float64).flatten()]
-
-
-@dataclass
-class StepRecord:
-    """What happened at one decision step, ready for a JSON line."""
-
-    step: int
-    n: int
-    selector: str
-    phase: str
-    """pre-warm (video score = surprisal) or post-warm (video score = predictor)."""
-    lam: float
-    chosen: int
-    explored: bool
-    scores: dict[str, list[float] | None]
-    """Raw scores per candidate: surprisal, surprisal_stderr, effort, predictor, hindsight, fused."""
-    timings: dict[str, float]
-    """Seconds spent per phase of the step."""
-    frame_errors: list[float] | None = None
-    """After `observe`: per-frame backward errors e_1..e_K of the executed candidate."""
-    backward_error: float | None = None
-    """After `observe`: b_m."""
-    all_frame_errors: list[list[float]] | None = None
-    """After `observe`: every candidate's imagined future against the realized one [N][K]."""
-    train_loss: float | None = None
-    """After `observe`: the predictor's last training loss."""
-    next_lam: float | None = None
-    """After `observe`: lambda for the next step."""
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: v for k, v in self.__dict__.items()}
 
 
 @dataclass

@@ -13,6 +13,10 @@ The paper's ablation (Table 4) plus the privileged upper bound:
 
 Each selector says which scores it needs at a step (`needs`), so the planner computes only those:
 after warm-up, WCD no longer asks for surprisal and the divergence replay is skipped.
+
+`SELECTORS` is the one registry of selectors: name -> class, each class carrying its table label
+and whether it is privileged. The evaluation's variants (`wcd.eval.config.VARIANTS`) are derived
+from it.
 """
 
 from __future__ import annotations
@@ -62,9 +66,19 @@ class Selector:
     """Base class: `needs` the scores for this step, then `choose`."""
 
     name: ClassVar[str]
+    label: ClassVar[str]
+    """How tables and figures name the selector."""
+    privileged: ClassVar[bool] = False
+    """Whether it needs the hindsight errors of every candidate, i.e. a simulator that can be
+    branched to execute them all; no deployable robot has them."""
 
     def needs(self, warm: bool) -> set[Score]:
         raise NotImplementedError
+
+    def uniform(self, warm: bool) -> bool:
+        """Whether the choice at this phase is a uniform draw from the generator that ignores
+        every score: a step's recorded scores do not determine it, only its expectation."""
+        return False
 
     def choose(
         self,
@@ -94,9 +108,13 @@ class RandomN(Selector):
     """Uniformly random among the N candidates (with N = 1: the base policy)."""
 
     name = "random"
+    label = "Random-N"
 
     def needs(self, warm: bool) -> set[Score]:
         return set()
+
+    def uniform(self, warm: bool) -> bool:
+        return True
 
     def choose(self, scores, lam, warm, generator, z_eps=1e-6):
         return Choice(index=_random(scores.n, generator))
@@ -106,6 +124,7 @@ class ActionOnly(Selector):
     """Lowest action path effort."""
 
     name = "action"
+    label = "Action-only"
 
     def needs(self, warm):
         return {"effort"}
@@ -118,6 +137,7 @@ class SurprisalOnly(Selector):
     """Lowest video flow surprisal, throughout (no warm-up switch)."""
 
     name = "surprisal"
+    label = "Surprisal-only"
 
     def needs(self, warm):
         return {"surprisal"}
@@ -130,9 +150,13 @@ class PredictorOnly(Selector):
     """Lowest predicted backward error once warm; uniformly random before (no labels yet)."""
 
     name = "predictor"
+    label = "Predictor-only"
 
     def needs(self, warm):
         return {"predictor"} if warm else set()
+
+    def uniform(self, warm):
+        return not warm
 
     def choose(self, scores, lam, warm, generator, z_eps=1e-6):
         if not warm:
@@ -144,6 +168,7 @@ class WCD(Selector):
     """c_n = lambda z(video)_n + (1 - lambda) z(effort)_n; video = surprisal, predictor once warm."""
 
     name = "wcd"
+    label = "WCD"
 
     def needs(self, warm):
         return {"effort", "predictor" if warm else "surprisal"}
@@ -160,6 +185,8 @@ class OracleN(Selector):
     """Lowest hindsight error, supplied by a simulator that executed every candidate (privileged)."""
 
     name = "oracle"
+    label = "Oracle-N"
+    privileged = True
 
     def needs(self, warm):
         return {"hindsight"}
@@ -175,6 +202,7 @@ class OracleN(Selector):
 SELECTORS: dict[str, type[Selector]] = {
     cls.name: cls for cls in (RandomN, ActionOnly, SurprisalOnly, PredictorOnly, WCD, OracleN)
 }
+"""Every selector by name, in the paper's order (the order of the evaluation's variants)."""
 
 
 def make_selector(name: str) -> Selector:

@@ -21,8 +21,11 @@ def _decision(step: int, b: float, hindsight: list[float], chosen: int) -> dict:
     return {
         "step": step,
         "n": len(hindsight),
+        "selector": "wcd",
         "phase": "pre-warm",
+        "lam": 0.5,
         "chosen": chosen,
+        "explored": False,
         "scores": {
             "surprisal": list(hindsight),  # ranks exactly as reality
             "effort": [-h for h in hindsight],  # ranks exactly backwards
@@ -194,3 +197,40 @@ def test_counterfactual_regret_recomputes_each_rule(results: Path) -> None:
     assert cf["predictor"][0] == pytest.approx(1.5)  # pre-warm: a uniform pick
     # WCD pre-warm with lambda 0.5: z(surprisal) + z(-surprisal) = 0 for all, argmin = first
     assert cf["wcd"][0] == pytest.approx(0.0)
+
+
+@pytest.mark.parametrize("rule", ["action", "surprisal", "predictor", "wcd", "oracle"])
+def test_rule_choice_is_the_live_selectors_choice(rule: str) -> None:
+    from tests.test_record import live_records
+    from wcd.select import make_selector
+
+    records = live_records(rule)
+    assert {r.phase for r in records} == {"pre-warm", "post-warm"}
+    for r in records:
+        # the sweep's JSON line of the step, "branch" log included
+        line = json.loads(json.dumps(r.to_dict() | {"branch": {"real_spread": 0.0}}))
+        if make_selector(rule).uniform(r.warm):
+            assert A.rule_choice(line, rule) is None  # Predictor-only before warm-up
+        else:
+            assert A.rule_choice(line, rule) == r.chosen
+
+
+@pytest.mark.parametrize("rule", ["random", "predictor"])
+def test_random_picks_replay_from_the_episode_seed(rule: str) -> None:
+    """A random pick is not in the record, but the episode's draws replay in step order from
+    the planner's selection generator."""
+    import torch
+
+    from tests.test_record import live_records
+    from wcd.base.seeds import derive_seed
+    from wcd.record import StepRecord
+    from wcd.select import make_selector
+
+    records = live_records(rule, n=8, seed=7)
+    generator = torch.Generator().manual_seed(derive_seed(7, "selection"))
+    selector = make_selector(rule)
+    for r in records:
+        back = StepRecord.from_dict(json.loads(json.dumps(r.to_dict())))
+        assert selector.choose(back.step_scores(), back.lam, back.warm, generator).index == r.chosen
+        expected = None if selector.uniform(r.warm) else r.chosen
+        assert A.rule_choice(back.to_dict(), rule) == expected

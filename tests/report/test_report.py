@@ -54,3 +54,45 @@ def test_wcd_report_command(results: Path, tmp_path: Path) -> None:  # noqa: F81
         timeout=120,
     )
     assert missing.returncode == 2 and "error" in missing.stderr
+
+
+def test_report_parts_agree(results: Path) -> None:  # noqa: F811
+    """The analysis is data, report.json its strict-JSON dump, and the Markdown links exactly
+    the figures it asks for."""
+    import re
+
+    from wcd.report import ReportData, analyse
+    from wcd.report.markdown import render
+
+    data = analyse(results)
+    assert isinstance(data, ReportData) and data.n_main == 4 and list(data.scenes) == ["hard"]
+    assert list(data.scenes["hard"].success) == [4]
+    assert list(data.to_dict()) == [
+        "sweep",
+        "horizons",
+        "completeness",
+        "n_main",
+        "scenes",
+        "pilot",
+        "selection",
+        "counterfactual_regret",
+        "outcome_spread",
+        "early_error",
+        "early_error_by_variant",
+        "latency",
+    ]
+    part = render(data)
+    linked = re.findall(r"!\[[^]]*\]\(figures/([^)]+)\)", part.text())
+    assert linked == [f.filename for f in part.figures] and len(set(linked)) == len(linked)
+
+    from wcd.report import build_report
+
+    path = build_report(results)
+    assert path.read_text() == part.text()
+
+    def no_constant(name: str) -> None:
+        raise AssertionError(f"report.json holds {name}")
+
+    # NaN (a rate over no episodes) is written as null: plain JSON for any reader
+    data_json = json.loads((path.parent / "report.json").read_text(), parse_constant=no_constant)
+    assert data_json["n_main"] == 4 and "4" in data_json["scenes"]["hard"]["success"]

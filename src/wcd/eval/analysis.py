@@ -15,9 +15,12 @@ from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
+import torch
 
 from wcd.base.stats import cluster_bootstrap, newcombe_paired, spearman, wilson
 from wcd.eval.config import VARIANT_LABELS, VARIANTS
+from wcd.record import StepRecord
+from wcd.select import SELECTORS, Score, Selector, StepScores, make_selector
 
 Episode = dict[str, Any]
 COLUMNS = ("H1", "H2", "H3", "overall")
@@ -281,58 +284,62 @@ def selection_quality(episodes: list[Episode]) -> dict[str, Any]:
 
 
 def rule_choice(decision: dict[str, Any], rule: str, z_eps: float = 1e-6) -> int | None:
-    """The candidate a deterministic selection rule (action, surprisal, predictor, wcd, oracle)
-    picks from a decision step's recorded scores; None where its scores are missing (and for
-    Predictor-only before warm-up, which picks at random)."""
-    import torch
+    """The candidate the selector `rule` picks from a decision step's recorded scores (its
+    JSON line, see `StepRecord.from_dict`): what the live selector picked on the same scores,
+    non-finite scores included (they rank last). None where a score it needs was not recorded,
+    and where it picks at random (Random-N, and Predictor-only before warm-up): a random pick is
+    a draw from the planner's selection generator, whose state at a step the record does not
+    hold (it depends on every earlier draw of the episode; replaying the episode's records in
+    order from the generator's seed reproduces the picks)."""
+    record = StepRecord.from_dict(decision)
+    return _recorded_choice(make_selector(rule), record, record.step_scores(), z_eps)
 
-    from wcd.scores.normalize import argmin_choice, fuse, zscore
 
-    sc = decision["scores"]
-    warm = decision.get("phase") == "post-warm"
+def _recorded_choice(
+    selector: Selector, record: StepRecord, scores: StepScores, z_eps: float
+) -> int | None:
+    """`selector`'s pick on `scores` at `record`'s phase and lambda; None as in `rule_choice`."""
+    warm = record.warm
+    if selector.uniform(warm) or any(getattr(scores, s) is None for s in selector.needs(warm)):
+        return None
+    # deterministic at this phase: the generator is never drawn from
+    return selector.choose(scores, record.lam, warm, torch.Generator(), z_eps).index
 
-    def z(name: str) -> Any:
-        values = sc.get(name)
-        if values is None or not all(map(math.isfinite, values)):
-            return None
-        return zscore(torch.tensor(values, dtype=torch.float64), z_eps)
 
-    if rule == "oracle":
-        h = sc.get("hindsight")
-        return None if h is None else int(np.argmin(h))
-    if rule in ("action", "surprisal") or (rule == "predictor" and warm):
-        s = z({"action": "effort"}.get(rule, rule))
-        return None if s is None else argmin_choice(s)
-    if rule == "wcd":
-        video, effort = z("predictor" if warm else "surprisal"), z("effort")
-        if video is None or effort is None:
-            return None
-        return argmin_choice(fuse(video, effort, float(decision.get("lam", 0.5))))
-    return None
+def _finite(scores: StepScores, names: Iterable[Score]) -> bool:
+    """Whether every named score was recorded and is finite for every candidate."""
+    return all(
+        getattr(scores, s) is not None and bool(torch.isfinite(scores.get(s)).all()) for s in names
+    )
 
 
 def counterfactual_regret(episodes: list[Episode], z_eps: float = 1e-6) -> dict[str, Any]:
     """Regret of every selection rule on the *same* branched decision steps.
 
-    At a step where every score and every candidate's hindsight error are known, each rule's
-    pick is recomputed from the recorded scores (`rule_choice`; Random-N and Predictor-only
-    before warm-up: the expected regret of a uniform pick) and its regret is the hindsight error
-    of that pick minus the best. Unlike `selection_quality`'s regret, which is measured on each
-    variant's own trajectory, all rules face the same states here (those of the branched groups,
-    e.g. Oracle-N's when only Oracle-N branches).
+    At a step where every candidate's hindsight error is known, each registered selector is
+    run on the recorded scores (`rule_choice`; Random-N and Predictor-only before warm-up: the
+    expected regret of a uniform pick) and its regret is the hindsight error of its pick minus
+    the best. A rule is left out at a step where a score it needs is missing or not finite.
+    Unlike `selection_quality`'s regret, which is measured on each variant's own trajectory,
+    all rules face the same states here (those of the branched groups, e.g. Oracle-N's when
+    only Oracle-N branches).
     """
+    selectors = [make_selector(name) for name in SELECTORS]
     acc: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     for e, d in _steps_with_hindsight(episodes):
         h = np.asarray(d["scores"]["hindsight"], dtype=np.float64)
         best = float(h.min())
         ep = f"{e['group']}#{e['episode']}"
-        acc["random"][ep].append(float(h.mean()) - best)
-        for rule in ("action", "surprisal", "predictor", "wcd", "oracle"):
-            i = rule_choice(d, rule, z_eps)
-            if i is not None:
-                acc[rule][ep].append(float(h[i]) - best)
-            elif rule == "predictor" and d.get("phase") != "post-warm":
-                acc[rule][ep].append(float(h.mean()) - best)
+        record = StepRecord.from_dict(d)
+        scores = record.step_scores()
+        for selector in selectors:
+            if selector.uniform(record.warm):
+                acc[selector.name][ep].append(float(h.mean()) - best)
+                continue
+            if _finite(scores, selector.needs(record.warm)):
+                i = _recorded_choice(selector, record, scores, z_eps)
+                assert i is not None
+                acc[selector.name][ep].append(float(h[i]) - best)
     return {
         rule: cluster_bootstrap(list(eps.values()))
         for rule, eps in sorted(acc.items(), key=lambda kv: _vkey(kv[0]))
@@ -453,8 +460,6 @@ def latency(episodes: list[Episode]) -> list[dict[str, Any]]:
     With score_all, every variant computes every score: the per-phase columns are the costs of
     each signal, and "own" sums the phases the variant's selector actually needs.
     """
-    from wcd.select import make_selector
-
     acc: dict[tuple[str, int, str], dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     for e in episodes:
         for d in e.get("decisions", []):

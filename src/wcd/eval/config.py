@@ -18,27 +18,21 @@ from typing import Any
 
 from wcd.base.seeds import derive_seed
 from wcd.planner import PlannerConfig
+from wcd.select import SELECTORS
 
-# variant -> (selector, whether N is forced to 1)
+BASE = "base"
+"""The base policy: a single sampled candidate (Random-N with N forced to 1)."""
+
+# variant -> (selector, whether N is forced to 1): Base, then one variant per registered selector
 VARIANTS: dict[str, tuple[str, bool]] = {
-    "base": ("random", True),
-    "random": ("random", False),
-    "action": ("action", False),
-    "surprisal": ("surprisal", False),
-    "predictor": ("predictor", False),
-    "wcd": ("wcd", False),
-    "oracle": ("oracle", False),
+    BASE: ("random", True),
+    **{name: (name, False) for name in SELECTORS},
 }
 """The paper's Table 4 variants plus Base (N = 1) and the privileged Oracle-N."""
 
 VARIANT_LABELS: dict[str, str] = {
-    "base": "Base (N=1)",
-    "random": "Random-N",
-    "action": "Action-only",
-    "surprisal": "Surprisal-only",
-    "predictor": "Predictor-only",
-    "wcd": "WCD",
-    "oracle": "Oracle-N",
+    BASE: "Base (N=1)",
+    **{name: cls.label for name, cls in SELECTORS.items()},
 }
 
 
@@ -149,7 +143,8 @@ class Group:
 
     def branches(self, sweep: SweepConfig) -> bool:
         """Whether every decision step is branched for hindsight errors."""
-        return self.variant == "oracle" or (sweep.hindsight_all and self.n > 1)
+        selector, _ = VARIANTS[self.variant]
+        return SELECTORS[selector].privileged or (sweep.hindsight_all and self.n > 1)
 
 
 def episode_seed(sweep: SweepConfig, task: str, scene: str, seed_group: int, index: int) -> int:

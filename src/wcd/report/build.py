@@ -1,0 +1,34 @@
+"""A results folder -> report.md, report.json (every number of the report) and figures/*.png.
+
+from wcd.report import build_report
+path = build_report("runs/mt10-hard")          # runs/mt10-hard/report/report.md
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from wcd.eval.store import EPISODES, PILOT
+from wcd.report.document import FIGURES
+from wcd.report.json_file import write_report_json
+from wcd.report.markdown import render
+from wcd.report.results import analyse
+
+
+def build_report(root: str | Path, out: str | Path | None = None) -> Path:
+    """Write report.md, report.json and figures/ for the results folder `root`; returns the
+    path of report.md (default folder: `root`/report)."""
+    root = Path(root)
+    if not (root / EPISODES).exists() and not (root / PILOT).exists():
+        raise FileNotFoundError(f"{root} holds no {EPISODES} or {PILOT}")
+    out = Path(out) if out is not None else root / "report"
+    figures = out / FIGURES
+    figures.mkdir(parents=True, exist_ok=True)
+    data = analyse(root)
+    write_report_json(data, out / "report.json")
+    part = render(data)
+    for figure in part.figures:
+        figure.draw(figures / figure.filename)
+    path = out / "report.md"
+    path.write_text(part.text())
+    return path
