@@ -10,6 +10,7 @@ import pytest
 
 from wcd.base.stats import wilson
 from wcd.eval import analysis as A
+from wcd.eval import selection as S
 from wcd.eval.store import append_line, write_json
 
 # task -> horizon group, and successes out of 10 per variant
@@ -147,7 +148,7 @@ def test_summary_counts_and_lerobot_keys(results: Path) -> None:
 def test_selection_quality_known_correlations_and_regret(results: Path) -> None:
     from wcd.eval.store import read_lines
 
-    q = A.selection_quality(read_lines(results / "episodes.jsonl"))
+    q = S.selection_quality(read_lines(results / "episodes.jsonl"))
     corr = q["correlation"]["wcd"]
     assert corr["surprisal"][0] == pytest.approx(1.0)
     assert corr["effort"][0] == pytest.approx(-1.0)
@@ -164,7 +165,7 @@ def test_selection_quality_known_correlations_and_regret(results: Path) -> None:
 def test_early_error_quartiles_rank_failures_last(results: Path) -> None:
     from wcd.eval.store import read_lines
 
-    early = A.early_error_quartiles(read_lines(results / "episodes.jsonl"))
+    early = S.early_error_quartiles(read_lines(results / "episodes.jsonl"))
     # 30 WCD episodes (Base has no decisions): error grows with the seed, and so do failures
     assert early["episodes"] == 30
     rates = [q["rate"] for q in early["quartiles"]]
@@ -188,7 +189,7 @@ def test_latency_split(results: Path) -> None:
 def test_counterfactual_regret_recomputes_each_rule(results: Path) -> None:
     from wcd.eval.store import read_lines
 
-    cf = A.counterfactual_regret(read_lines(results / "episodes.jsonl"))
+    cf = S.counterfactual_regret(read_lines(results / "episodes.jsonl"))
     # hindsight [1, 2, 3, 4]: surprisal = hindsight picks the best, effort = -hindsight the worst
     assert cf["surprisal"][0] == pytest.approx(0.0)
     assert cf["action"][0] == pytest.approx(3.0)
@@ -210,9 +211,9 @@ def test_rule_choice_is_the_live_selectors_choice(rule: str) -> None:
         # the sweep's JSON line of the step, "branch" log included
         line = json.loads(json.dumps(r.to_dict() | {"branch": {"real_spread": 0.0}}))
         if make_selector(rule).uniform(r.warm):
-            assert A.rule_choice(line, rule) is None  # Predictor-only before warm-up
+            assert S.rule_choice(line, rule) is None  # Predictor-only before warm-up
         else:
-            assert A.rule_choice(line, rule) == r.chosen
+            assert S.rule_choice(line, rule) == r.chosen
 
 
 @pytest.mark.parametrize("rule", ["random", "predictor"])
@@ -233,4 +234,4 @@ def test_random_picks_replay_from_the_episode_seed(rule: str) -> None:
         back = StepRecord.from_dict(json.loads(json.dumps(r.to_dict())))
         assert selector.choose(back.step_scores(), back.lam, back.warm, generator).index == r.chosen
         expected = None if selector.uniform(r.warm) else r.chosen
-        assert A.rule_choice(back.to_dict(), rule) == expected
+        assert S.rule_choice(back.to_dict(), rule) == expected

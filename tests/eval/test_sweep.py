@@ -49,7 +49,7 @@ def serial(checkpoint: str | None, tmp_path_factory: pytest.TempPathFactory) -> 
 
 
 def test_quick_sweep_files_and_consistency(serial: Path) -> None:
-    from wcd.eval.analysis import rule_choice
+    from wcd.eval.selection import rule_choice
     from wcd.eval.store import read_lines
     from wcd.report import build_report
 

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["cluster_bootstrap", "newcombe_paired", "rankdata", "spearman", "wilson"]
+__all__ = ["cluster_bootstrap", "newcombe_paired", "rankdata", "rate", "spearman", "wilson"]
 
 
 def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -30,6 +30,18 @@ def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
     return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+def rate(successes: int, total: int) -> dict[str, int | float]:
+    """A success rate with its Wilson interval."""
+    lo, hi = wilson(successes, total)
+    return {
+        "k": successes,
+        "n": total,
+        "rate": successes / total if total else math.nan,
+        "lo": lo,
+        "hi": hi,
+    }
 
 
 def newcombe_paired(

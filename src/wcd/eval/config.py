@@ -36,6 +36,12 @@ VARIANT_LABELS: dict[str, str] = {
 }
 
 
+def variant_key(variant: str) -> tuple[int, str]:
+    """Sort key of a variant name: the order of `VARIANTS`, then "all", then others by name."""
+    known = [*VARIANTS, "all"]
+    return (known.index(variant) if variant in known else len(known), variant)
+
+
 EXPERT_BUDGET = 500
 """Step budget of the scripted-expert episodes that define the horizon groups."""
 

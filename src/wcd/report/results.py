@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from wcd.eval import analysis as A
+from wcd.eval import selection as S
 from wcd.eval.store import HORIZONS, ResultsStore
 
 Table = list[dict[str, Any]]
@@ -118,13 +119,13 @@ def analyse(root: str | Path) -> ReportData:
             for scene in sorted({e["scene"] for e in episodes})
         },
         pilot_rows=pilot,
-        pilot=A.pilot_summary(pilot),
-        selection=A.selection_quality(episodes),
-        counterfactual_regret=A.counterfactual_regret(episodes),
-        outcome_spread=A.outcome_spread(episodes),
-        early_error=A.early_error_quartiles(episodes),
+        pilot=S.pilot_summary(pilot),
+        selection=S.selection_quality(episodes),
+        counterfactual_regret=S.counterfactual_regret(episodes),
+        outcome_spread=S.outcome_spread(episodes),
+        early_error=S.early_error_quartiles(episodes),
         early_error_by_variant={
-            v: A.early_error_quartiles(episodes, variants=[v])
+            v: S.early_error_quartiles(episodes, variants=[v])
             for v in A.variant_order(e["variant"] for e in episodes)
         },
         latency=A.latency(episodes),
