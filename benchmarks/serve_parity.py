@@ -2,7 +2,7 @@
 
     python benchmarks/serve_parity.py [--checkpoint DIR] [--tasks drawer-close,reach] [--seeds 0,1,2]
 
-For every (task, scene, seed) it runs `wcd.wam.tiny.evaluate.run_episode` with a planner in
+For every (task, scene, seed) it runs `wcd.rollout.run_episode` with a planner in
 process, then `wcd.serve.run_remote_episode` through a server over loopback (same backbone,
 same planner settings, a fresh task state on both sides), and prints whether the successes,
 the step counts and the chosen candidate of every decision are the same.
@@ -30,9 +30,10 @@ def main() -> int:
 
     from wcd.envs import MetaWorldEnv
     from wcd.planner import Planner, PlannerConfig
+    from wcd.rollout.agents import PlannerAgent
+    from wcd.rollout.loop import run_episode
     from wcd.serve import BackgroundServer, PolicyClient, ServerConfig, run_remote_episode
     from wcd.wam.tiny import load_model
-    from wcd.wam.tiny.evaluate import run_episode
 
     wam = load_model(args.checkpoint)
     cfg = PlannerConfig(n_candidates=args.n, selector="wcd")
@@ -43,13 +44,14 @@ def main() -> int:
         env = MetaWorldEnv(task)
         for scene in args.scenes.split(","):
             for seed in (int(s) for s in args.seeds.split(",")):
-                ref = run_episode(Planner(wam, cfg), env, seed, scene, max_steps=args.max_steps)
+                agent = PlannerAgent(Planner(wam, cfg))
+                ref = run_episode(agent, env, seed, scene, max_steps=args.max_steps)
                 with (
                     BackgroundServer(wam, ServerConfig(port=0), cfg) as srv,
                     PolicyClient(port=srv.port) as client,
                 ):
                     far = run_remote_episode(client, env, seed, scene, max_steps=args.max_steps)
-                chosen = [d.record.chosen for d in ref.decisions]
+                chosen = [d.record.chosen for d in agent.decisions]
                 ok = (ref.success, ref.steps, chosen) == (far.success, far.steps, far.chosen)
                 same += ok
                 total += 1

@@ -3,7 +3,7 @@
     python benchmarks/tiny_wam_eval.py success   --episodes 20 --workers 2 --out runs/eval/success.jsonl
     python benchmarks/tiny_wam_eval.py branching --prefix 2 --seeds 3 --workers 2 --out runs/eval/branching.jsonl
 
-success: Base (N = 1; `run_base_episode`, the planner's Base actions without its bookkeeping) on
+success: Base (N = 1; `wcd.rollout.agents.BaseAgent`, the planner's Base actions without its bookkeeping) on
 every training task, Easy and Hard scenes, episode seeds 100000 + i (the demonstrations' seeds are
 drawn from a 31-bit hash of other inputs). Prints per-task success with 95 % Wilson
 intervals and the averages.
@@ -47,7 +47,7 @@ def _init(checkpoint: str | None, threads: int) -> None:
 
 
 def _env(task: str):
-    from wcd.wam.tiny.evaluate import make_env
+    from wcd.rollout.agents import make_env
 
     envs = _STATE["envs"]
     if task not in envs:
@@ -56,10 +56,12 @@ def _env(task: str):
 
 
 def _success_job(job: tuple[str, str, int]) -> dict:
-    from wcd.wam.tiny.evaluate import run_base_episode
+    from wcd.rollout.agents import BaseAgent
+    from wcd.rollout.loop import run_episode
 
     task, scene, seed = job
-    res = run_base_episode(_STATE["wam"], _env(task), seed, scene)
+    agent = BaseAgent(_STATE["wam"])
+    res = run_episode(agent, _env(task), seed, scene)
     return {
         "task": task,
         "scene": scene,
@@ -67,12 +69,12 @@ def _success_job(job: tuple[str, str, int]) -> dict:
         "success": res.success,
         "steps": res.steps,
         "seconds": round(res.seconds, 2),
-        "sampling_seconds": round(float(np.mean(res.sampling_seconds)), 4),
+        "sampling_seconds": round(float(np.mean(agent.sampling_seconds)), 4),
     }
 
 
 def _branch_job(job: tuple[str, str, int, int]) -> dict:
-    from wcd.wam.tiny.evaluate import branch_prefix
+    from wcd.rollout.branching import branch_prefix
 
     task, scene, seed, prefix = job
     res = branch_prefix(_STATE["wam"], _env(task), seed, scene, prefix, n=8)

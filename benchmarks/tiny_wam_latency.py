@@ -29,9 +29,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     from wcd.planner import Planner, PlannerConfig
+    from wcd.rollout.agents import make_env
     from wcd.wam.protocol import Observation
     from wcd.wam.tiny import load_model
-    from wcd.wam.tiny.evaluate import make_env
 
     wam = load_model(args.checkpoint)
     env = make_env(wam, args.task)

@@ -45,7 +45,7 @@ from wcd.scores.surprisal import (
     replay_surprisal,
 )
 from wcd.select import Choice, SelectorName, StepScores, make_selector
-from wcd.wam.protocol import Candidates, Observation, WorldActionModel
+from wcd.wam.protocol import Candidates, Observation, WorldActionModel, encode_observation
 from wcd.wam.sampling import candidate_noise, propose
 
 HindsightFn = Callable[[Candidates], Tensor]
@@ -183,8 +183,10 @@ class Planner:
     def lam(self) -> float:
         return self._fusion.value
 
-    def _encode(self, observation: Observation) -> Tensor:
-        """E(o) of an observation's frames, after checking them against the backbone's spec."""
+    def _encode(self, observation: Observation) -> tuple[Tensor, Any]:
+        """E(o) of an observation's frames, after checking them against the backbone's spec, and
+        the cache to commit them to (a streaming encoder's state moved past them; the history
+        unchanged). Each real frame is encoded once: the audit and the commit share the latents."""
         frames, spec = observation.frames, self.model.spec
         shape = tuple(getattr(frames, "shape", ()))
         if (
@@ -194,18 +196,19 @@ class Planner:
         ):
             expected = ", ".join(map(str, spec.frame_shape))
             raise ValueError(f"observation frames must be [T >= 1, {expected}], got {shape}")
-        latents = self.model.encode(frames)
+        latents, cache = encode_observation(self.model, self._cache, frames)
         if not torch.isfinite(latents).all():
             raise ValueError(
                 "the observation's frames encode to non-finite latents (NaN or inf in the frames?)"
             )
-        return latents
+        return latents, cache
 
     def _commit(self, observation: Observation, executed: Tensor | None) -> None:
-        self._commit_latents(self._encode(observation), observation, executed)
+        latents, cache = self._encode(observation)
+        self._commit_latents(latents, cache, observation, executed)
 
     def _commit_latents(
-        self, latents: Tensor, observation: Observation, executed: Tensor | None
+        self, latents: Tensor, cache: Any, observation: Observation, executed: Tensor | None
     ) -> None:
         state = None
         if observation.state is not None:
@@ -214,7 +217,7 @@ class Planner:
                 raise ValueError(
                     f"observation has {latents.shape[0]} frames but {state.shape[0]} states"
                 )
-        self._cache = self.model.commit(self._cache, latents, state, executed)
+        self._cache = self.model.commit(cache, latents, state, executed)
         self._last_real = latents[-1].detach()
 
     # -- decide -------------------------------------------------------------------------------
@@ -405,7 +408,7 @@ class Planner:
                     f"got {tuple(executed.shape)}"
                 )
         t0 = time.perf_counter()
-        latents = self._encode(observation)
+        latents, cache = self._encode(observation)
         errors = frame_errors(pending.candidates.video.detach(), latents.detach())  # [N, K]
         mine = errors[record.chosen]
         b = float(torch.nanmean(mine))
@@ -421,7 +424,7 @@ class Planner:
             loss = self.state.learn(pending.features.select(record.chosen), mine.unsqueeze(0))
         timings["predictor_train"] = time.perf_counter() - t0
 
-        self._commit_latents(latents, observation, executed)
+        self._commit_latents(latents, cache, observation, executed)
         self._pending = None
         self._step += 1
         record.frame_errors = _list(mine)

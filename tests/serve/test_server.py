@@ -14,6 +14,8 @@ from websockets.exceptions import InvalidStatus
 from tests.serve.conftest import TASK, planner_config
 from wcd.envs import MetaWorldEnv
 from wcd.planner import Planner
+from wcd.rollout.agents import PlannerAgent
+from wcd.rollout.loop import run_episode
 from wcd.serve import (
     BackgroundServer,
     PolicyClient,
@@ -23,7 +25,6 @@ from wcd.serve import (
     run_lingbot_episode,
     run_remote_episode,
 )
-from wcd.wam.tiny.evaluate import run_episode
 
 STEPS = 32  # four decision steps of 8 actions: short, ends on a chunk boundary
 
@@ -34,8 +35,9 @@ def env() -> MetaWorldEnv:
 
 
 def in_process(wam, env, seed: int, n: int = 4, steps: int = STEPS):
-    result = run_episode(Planner(wam, planner_config(n)), env, seed=seed, max_steps=steps)
-    return result.success, [d.record.chosen for d in result.decisions], result
+    agent = PlannerAgent(Planner(wam, planner_config(n)))
+    result = run_episode(agent, env, seed=seed, max_steps=steps)
+    return result, [d.record.chosen for d in agent.decisions], agent.decisions
 
 
 def test_handshake_metadata_and_healthz(wam) -> None:
@@ -68,15 +70,15 @@ def test_api_key_is_required_when_set(wam) -> None:
 def test_meta_world_episode_through_the_server_equals_the_in_process_run(
     wam, env, seed: int, steps: int
 ) -> None:
-    success, chosen, ref = in_process(wam, env, seed=seed, steps=steps)
+    episode, chosen, decisions = in_process(wam, env, seed=seed, steps=steps)
     with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:  # noqa: SIM117
         with PolicyClient(port=srv.port) as client:
             remote = run_remote_episode(client, env, seed=seed, max_steps=steps)
-            assert remote.success == success and remote.chosen == chosen
-            assert remote.steps == ref.steps
+            assert remote.success == episode.success and remote.chosen == chosen
+            assert remote.steps == episode.steps
             # the audit happened on the server: the same backward errors as in process
             assert [r["backward_error"] for r in remote.records] == pytest.approx(
-                [d.record.backward_error for d in ref.decisions]
+                [d.record.backward_error for d in decisions]
             )
             status = client.status()
             assert status["buffer"] == len(chosen) and status["warm"]

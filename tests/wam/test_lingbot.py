@@ -37,7 +37,13 @@ def text_encoder(prompt: str) -> torch.Tensor:
     return torch.randn(6, TEXT_DIM, generator=g)
 
 
-def build(guidance: float = 3.0, dtype: torch.dtype = torch.float32, seed: int = 0, **config):
+def build(
+    guidance: float = 3.0,
+    dtype: torch.dtype = torch.float32,
+    seed: int = 0,
+    channels: int = C,
+    **config,
+):
     pytest.importorskip("diffusers")
     pytest.importorskip("einops")
     from diffusers import AutoencoderKLWan
@@ -50,8 +56,8 @@ def build(guidance: float = 3.0, dtype: torch.dtype = torch.float32, seed: int =
         patch_size=[1, 2, 2],
         num_attention_heads=2,
         attention_head_dim=12,
-        in_channels=C,
-        out_channels=C,
+        in_channels=channels,
+        out_channels=channels,
         action_dim=6,
         text_dim=TEXT_DIM,
         freq_dim=32,
@@ -64,7 +70,7 @@ def build(guidance: float = 3.0, dtype: torch.dtype = torch.float32, seed: int =
     # a tiny Wan2.2-style VAE: residual, 2x2 patchified input, 16x spatial, 4x temporal
     vae = AutoencoderKLWan(
         base_dim=8,
-        z_dim=C,
+        z_dim=channels,
         dim_mult=[1, 2, 2, 2],
         num_res_blocks=1,
         temperal_downsample=[False, True, True],
@@ -73,8 +79,8 @@ def build(guidance: float = 3.0, dtype: torch.dtype = torch.float32, seed: int =
         out_channels=12,
         patch_size=2,
         scale_factor_spatial=16,
-        latents_mean=[0.1] * C,
-        latents_std=[2.0] * C,
+        latents_mean=[0.1] * channels,
+        latents_std=[2.0] * channels,
     )
     cfg = LingBotConfig(
         height=32,
@@ -101,13 +107,19 @@ def wam():
 
 
 def episode_cache(wam, seed: int = 0):
-    """A cache with an initial frame and one executed chunk committed (real VAE encodings)."""
+    """A cache with the initial frame and the first executed chunk committed, encoded as the
+    planner encodes them (LingBot-VA's streaming VAE): the first chunk's frame 0 is the initial
+    observation, so its feedback brings 4 real frames, one latent frame."""
+    from wcd.wam.protocol import encode_observation
+
     g = torch.Generator().manual_seed(seed)
     first = torch.randint(0, 256, (1, 32, 64, 3), generator=g, dtype=torch.uint8)
-    chunk = torch.randint(0, 256, (8, 32, 64, 3), generator=g, dtype=torch.uint8)
-    cache = wam.commit(wam.reset("stack the blocks"), wam.encode(first), None, None)
+    chunk = torch.randint(0, 256, (4, 32, 64, 3), generator=g, dtype=torch.uint8)
+    z, cache = encode_observation(wam, wam.reset("stack the blocks"), first)
+    cache = wam.commit(cache, z, None, None)
     actions = torch.rand(8, 4, generator=g) * 2 - 1
-    return wam.commit(cache, wam.encode(chunk), None, actions)
+    z, cache = encode_observation(wam, cache, chunk)
+    return wam.commit(cache, z, None, actions)
 
 
 def test_shapes_and_candidates_differ(wam) -> None:
@@ -121,9 +133,9 @@ def test_shapes_and_candidates_differ(wam) -> None:
     with pytest.raises(ValueError, match="multiple of 4"):
         wam.encode(torch.zeros(3, 32, 64, 3, dtype=torch.uint8))
     cache = episode_cache(wam)
-    # 1 frame + 2 frames of 2 video tokens, then 8 action tokens
-    assert cache.tokens == 2 + 4 + 8 and cache.next_frame == 3
-    assert cache.keys[0].shape == (2, 14, 2, 12)  # [cond/uncond, T, heads, head_dim]
+    # the first chunk: the initial frame and one new frame of 2 video tokens, then 8 actions
+    assert cache.tokens == 4 + 8 and cache.next_frame == 2 and cache.pinned is None
+    assert cache.keys[0].shape == (2, 12, 2, 12)  # [cond/uncond, T, heads, head_dim]
     n = 3
     c = propose(
         wam,
@@ -159,13 +171,18 @@ def test_shared_history_batch_equals_candidates_one_by_one(wam) -> None:
 
 def test_velocities_equal_lingbot_vas_own_kv_cache_path() -> None:
     """Our functional shared-history attention against LingBot-VA's in-place KV cache."""
+    from wcd.wam.protocol import encode_observation
+
     wam = build(seed=2)
     lb, tr, cfg = wam.lb, wam.transformer, wam.config
     cache = episode_cache(wam, seed=2)
     g = torch.Generator().manual_seed(2)  # the frames and actions episode_cache committed
     first = torch.randint(0, 256, (1, 32, 64, 3), generator=g, dtype=torch.uint8)
-    chunk = torch.randint(0, 256, (8, 32, 64, 3), generator=g, dtype=torch.uint8)
+    chunk = torch.randint(0, 256, (4, 32, 64, 3), generator=g, dtype=torch.uint8)
     actions = torch.rand(8, 4, generator=g) * 2 - 1
+    z, start = encode_observation(wam, wam.reset("stack the blocks"), first)
+    # the first chunk as committed: the initial latent, then the chunk's new latent frame
+    z_chunk, _ = encode_observation(wam, wam.commit(start, z, None, None), chunk)
     text = torch.cat([cache.prompt, cache.negative])
 
     def inputs(x, t, start, action):
@@ -185,23 +202,24 @@ def test_velocities_equal_lingbot_vas_own_kv_cache_path() -> None:
         "pos", cfg.attn_window, 4, 8, device="cpu", dtype=torch.float32, batch_size=2
     )
     with torch.no_grad():
-        z0 = wam.encode(first).permute(1, 0, 2, 3)[None]
-        z1 = wam.encode(chunk).permute(1, 0, 2, 3)[None]
-        tr(inputs(z0, 0, 0, False), update_cache=2, action_mode=False)
-        tr(inputs(z1, 0, 1, False), update_cache=2, action_mode=False)
+        tr(
+            inputs(z_chunk.permute(1, 0, 2, 3)[None], 0, 0, False),
+            update_cache=2,
+            action_mode=False,
+        )
         a = wam._actions_in(actions[None], 2)
-        tr(inputs(a, 0, 1, True), update_cache=2, action_mode=True)
+        tr(inputs(a, 0, 0, True), update_cache=2, action_mode=True)
         x = torch.randn(1, C, 2, 2, 4, generator=g)
-        out = tr(inputs(x, 700.0, 3, False), update_cache=0, action_mode=False)
+        out = tr(inputs(x, 700.0, 2, False), update_cache=0, action_mode=False)
         out = lb.data_seq_to_patch(wam.patch, out, 2, 2, 4, batch_size=2)
         ref = out[1:] + cfg.guidance_scale * (out[:1] - out[1:])
         mine = wam.video_velocity(cache, x.permute(0, 2, 1, 3, 4), 0.7).permute(0, 2, 1, 3, 4)
         torch.testing.assert_close(mine, ref, rtol=1e-4, atol=1e-5)
         # action pass: the clean predicted video enters the cache (is_pred), actions attend to it
         video = torch.randn(1, C, 2, 2, 4, generator=g)
-        tr(inputs(video, 0, 3, False), update_cache=1, action_mode=False)
+        tr(inputs(video, 0, 2, False), update_cache=1, action_mode=False)
         xa = torch.randn(1, 8, 4, generator=g)
-        out = tr(inputs(wam._actions_in(xa, 2), 400.0, 3, True), update_cache=0, action_mode=True)
+        out = tr(inputs(wam._actions_in(xa, 2), 400.0, 2, True), update_cache=0, action_mode=True)
         ref_a = out[:1][..., list(cfg.action_channels)]
         condition = wam.prepare_actions(cache, video.permute(0, 2, 1, 3, 4))
         torch.testing.assert_close(
@@ -267,10 +285,14 @@ def test_planner_runs_wcd_over_the_adapter(wam) -> None:
     frames = lambda t: torch.randint(0, 256, (t, 32, 64, 3), generator=g, dtype=torch.uint8).numpy()
     decision = planner.act(Observation(frames=frames(1)))
     assert decision.actions.shape == (8, 4) and decision.record.scores["surprisal"] is not None
-    record = planner.observe(Observation(frames=frames(8)), decision.actions)
+    # the first chunk's frame 0 is the initial observation: its feedback is one latent frame
+    record = planner.observe(Observation(frames=frames(4)), decision.actions)
     assert record.backward_error is not None and len(record.frame_errors) == 2
+    assert record.frame_errors[0] < 1e-10  # the held frame, imagined as it was observed
     decision = planner.act()
     assert decision.record.phase == "post-warm"
+    record = planner.observe(Observation(frames=frames(8)), decision.actions)
+    assert len(record.frame_errors) == 2 and record.frame_errors[0] > 1e-6
 
 
 def lingbot_robotwin_client():
@@ -290,7 +312,8 @@ def lingbot_robotwin_client():
 def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner() -> None:
     """LingBot-VA's own RoboTwin client and message sequence over a socket, against the same
     planner in process (4 real frames per latent frame; actions in robot units through the
-    quantile scaling)."""
+    quantile scaling). The adapter's first chunk is LingBot-VA's (its frame 0 the initial
+    observation), so the session sends it as it is and the client skips its frame 0."""
     pytest.importorskip("websockets")
     from dataclasses import replace
 
@@ -307,9 +330,10 @@ def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner
     wam.config = replace(wam.config, action_q01=q01, action_q99=q99)
     pcfg = PlannerConfig(n_candidates=3, seed=2, predictor=PredictorConfig(warmup=1, train_steps=2))
     rng = np.random.default_rng(0)
-    frames = [
-        rng.integers(0, 256, (1 if m == 0 else 8, 32, 64, 3), dtype=np.uint8) for m in range(4)
-    ]
+    # the initial frame, then the real frames of each chunk: the first chunk's frame 0 is the
+    # initial observation, so the client executes and observes one latent frame of it
+    sizes = (1, 4, 8, 8)
+    frames = [rng.integers(0, 256, (t, 32, 64, 3), dtype=np.uint8) for t in sizes]
 
     planner = Planner(wam, pcfg)
     planner.reset("stack the blocks", seed=3)
@@ -322,7 +346,10 @@ def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner
             decision = planner.act()
 
     key = "observation.images.cam_high"
-    with BackgroundServer(wam, ServerConfig(port=0), pcfg) as srv:
+    server_config = ServerConfig(
+        port=0
+    )  # the spec says the first chunk holds the observation: no padding
+    with BackgroundServer(wam, server_config, pcfg) as srv:
         # LingBot-VA's own RoboTwin client (its websocket client and msgpack-numpy packer)
         client = lingbot_robotwin_client().WebsocketClientPolicy(host="127.0.0.1", port=srv.port)
         ret = client.infer({"reset": True, "prompt": "stack the blocks", "seed": 3})
@@ -338,10 +365,10 @@ def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner
                     "action_guidance_scale": 1,
                 }
             )
-            action = ret["action"]  # [A, F (+1 on the first chunk), N] in robot units
-            assert action.shape == (4, 3 if m == 1 else 2, 4)
+            action = ret["action"]  # [A, F, N] in robot units
+            assert action.shape == (4, 2, 4)
             # the chunk in LingBot-VA's layout: [L, A] -> [A, F, N], robot units
-            robot = action[:, -2:].transpose(1, 2, 0).reshape(8, 4)
+            robot = action.transpose(1, 2, 0).reshape(8, 4)
             np.testing.assert_allclose(robot, sent[m - 1], rtol=1e-4, atol=1e-5)
             chosen.append(ret["chosen"])
             obs = [{key: f} for f in frames[m]]
@@ -464,12 +491,15 @@ def test_served_robotwin_layout_takes_the_three_cameras_at_any_size() -> None:
     def cams(h, w):
         return {k: rng.integers(0, 256, (h, w, 3), dtype=np.uint8) for k in ROBOTWIN_CAMERAS}
 
-    with BackgroundServer(wam, ServerConfig(port=0), PlannerConfig(n_candidates=2)) as srv:  # noqa: SIM117
+    server_config = ServerConfig(
+        port=0
+    )  # the spec says the first chunk holds the observation: no padding
+    with BackgroundServer(wam, server_config, PlannerConfig(n_candidates=2)) as srv:  # noqa: SIM117
         with PolicyClient(port=srv.port) as client:
             assert set(client.metadata["observation"]) == set(ROBOTWIN_CAMERAS)
             client.request({"reset": True, "prompt": "stack the blocks"})
             ret = client.request({"obs": cams(60, 80), "prompt": "stack the blocks"})
-            assert ret["action"].shape == (4, 3, 4)
+            assert ret["action"].shape == (4, 2, 4)
             out = client.send_raw(
                 packb(
                     {
@@ -483,12 +513,13 @@ def test_served_robotwin_layout_takes_the_three_cameras_at_any_size() -> None:
             missing = cams(60, 80)
             del missing[ROBOTWIN_CAMERAS[2]]
             out = client.send_raw(
-                packb({"obs": [missing] * 8, "compute_kv_cache": True, "state": ret["action"]})
+                packb({"obs": [missing] * 4, "compute_kv_cache": True, "state": ret["action"]})
             )
             assert out["error"]["code"] == "bad_observation"
+            # the first chunk's frame 0 is the initial observation: one latent frame of feedback
             reply = client.request(
                 {
-                    "obs": [cams(48, 64) for _ in range(8)],
+                    "obs": [cams(48, 64) for _ in range(4)],
                     "compute_kv_cache": True,
                     "state": ret["action"],
                 }

@@ -17,6 +17,7 @@ import math
 from collections.abc import Sequence
 
 import numpy as np
+import numpy.typing as npt
 
 __all__ = ["cluster_bootstrap", "newcombe_paired", "rankdata", "rate", "spearman", "wilson"]
 
@@ -71,7 +72,7 @@ def newcombe_paired(
     denom = (a + b) * (c + d) * (a + c) * (b + d)
     # Newcombe's adjusted correlation: a positive phi is shrunk by n/2 in its numerator, so that
     # a table without discordant pairs does not collapse the interval to a point
-    num = a * d - b * c
+    num: float = a * d - b * c
     if num > 0:
         num = max(num - n / 2, 0.0)
     phi = num / math.sqrt(denom) if denom > 0 else 0.0
@@ -94,7 +95,7 @@ def newcombe_paired(
     }
 
 
-def rankdata(x: Sequence[float]) -> np.ndarray:
+def rankdata(x: Sequence[float] | npt.NDArray[np.floating]) -> np.ndarray:
     """Ranks 1..n, ties sharing their average rank."""
     v = np.asarray(x, dtype=np.float64)
     order = np.argsort(v, kind="mergesort")
@@ -112,7 +113,9 @@ def rankdata(x: Sequence[float]) -> np.ndarray:
     return ranks
 
 
-def spearman(x: Sequence[float], y: Sequence[float]) -> float:
+def spearman(
+    x: Sequence[float] | npt.NDArray[np.floating], y: Sequence[float] | npt.NDArray[np.floating]
+) -> float:
     """Spearman's rho of paired values; NaN if fewer than 2 finite pairs or a constant side."""
     xa, ya = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
     ok = np.isfinite(xa) & np.isfinite(ya)

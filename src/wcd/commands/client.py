@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from wcd.serve.client import PolicyClient, ServerError
-    from wcd.serve.runtime import run_lingbot_episode, run_remote_episode
+    from wcd.serve.runtime import run_remote_episode
 
     try:
         seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
@@ -66,8 +66,9 @@ def run(args: argparse.Namespace) -> int:
     with client:
         for seed in seeds:
             try:
-                loop = run_lingbot_episode if args.dialect == "lingbot" else run_remote_episode
-                ep = loop(client, env, seed, args.scene, max_steps=args.max_steps)
+                ep = run_remote_episode(
+                    client, env, seed, args.scene, dialect=args.dialect, max_steps=args.max_steps
+                )
             except ServerError as exc:
                 raise UserError(f"the server refused a request: {exc}") from None
             wins += ep.success

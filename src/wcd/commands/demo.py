@@ -15,11 +15,16 @@ candidate's error once the real future was known.
 from __future__ import annotations
 
 import argparse
+import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from wcd.cli import UserError
+
+if TYPE_CHECKING:
+    from wcd.rollout.agents import DecisionLog
+    from wcd.rollout.loop import Episode
 
 DEFAULT_TASKS = "door-open,button-press-topdown"
 
@@ -57,8 +62,9 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from wcd.planner import Planner, PlannerConfig
+    from wcd.rollout.agents import PlannerAgent, make_env
+    from wcd.rollout.loop import run_episode
     from wcd.wam.tiny import load_model
-    from wcd.wam.tiny.evaluate import run_episode
 
     torch.set_num_threads(max(1, args.threads))
     try:
@@ -81,14 +87,17 @@ def run(args: argparse.Namespace) -> int:
     if args.n < 1:
         raise UserError(f"--n must be >= 1, got {args.n}")
 
-    from wcd.wam.tiny.evaluate import make_env
-
     out = Path(args.out)
     if not args.no_pictures:
         out.mkdir(parents=True, exist_ok=True)
-    planners = {
-        "base": Planner(wam, PlannerConfig(n_candidates=1, selector="random")),
-        "wcd": Planner(wam, PlannerConfig(n_candidates=args.n, selector="wcd")),
+    keep = not args.no_pictures
+    agents = {
+        "base": PlannerAgent(
+            Planner(wam, PlannerConfig(n_candidates=1, selector="random")), keep=keep
+        ),
+        "wcd": PlannerAgent(
+            Planner(wam, PlannerConfig(n_candidates=args.n, selector="wcd")), keep=keep
+        ),
     }
     rows: list[dict[str, Any]] = []
     t_start = time.perf_counter()
@@ -98,19 +107,14 @@ def run(args: argparse.Namespace) -> int:
         for scene in scenes:
             for seed in seeds:
                 row: dict[str, Any] = {"task": task, "scene": scene, "seed": seed}
-                for name, planner in planners.items():
-                    res = run_episode(
-                        planner,
-                        env,
-                        seed,
-                        scene,
-                        keep=not args.no_pictures,
-                        max_steps=args.max_steps,
-                    )
-                    row[name] = res
-                    if not args.no_pictures:
+                for name, agent in agents.items():
+                    episode = run_episode(agent, env, seed, scene, max_steps=args.max_steps)
+                    row[name] = (episode, agent.decisions)
+                    if keep:
                         path = out / f"{task}-{scene}-{seed}-{name}.png"
-                        episode_picture(wam, res, path, title=f"{name.upper()}  ")
+                        episode_picture(
+                            wam, episode, agent.decisions, path, title=f"{name.upper()}  "
+                        )
                 rows.append(row)
                 b, w = row["base"], row["wcd"]
                 print(
@@ -124,8 +128,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _outcome(res: Any) -> str:
-    return f"{'success' if res.success else 'failure'} in {res.steps:>3} steps"
+def _outcome(run: tuple[Episode, list[DecisionLog]]) -> str:
+    episode = run[0]
+    return f"{'success' if episode.success else 'failure'} in {episode.steps:>3} steps"
 
 
 def _table(rows: list[dict[str, Any]], n: int) -> None:
@@ -138,11 +143,11 @@ def _table(rows: list[dict[str, Any]], n: int) -> None:
         sel = [r for r in rows if r["scene"] == scene]
         cells = []
         for name in ("base", "wcd"):
-            succ = sum(r[name].success for r in sel)
+            succ = sum(r[name][0].success for r in sel)
             cells.append(f"{succ}/{len(sel)}")
         lat = []
         for name in ("base", "wcd"):
-            times = [t for r in sel for t in r[name].decision_seconds]
+            times = [d.record.timings.get("total", math.nan) for r in sel for d in r[name][1]]
             lat.append(sum(times) / max(len(times), 1))
         print(
             f"{scene:<6} {len(sel):>8} {cells[0]:>13} {cells[1]:>19} {lat[0]:>16.3f} {lat[1]:>15.3f}"
@@ -150,7 +155,14 @@ def _table(rows: list[dict[str, Any]], n: int) -> None:
     print()
 
 
-def episode_picture(wam: Any, res: Any, path: Path, title: str = "", max_rows: int = 10) -> None:
+def episode_picture(
+    wam: Any,
+    res: Episode,
+    decisions: list[DecisionLog],
+    path: Path,
+    title: str = "",
+    max_rows: int = 10,
+) -> None:
     """One PNG per episode: imagined versus real frames per decision step, and the scores."""
     import matplotlib
 
@@ -158,7 +170,7 @@ def episode_picture(wam: Any, res: Any, path: Path, title: str = "", max_rows: i
     import matplotlib.pyplot as plt
     import numpy as np
 
-    steps = res.decisions
+    steps = decisions
     if len(steps) > max_rows:  # evenly spaced steps, first and last included
         pick = np.unique(np.linspace(0, len(steps) - 1, max_rows).round().astype(int))
         steps = [steps[i] for i in pick]
@@ -173,8 +185,9 @@ def episode_picture(wam: Any, res: Any, path: Path, title: str = "", max_rows: i
     )
     for row, d in enumerate(steps):
         rec = d.record
+        assert d.imagined is not None  # pictures are drawn from agents that keep their latents
         imagined = wam.decode(d.imagined[rec.chosen])  # [K, H, W, 3]
-        panels = [(d.before, f"real t (step {rec.step})")]
+        panels: list[tuple[np.ndarray | None, str]] = [(d.before, f"real t (step {rec.step})")]
         for j in range(k):
             panels.append((imagined[j], f"imagined +{j + 1}"))
             real = d.real_frames[j] if j < len(d.real_frames) else None

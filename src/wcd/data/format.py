@@ -122,6 +122,7 @@ def vec_from_column(column: pa.ChunkedArray | pa.Array) -> np.ndarray:
     """A fixed-size-list arrow column -> float32 [N, width]."""
     if isinstance(column, pa.ChunkedArray):
         column = column.combine_chunks()
+    assert isinstance(column, pa.FixedSizeListArray)
     width = column.type.list_size
     return np.asarray(column.flatten().to_numpy(zero_copy_only=False), np.float32).reshape(
         -1, width

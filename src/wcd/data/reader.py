@@ -25,7 +25,7 @@ from collections import OrderedDict
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -158,7 +158,10 @@ class DemoDataset:
         ):
             raise fmt.DatasetError(f"{self.root}: frame rows of episode {i} are inconsistent")
         if frames:
-            images = rows.column(self.image_key).combine_chunks().field("bytes").to_pylist()
+            image_column = rows.column(self.image_key).combine_chunks()
+            assert isinstance(image_column, pa.StructArray)  # the frame schema's image struct
+            # the PNG bytes of every frame row are set (the writer never leaves one null)
+            images = cast("list[bytes]", image_column.field("bytes").to_pylist())
             frame_arr = np.stack([fmt.decode_png(b) for b in images])
         else:
             frame_arr = np.zeros((n, 0, 0, 3), np.uint8)

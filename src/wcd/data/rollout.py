@@ -79,7 +79,8 @@ def run_expert_episode(
     expert = make_expert(env.task)
     rng = np.random.default_rng([int(seed), 0xDA27] if noise_seed is None else int(noise_seed))
     obs, info = env.reset(seed=int(seed), options={"scene": scene})
-    frames = [obs.get("image")]
+    has_images = "image" in obs
+    frames = [obs["image"]] if has_images else []
     states = [obs["state"]]
     actions, labels, rewards, successes = [], [], [], []
     privileged = info["privileged_obs"]
@@ -92,7 +93,8 @@ def run_expert_episode(
         action = np.clip(label + noise_scale * noise, -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = env.step(action)
         privileged = info["privileged_obs"]
-        frames.append(obs.get("image"))
+        if has_images:
+            frames.append(obs["image"])
         states.append(obs["state"])
         actions.append(action)
         labels.append(label)
@@ -100,7 +102,6 @@ def run_expert_episode(
         successes.append(info["is_success"])
         if terminated or truncated:
             break
-    has_images = frames[0] is not None
     return EpisodeData(
         task=env.task,
         instruction=env.instruction,

@@ -288,7 +288,9 @@ def finalize(
     )
     tasks_table = _tasks_table(unique_instr, [tasks[instructions.index(i)] for i in unique_instr])
     atomic_write_with(root / "meta" / "tasks.parquet", lambda tmp: pq.write_table(tasks_table, tmp))
-    stats = {key: _merge_stats(parts) for key, parts in stats_parts.items()}
+    stats: dict[str, dict[str, list[Any]]] = {
+        key: _merge_stats(parts) for key, parts in stats_parts.items()
+    }
     img = fmt.image_key(camera)
     # LeRobot keeps image statistics per channel with shape (3, 1, 1)
     stats[img] = {

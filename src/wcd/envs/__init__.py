@@ -7,7 +7,7 @@ Importing this package chooses a headless OpenGL backend for MuJoCo (EGL, else O
     env = gymnasium.make("wcd/MetaWorld-pick-place-v0", camera="corner2", scene="hard")
 
 Public API: `MetaWorldEnv`, `EnvConfig`, `HardSceneConfig`, `Snapshot`, `ChunkResult`,
-`execute_chunk` and `execute_key_frames`, the task sets `MT10` and `MT50`, `resolve_tasks`,
+`execute_chunk`, the task sets `MT10` and `MT50`, `resolve_tasks`,
 `instruction`, `make_expert`.
 """
 
@@ -20,7 +20,7 @@ select_backend()  # must precede every mujoco import below
 import gymnasium  # noqa: E402
 
 from wcd.envs.branching import Snapshot  # noqa: E402
-from wcd.envs.chunk import ChunkResult, execute_chunk, execute_key_frames  # noqa: E402
+from wcd.envs.chunk import ChunkResult, execute_chunk  # noqa: E402
 from wcd.envs.experts import make_expert  # noqa: E402
 from wcd.envs.metaworld import CAMERAS, EnvConfig, MetaWorldEnv  # noqa: E402
 from wcd.envs.randomize import HardSceneConfig  # noqa: E402
@@ -53,7 +53,6 @@ __all__ = [
     "canonical_task",
     "env_id",
     "execute_chunk",
-    "execute_key_frames",
     "instruction",
     "make_expert",
     "resolve_tasks",

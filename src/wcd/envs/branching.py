@@ -1,4 +1,7 @@
-"""Snapshot and restore of a `MetaWorldEnv`, bitwise across instances.
+"""The parts of a `MetaWorldEnv` snapshot, and the MuJoCo helpers that take and restore them.
+
+`MetaWorldEnv.snapshot` and `MetaWorldEnv.restore` are the public API (their docstrings state
+the contract); this module holds the simulator-level pieces they are made of.
 
 A snapshot holds everything a step depends on:
 
@@ -11,7 +14,7 @@ A snapshot holds everything a step depends on:
 - the plain Python attributes of the bare Meta-World env (target position, previous observation,
   path length, random generator, ...) and of the wrapper (step count, success, episode seed).
 
-`restore` writes the scene and model parameters, sets the state, the attributes, runs
+Restoring writes the scene and model parameters, sets the state, the attributes, runs
 ``mj_forward`` (derived quantities such as site and camera poses) and sets the state once more,
 because ``mj_forward`` may write warm-start fields. Replaying the same actions then gives bitwise
 the same observations, rewards and images. Snapshot and restore each take well under 1 ms.
@@ -20,14 +23,12 @@ the same observations, rewards and images. Snapshot and restore each take well u
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import mujoco
 import numpy as np
-
-if TYPE_CHECKING:
-    from wcd.envs.metaworld import MetaWorldEnv
 
 _STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 # model arrays that Meta-World resets write (self.model.body(..).pos, .site(..).pos, eq_data)
@@ -35,8 +36,6 @@ _MODEL_FIELDS = ("body_pos", "body_quat", "site_pos", "eq_data")
 # raw-env attributes that are not state: the simulator itself, spaces and the unused renderer
 _SKIP_ATTRS = {"model", "data", "mujoco_renderer", "observation_space", "action_space"}
 _PLAIN = (np.ndarray, np.generic, int, float, bool, str, bytes, tuple, list, dict, type(None))
-# wrapper attributes that change during an episode
-_WRAPPER_ATTRS = ("episode_seed", "steps", "succeeded", "_privileged", "_image", "_done")
 
 
 @dataclass(frozen=True)
@@ -57,7 +56,7 @@ class Snapshot:
     """Deep copies of the bare Meta-World env's plain attributes."""
     wrapper_attrs: dict[str, Any]
     """Deep copies of the wrapper's episode attributes (seed, step count, success, last image)."""
-    np_random_state: dict[str, Any] | None
+    np_random_state: Mapping[str, Any] | None
     """State of the wrapper's random generator (episode seeds of later resets)."""
 
 
@@ -65,51 +64,44 @@ def _is_plain(value: Any) -> bool:
     return isinstance(value, (*_PLAIN, np.random.Generator))
 
 
-def snapshot(env: MetaWorldEnv) -> Snapshot:
-    """Copy the state of `env` (a `MetaWorldEnv`)."""
-    m, d = env.model, env.data
-    physics = np.empty(mujoco.mj_stateSize(m, _STATE_SPEC))
-    mujoco.mj_getState(m, d, physics, _STATE_SPEC)
-    raw = env.unwrapped_metaworld
-    raw_attrs = {
-        k: copy.deepcopy(v) for k, v in vars(raw).items() if k not in _SKIP_ATTRS and _is_plain(v)
+def physics_state(model: mujoco.MjModel, data: mujoco.MjData) -> np.ndarray:
+    """MuJoCo's integration state, float64 [mj_stateSize(INTEGRATION)]."""
+    physics = np.empty(mujoco.mj_stateSize(model, _STATE_SPEC))
+    mujoco.mj_getState(model, data, physics, _STATE_SPEC)
+    return physics
+
+
+def set_physics_state(model: mujoco.MjModel, data: mujoco.MjData, physics: np.ndarray) -> None:
+    """Set the integration state, recompute the derived quantities (site and camera poses), and
+    set the state once more: ``mj_forward`` may write warm-start fields."""
+    mujoco.mj_setState(model, data, physics, _STATE_SPEC)
+    mujoco.mj_forward(model, data)
+    mujoco.mj_setState(model, data, physics, _STATE_SPEC)
+
+
+def model_fields(model: mujoco.MjModel) -> dict[str, np.ndarray]:
+    """Copies of the model arrays that Meta-World's resets write."""
+    return {k: getattr(model, k).copy() for k in _MODEL_FIELDS}
+
+
+def set_model_fields(model: mujoco.MjModel, fields: dict[str, np.ndarray]) -> None:
+    for k, v in fields.items():
+        getattr(model, k)[:] = v
+
+
+def plain_attributes(obj: Any) -> dict[str, Any]:
+    """Deep copies of an object's plain attributes (numbers, arrays, containers, generators),
+    leaving out the simulator, spaces and renderer."""
+    return {
+        k: copy.deepcopy(v) for k, v in vars(obj).items() if k not in _SKIP_ATTRS and _is_plain(v)
     }
-    rng = env._np_random
-    return Snapshot(
-        task=env.task,
-        config_key=repr(env.config),
-        physics=physics,
-        model={k: getattr(m, k).copy() for k in _MODEL_FIELDS},
-        scene=copy.deepcopy(env.scene_record),
-        raw_attrs=raw_attrs,
-        wrapper_attrs={k: copy.deepcopy(getattr(env, k)) for k in _WRAPPER_ATTRS},
-        np_random_state=None if rng is None else copy.deepcopy(rng.bit_generator.state),
-    )
 
 
-def restore(env: MetaWorldEnv, snap: Snapshot) -> dict[str, np.ndarray]:
-    """Put `env` into the state of `snap`; returns the observation at that state.
+def set_attributes(obj: Any, attrs: dict[str, Any]) -> None:
+    """Write deep copies of `attrs` onto `obj` (the snapshot stays reusable)."""
+    for k, v in attrs.items():
+        setattr(obj, k, copy.deepcopy(v))
 
-    Raises ValueError if `snap` comes from a different task or environment config.
-    """
-    if snap.task != env.task or snap.config_key != repr(env.config):
-        raise ValueError(
-            f"snapshot of {snap.task!r} with a different config cannot be restored into "
-            f"{env.task!r}; branch only between environments built the same way"
-        )
-    m, d = env.model, env.data
-    if snap.scene != env.scene_record:
-        env._apply_scene(copy.deepcopy(snap.scene))
-    for k, v in snap.model.items():
-        getattr(m, k)[:] = v
-    mujoco.mj_setState(m, d, snap.physics, _STATE_SPEC)
-    raw = env.unwrapped_metaworld
-    for k, v in snap.raw_attrs.items():
-        setattr(raw, k, copy.deepcopy(v))
-    for k, v in snap.wrapper_attrs.items():
-        setattr(env, k, copy.deepcopy(v))
-    if snap.np_random_state is not None:
-        env.np_random.bit_generator.state = copy.deepcopy(snap.np_random_state)
-    mujoco.mj_forward(m, d)
-    mujoco.mj_setState(m, d, snap.physics, _STATE_SPEC)
-    return env._obs()
+
+def generator_state(rng: np.random.Generator | None) -> Mapping[str, Any] | None:
+    return None if rng is None else copy.deepcopy(rng.bit_generator.state)

@@ -8,8 +8,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from wcd.base.keyframes import key_frame_indices
-
 
 class _Env(Protocol):
     def step(
@@ -113,17 +111,3 @@ def execute_chunk(
         infos=infos,
         frame_steps=None if render_at is None else np.asarray(frame_steps, dtype=np.int64),
     )
-
-
-def execute_key_frames(
-    env: _Env, actions: np.ndarray, stride: int, frames: int
-) -> tuple[ChunkResult, np.ndarray, np.ndarray]:
-    """Execute `actions` [K, 4] rendering only what a planner looks at: the key frames (one
-    every `stride` actions, `frames` of them, see `key_frame_indices`) and the last frame.
-
-    Returns (the chunk, key frames uint8 [k, H, W, 3], proprioception at them float32 [k, 4]);
-    k < `frames` when the episode ended early.
-    """
-    chunk = execute_chunk(env, actions, key_frame_indices(len(actions), stride, frames))
-    idx = key_frame_indices(chunk.n, stride, frames)
-    return chunk, chunk.frames_after(idx), chunk.states[idx]

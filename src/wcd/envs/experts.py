@@ -4,10 +4,14 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from wcd.envs.tasks import metaworld_name
+
+if TYPE_CHECKING:
+    from metaworld.policies.policy import Policy
 
 Expert = Callable[[np.ndarray], np.ndarray]
 
@@ -20,7 +24,9 @@ def make_expert(task: str) -> Expert:
     """
     from metaworld.policies import ENV_POLICY_MAP
 
-    policy = ENV_POLICY_MAP[metaworld_name(task)]()
+    # the map's values are concrete subclasses of the abstract `Policy`
+    make_policy: Callable[[], Policy] = ENV_POLICY_MAP[metaworld_name(task)]
+    policy = make_policy()
 
     def act(obs: np.ndarray) -> np.ndarray:
         with warnings.catch_warnings():

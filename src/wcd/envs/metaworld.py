@@ -24,10 +24,11 @@ branching API; see `wcd.envs.branching` and `wcd.envs.chunk`.
 
 from __future__ import annotations
 
+import copy
 import functools
 from collections.abc import Collection
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal
 
 import gymnasium as gym
 import mujoco
@@ -119,7 +120,8 @@ def _make_raw(task: str, n_distractors: int) -> Any:
 class MetaWorldEnv(gym.Env):
     """One Meta-World v3 task as a Gymnasium environment (see the module docstring)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 80}
+    # gym.Env declares `metadata` as an instance attribute, so it cannot be a ClassVar here
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 80}  # noqa: RUF012
 
     def __init__(
         self,
@@ -249,13 +251,49 @@ class MetaWorldEnv(gym.Env):
         `render_at` limits rendering to those steps and the last)."""
         return execute_chunk(self, actions, render_at)
 
+    # the wrapper's attributes that change during an episode: what a snapshot carries of it
+    _EPISODE_ATTRS = ("episode_seed", "steps", "succeeded", "_privileged", "_image", "_done")
+
     def snapshot(self) -> branching.Snapshot:
-        """The full simulator and environment state, restorable in any instance of this task."""
-        return branching.snapshot(self)
+        """The full simulator and environment state, restorable in any instance of this task.
+
+        Contract: after ``restore(snap)`` in this environment or in any other `MetaWorldEnv`
+        built with the same task and config, the same actions give bitwise the same
+        observations, rewards, successes and images as they gave after the snapshot was taken,
+        and the episodes of later resets are the same too (the reset seed stream is restored).
+        A snapshot is reusable: restoring does not consume it. Taking and restoring one each
+        take well under a millisecond. See `wcd.envs.branching` for what it holds.
+        """
+        return branching.Snapshot(
+            task=self.task,
+            config_key=repr(self.config),
+            physics=branching.physics_state(self.model, self.data),
+            model=branching.model_fields(self.model),
+            scene=copy.deepcopy(self.scene_record),
+            raw_attrs=branching.plain_attributes(self._raw),
+            wrapper_attrs={k: copy.deepcopy(getattr(self, k)) for k in self._EPISODE_ATTRS},
+            np_random_state=branching.generator_state(self._np_random),
+        )
 
     def restore(self, snap: branching.Snapshot) -> dict[str, np.ndarray]:
-        """Return to `snap` (taken here or in another instance with the same task and config)."""
-        return branching.restore(self, snap)
+        """Return to `snap` (see `snapshot` for the contract); returns the observation there.
+
+        Raises ValueError if `snap` comes from a different task or environment config.
+        """
+        if snap.task != self.task or snap.config_key != repr(self.config):
+            raise ValueError(
+                f"snapshot of {snap.task!r} with a different config cannot be restored into "
+                f"{self.task!r}; branch only between environments built the same way"
+            )
+        if snap.scene != self.scene_record:
+            self._apply_scene(copy.deepcopy(snap.scene))
+        branching.set_model_fields(self.model, snap.model)
+        branching.set_attributes(self._raw, snap.raw_attrs)
+        branching.set_attributes(self, snap.wrapper_attrs)
+        if snap.np_random_state is not None:
+            self.np_random.bit_generator.state = copy.deepcopy(snap.np_random_state)
+        branching.set_physics_state(self.model, self.data, snap.physics)
+        return self._obs()
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -177,7 +177,7 @@ def draw_scene(
         r = streams["distractors"]
         n = int(r.integers(cfg.distractor_count[0], cfg.distractor_count[1] + 1))
         avoid = np.zeros((0, 2)) if avoid_xy is None else np.asarray(avoid_xy).reshape(-1, 2)
-        items = []
+        items: list[dict[str, Any]] = []
         for _ in range(n):
             shape = int(r.integers(3))
             half = _uniform(r, cfg.distractor_size)

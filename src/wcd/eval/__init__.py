@@ -5,11 +5,11 @@
               workers=2)
 
 Public API: `SweepConfig`, `Group`, `VARIANTS`, `run_sweep`, `ResultsStore`, `GroupRunner`,
-`BranchHindsight`, `BranchingPlanner`, and the analyses in `wcd.eval.analysis`.
+and the analyses in `wcd.eval.analysis`. The episodes themselves run through
+`wcd.rollout` (its `BranchHindsight` measures Oracle-N's hindsight errors).
 """
 
 from wcd.eval.config import VARIANT_LABELS, VARIANTS, Group, SweepConfig, episode_seed, groups
-from wcd.eval.hindsight import BranchHindsight, BranchingPlanner
 from wcd.eval.runner import GroupRunner
 from wcd.eval.store import ResultsStore
 from wcd.eval.sweep import run_sweep
@@ -17,8 +17,6 @@ from wcd.eval.sweep import run_sweep
 __all__ = [
     "VARIANTS",
     "VARIANT_LABELS",
-    "BranchHindsight",
-    "BranchingPlanner",
     "Group",
     "GroupRunner",
     "ResultsStore",

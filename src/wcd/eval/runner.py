@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 from wcd.eval.config import Group, SweepConfig, episode_seed
-from wcd.eval.hindsight import BranchHindsight, BranchingPlanner
 
 _MODELS: dict[str | None, Any] = {}
 
@@ -60,8 +59,10 @@ class GroupRunner:
         self, sweep: SweepConfig, group: Group, state_dir: str | Path | None = None, done: int = 0
     ) -> None:
         from wcd.online.state import TaskStateStore
+        from wcd.planner import Planner
+        from wcd.rollout.agents import PlannerAgent, make_env
+        from wcd.rollout.branching import BranchHindsight
         from wcd.scores.features import feature_dims
-        from wcd.wam.tiny.evaluate import make_env
 
         self.sweep, self.group = sweep, group
         self.wam = load_backbone(sweep.checkpoint, sweep.threads)
@@ -71,11 +72,9 @@ class GroupRunner:
         store = TaskStateStore(
             config.predictor, feature_dims(self.wam.spec), directory=state_dir, seed=config.seed
         )
-        self.planner = BranchingPlanner(self.wam, config, store=store)
-        self.hook: BranchHindsight | None = None
-        if group.branches(sweep):
-            self.hook = BranchHindsight(self.env, self.wam)
-            self.planner.hindsight_hook = self.hook
+        self.planner = Planner(self.wam, config, store=store)
+        self.hook = BranchHindsight(self.env, self.wam) if group.branches(sweep) else None
+        self.agent = PlannerAgent(self.planner, hindsight=self.hook)
         if done:
             episodes = store.get(group.task).episodes
             if episodes != done:
@@ -87,7 +86,7 @@ class GroupRunner:
 
     def run(self, index: int) -> dict[str, Any]:
         """Run episode `index` (it must be the next one) and return its JSON line."""
-        from wcd.wam.tiny.evaluate import run_episode
+        from wcd.rollout.loop import run_episode
 
         if index != self.next:
             raise RuntimeError(f"{self.group.key}: episode {index} asked, {self.next} is next")
@@ -96,11 +95,11 @@ class GroupRunner:
         if self.hook is not None:
             self.hook.log.clear()
         t0 = time.perf_counter()
-        result = run_episode(self.planner, self.env, seed, g.scene)
+        result = run_episode(self.agent, self.env, seed, g.scene)
         wall = time.perf_counter() - t0
         branch_logs = self.hook.log if self.hook is not None else []
         decisions = []
-        for m, d in enumerate(result.decisions):
+        for m, d in enumerate(self.agent.decisions):
             row = d.record.to_dict()
             if branch_logs:
                 row["branch"] = branch_logs[m]
@@ -152,9 +151,10 @@ def pilot_jobs(sweep: SweepConfig, tasks: tuple[str, ...]) -> list[tuple[str, st
 
 
 def run_pilot(sweep: SweepConfig, job: tuple[str, str, int, int]) -> dict[str, Any]:
-    """Branch one prefix (`wcd.wam.tiny.evaluate.branch_prefix`): every candidate executed from
+    """Branch one prefix (`wcd.rollout.branching.branch_prefix`): every candidate executed from
     the same state, its hindsight error, and the branch finished by Base to success or budget."""
-    from wcd.wam.tiny.evaluate import branch_prefix, make_env
+    from wcd.rollout.agents import make_env
+    from wcd.rollout.branching import branch_prefix
 
     task, scene, seed, prefix = job
     wam = load_backbone(sweep.checkpoint, sweep.threads)

@@ -62,6 +62,13 @@ class ErrorPredictor(nn.Module):
         hidden: width.
     """
 
+    dyn_mean: Tensor
+    dyn_std: Tensor
+    mot_mean: Tensor
+    mot_std: Tensor
+    target_mean: Tensor
+    target_std: Tensor
+
     def __init__(self, dynamics_dim: int, motion_dim: int, frames: int, hidden: int) -> None:
         super().__init__()
         self.dynamics_encoder = _mlp(dynamics_dim, hidden, hidden)

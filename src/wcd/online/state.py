@@ -113,7 +113,7 @@ class TaskState:
             raise ValueError(f"{path}: not a readable WCD task state ({exc})") from exc
         if header.get("format") != FORMAT_VERSION:
             raise ValueError(f"{path}: unsupported task-state format {header.get('format')!r}")
-        dims = tuple(header["dims"])
+        dims: tuple[int, int, int] = tuple(header["dims"])
         if expected_dims is not None and dims != tuple(expected_dims):
             raise ValueError(
                 f"{path}: saved for feature sizes {dims}, but this backbone produces {tuple(expected_dims)}"

@@ -1,14 +1,14 @@
-"""The robot-side loop: query a chunk, execute it, capture the key frames, send them back, repeat.
+"""The robot side of a policy server: agents of the episode loop that query a running server.
 
     with PolicyClient(port=8000) as client:
         result = run_remote_episode(client, MetaWorldEnv("drawer-close"), seed=0, scene="hard")
 
-Any environment with ``reset(seed=, options=)`` returning ``({"image", "state"}, info)``, a
-``task`` and ``step_chunk(actions)`` returning a `wcd.envs.ChunkResult` works (the Meta-World
-environment does). The key frames are the frames observed after actions ``stride - 1,
-2 stride - 1, ...`` of the chunk, ``stride = chunk_length / frames_per_chunk`` from the server's
-metadata, exactly as the in-process runner `wcd.wam.tiny.evaluate.run_episode` takes them, so
-the same seeds give the same episode through the socket.
+`RemoteAgent` speaks our messages (infer, then feedback with the chunk's key frames);
+`LingBotAgent` speaks LingBot-VA's, as its RoboTwin client does. Both drive the one episode
+loop, `wcd.rollout.loop`, so the key frames are those the in-process planner sees (``stride =
+chunk_length / frames_per_chunk`` from the server's metadata) and the same seeds give the same
+episode through the socket. Any environment of `wcd.rollout.Environment` works (the Meta-World
+environment does). Neither torch nor a simulator is imported here.
 """
 
 from __future__ import annotations
@@ -17,7 +17,9 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from wcd.base.keyframes import key_frame_indices
+import numpy as np
+
+from wcd.rollout.loop import Agent, ChunkOutcome, Environment, run_episode
 from wcd.serve.client import PolicyClient
 
 
@@ -39,113 +41,165 @@ class RemoteEpisode:
     """Client-side milliseconds of every infer and feedback request."""
 
 
+class _ClientAgent(Agent):
+    """What both dialects share: a client, the chosen indices, records and round trips."""
+
+    def __init__(self, client: PolicyClient, stride: int, frames: int) -> None:
+        super().__init__(stride, frames)
+        self.client = client
+        self.chosen: list[int] = []
+        self.records: list[dict[str, Any]] = []
+        self.round_trip_ms: list[float] = []
+
+    def _timed(self, call: Any, *args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        reply = call(*args, **kwargs)
+        self.round_trip_ms.append((time.perf_counter() - t0) * 1000)
+        return reply
+
+    def _begin(self) -> None:
+        self.chosen, self.records, self.round_trip_ms = [], [], []
+
+    def result(
+        self, task: str, seed: int, success: bool, steps: int, seconds: float
+    ) -> RemoteEpisode:
+        return RemoteEpisode(
+            task=task,
+            seed=seed,
+            success=success,
+            steps=steps,
+            chosen=self.chosen,
+            records=self.records,
+            seconds=seconds,
+            round_trip_ms=self.round_trip_ms,
+        )
+
+
+class RemoteAgent(_ClientAgent):
+    """Our dialect: ``reset``, ``infer`` with the first frame, then per chunk ``feedback`` with
+    the key frames, their states and the executed actions, and ``infer`` again."""
+
+    def __init__(self, client: PolicyClient) -> None:
+        meta = client.metadata
+        k = int(meta["frames_per_chunk"])
+        super().__init__(client, int(meta["chunk_length"]) // k, k)
+
+    def start(self, task: str, seed: int, image: np.ndarray, state: np.ndarray) -> np.ndarray:
+        self._begin()
+        self.client.reset(task, seed=seed)
+        return self._actions(self._timed(self.client.infer, image=image, state=state))
+
+    def observe(self, outcome: ChunkOutcome) -> None:
+        record = self._timed(
+            self.client.feedback,
+            images=outcome.key_frames,
+            states=outcome.key_states,
+            executed=outcome.executed,
+        )
+        self.records.append(record)
+
+    def act(self) -> np.ndarray:
+        return self._actions(self._timed(self.client.infer))
+
+    def _actions(self, reply: dict[str, Any]) -> np.ndarray:
+        self.chosen.append(int(reply["chosen"]))
+        return reply["actions"]
+
+
+class LingBotAgent(_ClientAgent):
+    """LingBot-VA's message set, as its RoboTwin client runs it: ``reset`` with the prompt; an
+    infer returning ``action`` [A, F, N]; the chunk executed latent frame by latent frame (the
+    first frame of the first chunk skipped), a key frame captured every N / 4 actions;
+    ``compute_kv_cache`` with those frames and the action array. Chunks run whole, as
+    LingBot-VA's client runs them: the episode stops at the first chunk boundary after success
+    or the budget.
+
+    Args:
+        client: a connected client.
+        image_key: the observation key of the camera image.
+    """
+
+    whole_chunks = True
+
+    def __init__(
+        self, client: PolicyClient, image_key: str = "observation.images.cam_high"
+    ) -> None:
+        super().__init__(client, 1, 1)
+        self.image_key = image_key
+        self._action: np.ndarray = np.zeros((0, 0, 0))
+        self._first = True
+        self._task = ""
+
+    def _obs(self, image: np.ndarray, state: np.ndarray) -> dict[str, np.ndarray]:
+        return {self.image_key: image, "observation.state": state}
+
+    def start(self, task: str, seed: int, image: np.ndarray, state: np.ndarray) -> np.ndarray:
+        self._begin()
+        self._task, self._first = task, True
+        self.client.request({"reset": True, "prompt": task, "seed": seed})
+        return self._infer(self._obs(image, state))
+
+    def act(self) -> np.ndarray:
+        # LingBot-VA's client repeats the first observation with every infer
+        return self._infer(self._first_obs)
+
+    def _infer(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        self._first_obs = obs
+        reply = self._timed(self.client.request, {"obs": obs, "prompt": self._task})
+        self.chosen.append(int(reply["chosen"]))
+        self._action = reply["action"]  # [A, F, N]
+        frames = self._action[:, 1:] if self._first else self._action
+        self._first = False
+        return frames.reshape(frames.shape[0], -1).T  # [F' N, A], frame by frame
+
+    def key_frames(self, n: int) -> list[int]:
+        """Every N / 4 actions of each latent frame executed (the last frame if none)."""
+        every = max(1, self._action.shape[2] // 4)
+        idx = [i for i in range(n) if (i % self._action.shape[2] + 1) % every == 0]
+        return idx or [n - 1]
+
+    def observe(self, outcome: ChunkOutcome) -> None:
+        pairs = zip(outcome.key_frames, outcome.key_states, strict=True)
+        obs = [self._obs(frame, state) for frame, state in pairs]
+        fb = self._timed(
+            self.client.request, {"obs": obs, "compute_kv_cache": True, "state": self._action}
+        )
+        self.records.append(fb["record"])
+
+
+AGENTS = {"wcd": RemoteAgent, "lingbot": LingBotAgent}
+"""The robot-side agent of each message set."""
+
+
 def run_remote_episode(
     client: PolicyClient,
-    env: Any,
+    env: Environment,
     seed: int,
     scene: str = "easy",
     *,
-    task: str | None = None,
-    max_steps: int | None = None,
+    dialect: str = "wcd",
+    **options: Any,
 ) -> RemoteEpisode:
     """Run one closed-loop episode of `env` with the server's planner.
 
     Args:
         client: a connected client (one session).
-        env: the environment (see the module docstring).
+        env: the environment.
         seed: the episode seed of the environment and of the server's planner.
         scene: passed to ``env.reset(options={"scene": scene})``.
-        task: the task name sent in the reset (default: ``env.task``).
-        max_steps: stop after this many environment steps (default: the environment's budget).
+        dialect: "wcd" (`RemoteAgent`) or "lingbot" (`LingBotAgent`).
+        options: `task` (the task name sent in the reset; default ``env.task``) and
+            `max_steps` (default: the environment's budget), as `wcd.rollout.run_episode`.
     """
-    meta = client.metadata
-    k = int(meta["frames_per_chunk"])
-    stride = int(meta["chunk_length"]) // k
-    t0 = time.perf_counter()
-    obs, _ = env.reset(seed=int(seed), options={"scene": scene})
-    name = task or env.task
-    client.reset(name, seed=int(seed))
-    t1 = time.perf_counter()
-    reply = client.infer(image=obs["image"], state=obs["state"])
-    result = RemoteEpisode(task=name, seed=int(seed), success=False, steps=0)
-    result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
-    steps, success = 0, False
-    while True:
-        actions = reply["actions"]
-        if max_steps is not None:
-            actions = actions[: max(max_steps - steps, 1)]
-        result.chosen.append(int(reply["chosen"]))
-        chunk = env.step_chunk(actions)
-        steps += chunk.n
-        success = success or bool(chunk.successes.any())
-        idx = key_frame_indices(chunk.n, stride, k)
-        t1 = time.perf_counter()
-        record = client.feedback(
-            images=chunk.frames[idx], states=chunk.states[idx], executed=actions[: chunk.n]
-        )
-        result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
-        result.records.append(record)
-        if chunk.done or success or (max_steps is not None and steps >= max_steps):
-            break
-        t1 = time.perf_counter()
-        reply = client.infer()
-        result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
-    result.success, result.steps = success, steps
-    result.seconds = time.perf_counter() - t0
-    return result
+    if dialect not in AGENTS:
+        raise ValueError(f"dialect must be one of {sorted(AGENTS)}, got {dialect!r}")
+    agent = AGENTS[dialect](client)
+    ep = run_episode(agent, env, seed, scene, **options)
+    return agent.result(ep.task, ep.seed, ep.success, ep.steps, ep.seconds)
 
 
 def run_lingbot_episode(
-    client: PolicyClient,
-    env: Any,
-    seed: int,
-    scene: str = "easy",
-    *,
-    task: str | None = None,
-    max_steps: int | None = None,
-    image_key: str = "observation.images.cam_high",
+    client: PolicyClient, env: Environment, seed: int, scene: str = "easy", **options: Any
 ) -> RemoteEpisode:
-    """The same loop in LingBot-VA's message set, as its RoboTwin client runs it: ``reset`` with
-    the prompt; an infer returning ``action`` [A, F, N]; the chunk executed latent frame by latent
-    frame (the first frame of the first chunk skipped), a key frame captured every N / 4 actions;
-    ``compute_kv_cache`` with those frames and the action array. Chunks run whole, as LingBot-VA's
-    client runs them: the episode stops at the first chunk boundary after success or the budget.
-    """
-    t0 = time.perf_counter()
-    obs, _ = env.reset(seed=int(seed), options={"scene": scene})
-    name = task or env.task
-    client.request({"reset": True, "prompt": name, "seed": int(seed)})
-    result = RemoteEpisode(task=name, seed=int(seed), success=False, steps=0)
-    first_obs = {image_key: obs["image"], "observation.state": obs["state"]}
-    first, steps, success, done = True, 0, False, False
-    budget = max_steps if max_steps is not None else env.config.max_steps
-    while not (success or done) and steps < budget:
-        t1 = time.perf_counter()
-        reply = client.request({"obs": first_obs, "prompt": name})
-        result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
-        action = reply["action"]  # [A, F, N]
-        result.chosen.append(int(reply["chosen"]))
-        every = max(1, action.shape[2] // 4)
-        key_frames = []
-        for i in range(1 if first else 0, action.shape[1]):
-            for j in range(action.shape[2]):
-                if done:
-                    break
-                chunk = env.step_chunk(action[:, i, j][None])
-                steps += 1
-                success = success or bool(chunk.successes.any())
-                done = chunk.done
-                if (j + 1) % every == 0:
-                    key_frames.append(
-                        {image_key: chunk.frames[-1], "observation.state": chunk.states[-1]}
-                    )
-        first = False
-        if not key_frames:  # the episode ended before the first key frame: the last frame
-            key_frames.append({image_key: chunk.frames[-1], "observation.state": chunk.states[-1]})
-        t1 = time.perf_counter()
-        fb = client.request({"obs": key_frames, "compute_kv_cache": True, "state": action})
-        result.round_trip_ms.append((time.perf_counter() - t1) * 1000)
-        result.records.append(fb["record"])
-    result.success, result.steps = success, steps
-    result.seconds = time.perf_counter() - t0
-    return result
+    """`run_remote_episode` in LingBot-VA's message set."""
+    return run_remote_episode(client, env, seed, scene, dialect="lingbot", **options)

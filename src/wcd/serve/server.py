@@ -193,8 +193,8 @@ class PolicyServer:
             return connection.respond(http.HTTPStatus.OK, "OK\n")
         key = self.config.api_key
         if key is not None:
-            given = request.headers.get("Authorization", "")
-            given = given[len("Api-Key ") :] if given.startswith("Api-Key ") else None
+            header = request.headers.get("Authorization", "")
+            given = header[len("Api-Key ") :] if header.startswith("Api-Key ") else None
             given = given if given is not None else request.headers.get("Api-Key")
             if given is None or not hmac.compare_digest(given.encode(), key.encode()):
                 return connection.respond(

@@ -18,15 +18,21 @@ task's predictor or buffer.
 
 from __future__ import annotations
 
-import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from wcd.base.jsonable import jsonable
 from wcd.planner import Planner, PlannerConfig
-from wcd.wam.protocol import Observation, WorldActionModel
+from wcd.wam.protocol import (
+    Observation,
+    ObservationComposer,
+    RobotActionTransform,
+    WorldActionModel,
+)
 
 PROTOCOL_VERSION = 1
 
@@ -66,7 +72,8 @@ class SessionConfig:
     lingbot_first_frame_pad: bool = True
     """LingBot-VA's clients skip the first latent frame of the first chunk (it stands for the
     initial observation there): prepend a zero frame to the first `action` reply so that the
-    whole chosen chunk is executed."""
+    whole chosen chunk is executed. Never for a backbone whose first chunk already holds the
+    observation (`WAMSpec.first_chunk_holds_observation`)."""
     return_candidates: bool = False
     """Attach every candidate's actions and scores to each infer reply by default."""
     return_latents: bool = False
@@ -76,6 +83,10 @@ class SessionConfig:
 # alternative names for the image and state keys used by openpi and LingBot-VA clients
 IMAGE_ALIASES = ("observation/image", "observation.images.cam_high", "observation.image")
 STATE_ALIASES = ("observation/state", "observation.state")
+
+
+def _identity(actions: np.ndarray) -> np.ndarray:
+    return actions
 
 
 def _is_true(value: Any) -> bool:
@@ -106,20 +117,22 @@ class Session:
         self.planner = Planner(model, planner_config, store=store)
         spec = model.spec
         self.spec = spec
-        self.frame_dtype = np.dtype(
-            getattr(model, "frame_dtype", np.uint8 if len(spec.frame_shape) == 3 else np.float32)
-        )
-        self.frames_per_latent = int(getattr(model, "frames_per_latent", 1))
+        self.frame_dtype: np.dtype = spec.frame_numpy_dtype
+        """The dtype observation images must have (the backbone's `spec.frame_dtype`)."""
+        self.frames_per_latent = int(spec.frames_per_latent)
         """Real frames per imagined latent frame that the backbone encodes together."""
-        # the backbone's own action units at the boundary (e.g. LingBot-VA's quantile scaling)
-        self._to_robot = getattr(model, "to_robot_actions", lambda a: a)
-        self._from_robot = getattr(model, "from_robot_actions", lambda a: a)
+        # the backbone's own action units at the boundary (e.g. LingBot-VA's quantile scaling);
+        # without the declared transform actions cross unchanged
+        self._to_robot: Callable[[np.ndarray], np.ndarray] = _identity
+        self._from_robot: Callable[[np.ndarray], np.ndarray] = _identity
+        if isinstance(model, RobotActionTransform):
+            self._to_robot, self._from_robot = model.to_robot_actions, model.from_robot_actions
         # a backbone that composes its frame from several cameras names them (LingBot-VA)
-        self._cameras: tuple[str, ...] = (
-            tuple(getattr(model, "observation_keys", ()))
-            if hasattr(model, "compose_observation")
-            else ()
-        )
+        self._composer: ObservationComposer | None = None
+        self._cameras: tuple[str, ...] = ()
+        if isinstance(model, ObservationComposer):
+            self._composer = model
+            self._cameras = tuple(model.observation_keys)
         self.task: str | None = None
         self.seed: int | None = None
         self.step = 0
@@ -297,7 +310,9 @@ class Session:
                     "bad_request", f"seed must be a non-negative integer, got {seed!r}"
                 )
             self._start(task, seed)
-            self._pad_next = self.config.lingbot_first_frame_pad
+            self._pad_next = (
+                self.config.lingbot_first_frame_pad and not self.spec.first_chunk_holds_observation
+            )
             return {}
         if _is_true(msg.get("compute_kv_cache")):
             if not self.pending:
@@ -312,12 +327,11 @@ class Session:
                     "bad_observation",
                     "compute_kv_cache needs 'obs', a non-empty list of key frames",
                 )
-            observation = self._stack(frames)
-            observation = self._key_frames(observation)
+            key_frames = self._key_frames(self._stack(frames))
             executed = None
             if msg.get("state") is not None:
                 executed = self._lingbot_actions(msg["state"])
-            record = self._observe(observation, executed)
+            record = self._observe(key_frames, executed)
             return {"record": record}
         flat = [k for k in msg if k.startswith("observation")]
         if not (set(msg) & {"obs"}) and not flat:
@@ -408,7 +422,7 @@ class Session:
             raise ProtocolError("bad_request", str(exc)) from None
         self.pending = False
         self.step += 1
-        return _jsonable(record.to_dict())
+        return jsonable(record.to_dict())
 
     def _summary(self, decision: Any, msg: dict[str, Any]) -> dict[str, Any]:
         rec = decision.record
@@ -421,7 +435,7 @@ class Session:
         want_c = msg.get("return_candidates", self.config.return_candidates)
         want_l = msg.get("return_latents", self.config.return_latents)
         if want_c is True:
-            out["scores"] = _jsonable(rec.scores)
+            out["scores"] = jsonable(rec.scores)
             out["candidates"] = self._to_robot(
                 decision.candidates.actions.detach().to(torch.float32).numpy()
             )
@@ -475,6 +489,8 @@ class Session:
     def _composed(self, obs: dict[str, Any]) -> np.ndarray:
         """Frames [T, *frame_shape] from a backbone's own cameras (any size, uint8 [H, W, 3] or
         [T, H, W, 3] each), composed by the backbone (e.g. LingBot-VA's RoboTwin layout)."""
+        composer = self._composer
+        assert composer is not None  # only called when the backbone declares its cameras
         images = {}
         for key in self._cameras:
             img = obs.get(key)
@@ -496,7 +512,7 @@ class Session:
         try:
             return np.stack(
                 [
-                    self.model.compose_observation({k: v[i] for k, v in images.items()})
+                    composer.compose_observation({k: v[i] for k, v in images.items()})
                     for i in range(t.pop())
                 ]
             )
@@ -567,14 +583,3 @@ class Session:
             state = st
         # a writable copy: arrays decoded from the wire are read-only views of the frame
         return Observation(frames=np.array(frames, copy=True), state=state)
-
-
-def _jsonable(obj: Any) -> Any:
-    """Replace NaN and inf (no JSON, and msgpack clients may choke) with None, recursively."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    return obj

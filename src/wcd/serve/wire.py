@@ -112,11 +112,11 @@ def packb(obj: Any) -> bytes:
         raise WireError(f"cannot encode the message: {exc}") from exc
 
 
-def unpackb(data: bytes, max_bytes: int | None = None) -> Any:
+def unpackb(data: object, max_bytes: int | None = None) -> Any:
     """Decode one message; raises WireError (never anything else) on a malformed one.
 
     Args:
-        data: the frame's bytes.
+        data: the frame's bytes (a text frame or any other object raises WireError).
         max_bytes: refuse payloads larger than this (None: no limit here).
     """
     if not isinstance(data, bytes | bytearray | memoryview):

@@ -26,16 +26,25 @@ How the protocol maps onto LingBot-VA's inference (`wan_va_server.VA_Server`):
   LingBot-VA's "predicted video written to the cache during the action pass", per candidate and
   dropped afterwards. Actions are [L = F * N_per_frame, A] in the model's normalized space, A =
   the active channels.
-- **Commit.** Real latents (``encode``) are run through the transformer at t = 0 and their keys
-  and values appended, then the executed actions (`compute_kv_cache`'s order: video, then action).
-  Real observations replace the imagination. The oldest tokens beyond the attention window drop.
+- **Encoding.** LingBot-VA streams its causal VAE through an episode (`WanVAEStreamingWrapper`):
+  every causal convolution keeps the last frames it saw, so a chunk's latents depend on all the
+  frames before it. `encode_stream` (the protocol's `StreamingEncoder`) does the same with that
+  state kept in the cache: the initial observation alone (one latent frame), then each chunk's
+  real frames in one call (4 per latent frame), the cameras batched as LingBot-VA batches them.
+  `encode` encodes frames as the start of a fresh episode and keeps no state.
+- **First chunk.** As in LingBot-VA, the initial observation is no history of its own: `commit`
+  holds its latent as frame 0 of the first chunk, which enters every pass of that chunk clean
+  (t = 0), and the first action frame is held at zero the same way. WCD owns the Euler loops, so
+  a held frame gets the velocity that lands on it, (x - z) / sigma. The first chunk thus brings
+  F - 1 new latent frames; `encode_stream` puts the held one in front of them so that the real
+  chunk lines up with the imagined one, and `commit` writes the whole chunk at frames 0..F-1
+  (`_compute_kv_cache`'s ``init_latent`` in front of the encoded key frames).
+- **Commit.** Real latents are run through the transformer at t = 0 and their keys and values
+  appended, then the executed actions (`compute_kv_cache`'s order: video, then action). Real
+  observations replace the imagination. The oldest tokens beyond the attention window drop.
 
-Differences from LingBot-VA's server, on purpose: the first observation is committed as a
-one-frame history chunk and every chunk imagines F new frames (LingBot-VA overwrites latent
-frame 0 of the first chunk with it); `encode` is stateless (each call encodes its frames as one
-clip whose first frame is repeated in front, 4 frames per latent frame after that) because the
-protocol's encoder gets no cache, where LingBot-VA streams its VAE state across chunks; action
-guidance above 1 doubles the action batch, at 1 it runs the prompt branch only.
+Difference from LingBot-VA's server, on purpose: action guidance above 1 doubles the action
+batch, at 1 it runs the prompt branch only.
 """
 
 from __future__ import annotations
@@ -57,7 +66,12 @@ import torch.utils.checkpoint
 from torch import Tensor, nn
 
 from wcd.flow import FlowSchedule
-from wcd.wam.protocol import WAMSpec
+from wcd.wam.protocol import (
+    ObservationComposer,
+    RobotActionTransform,
+    StreamingEncoder,
+    WAMSpec,
+)
 
 ENV_VAR = "WCD_LINGBOT_SRC"
 """Environment variable naming a checkout of github.com/Robbyant/lingbot-va."""
@@ -385,6 +399,16 @@ class SharedHistoryAttention:
 # ------------------------------------------------------------------------------ the backbone
 
 
+def _patchify(x: Tensor, patch: int | None) -> Tensor:
+    """[B, C, T, H, W] -> [B, C p p, T, H / p, W / p]: the Wan2.2 VAE's input patching (its
+    config's patch_size p; diffusers applies it inside `encode`, the streaming encoder here)."""
+    if not patch or patch == 1:
+        return x
+    b, c, t, h, w = x.shape
+    x = x.view(b, c, t, h // patch, patch, w // patch, patch).permute(0, 1, 6, 4, 2, 3, 5)
+    return x.reshape(b, c * patch * patch, t, h // patch, w // patch)
+
+
 @dataclass
 class LingBotCache:
     """One episode's history: per layer, the keys and values of every committed token."""
@@ -402,6 +426,12 @@ class LingBotCache:
     """RoPE frame index of the next latent frame (LingBot-VA's frame_st_id)."""
     chunk_tokens: tuple[int, ...] = ()
     """Tokens added by each commit, oldest first (for the sliding window)."""
+    encoder: tuple[tuple[Any, ...], ...] | None = None
+    """The streaming VAE's state per camera group (each causal convolution's cached frames, in
+    the encoder's order; never written in place), or None before the first observation."""
+    pinned: Tensor | None = None
+    """[C, h, w] the initial observation's latent, held as frame 0 of the first chunk until that
+    chunk is committed (LingBot-VA's ``init_latent``); None afterwards."""
 
     @property
     def tokens(self) -> int:
@@ -422,8 +452,13 @@ class LingBotActionCondition:
     rows: int = 1
 
 
-class LingBotWAM:
+class LingBotWAM(RobotActionTransform, ObservationComposer, StreamingEncoder):
     """A `wcd.wam.WorldActionModel` over LingBot-VA's `WanTransformer3DModel` and Wan VAE.
+
+    Declares uint8 canvas frames and `frames_per_latent` real frames per latent frame in its
+    spec; serves actions in robot units (`RobotActionTransform`, LingBot-VA's quantiles) and
+    composes its frame from the configured cameras (`ObservationComposer`); streams its VAE
+    through an episode as LingBot-VA does (`StreamingEncoder`).
 
     Args:
         transformer: a WanTransformer3DModel (frozen here; `SharedHistoryAttention` takes over
@@ -434,8 +469,6 @@ class LingBotWAM:
         modules: the imported LingBot-VA helpers (default: `import_lingbot()`).
         name: the name in `spec`.
     """
-
-    frame_dtype = np.uint8
 
     def __init__(
         self,
@@ -484,6 +517,10 @@ class LingBotWAM:
             video_schedule=FlowSchedule(cfg.video_steps, cfg.video_shift),
             action_schedule=FlowSchedule(cfg.action_steps, cfg.action_shift),
             state_dim=cfg.state_dim,
+            frame_dtype="uint8",
+            # the server takes K * this many frames per feedback and `encode` groups them
+            frames_per_latent=cfg.frames_per_latent,
+            first_chunk_holds_observation=True,
         )
 
     @property
@@ -514,11 +551,6 @@ class LingBotWAM:
             return actions
         lo, span = (t.numpy() for t in q)
         return ((np.asarray(actions, np.float64) - lo) / span * 2.0 - 1.0).astype(np.float32)
-
-    @property
-    def frames_per_latent(self) -> int:
-        """Real frames per latent frame: feedback carries K * this many frames per chunk."""
-        return self.config.frames_per_latent
 
     # -- functional forward -----------------------------------------------------------------
     @contextlib.contextmanager
@@ -574,11 +606,15 @@ class LingBotWAM:
         rows: int,
         record: bool = False,
         start: int | None = None,
+        pinned: bool = False,
     ) -> tuple[Tensor, list[_LayerContext]]:
-        """Video tokens of video [M, C, F, H, W] for `rows` text branches -> output [rows M, ...]."""
+        """Video tokens of video [M, C, F, H, W] for `rows` text branches -> output [rows M, ...].
+        `pinned`: frame 0 is the held initial observation and enters clean (t = 0)."""
         m, f = video.shape[0], video.shape[2]
         x = video.to(self.device).repeat(rows, 1, 1, 1, 1)
         t = torch.full((rows * m, f), 1000.0 * sigma, device=self.device)
+        if pinned:
+            t[:, 0] = 0.0
         grid = self._grid(rows * m, f, cache.next_frame if start is None else start, False)
         ctxs = [
             _LayerContext(history=cache.history(i, rows), record=[] if record else None)
@@ -640,44 +676,122 @@ class LingBotWAM:
             return (cfg.height // 2, 0) if i == 0 else (0, (i - 1) * (cfg.width // 2))
         return 0, i * cfg.width
 
-    @torch.no_grad()
-    def encode(self, frames: np.ndarray | Tensor) -> Tensor:
-        """Canvas frames uint8 [T, *frame_size, 3] -> latents [T', C, h, w]. Each camera is
-        encoded on its own and the latents are tiled, as LingBot-VA does. T = 1 gives one latent
-        frame, otherwise T must be a multiple of frames_per_latent (T' = T / frames_per_latent)."""
+    def _frames(self, frames: np.ndarray | Tensor) -> Tensor:
+        """Checked canvas frames as a uint8 tensor [T, *frame_size, 3]."""
         x = torch.as_tensor(np.asarray(frames))
-        cfg = self.config
         if x.ndim != 4 or tuple(x.shape[1:]) != self.spec.frame_shape or x.dtype != torch.uint8:
             raise ValueError(
                 f"frames must be uint8 [T, {', '.join(map(str, self.spec.frame_shape))}], "
                 f"got {x.dtype} {tuple(x.shape)}"
             )
-        t, r = x.shape[0], cfg.frames_per_latent
+        return x
+
+    @torch.no_grad()
+    def encode(self, frames: np.ndarray | Tensor) -> Tensor:
+        """Canvas frames uint8 [T, *frame_size, 3] -> latents [T', C, h, w], encoded as the start
+        of a fresh episode (no state kept). T = 1 gives one latent frame; otherwise T must be a
+        multiple of frames_per_latent (T' = T / frames_per_latent): the causal VAE first sees
+        frame 0 alone, as it sees an episode's initial observation, and that latent is dropped.
+        An episode's observations are encoded with `encode_stream`, which carries the state."""
+        x = self._frames(frames)
+        t, r = x.shape[0], self.config.frames_per_latent
         if t > 1 and t % r:
             raise ValueError(f"encode takes 1 frame or a multiple of {r} frames, got {t}")
-        clip = x.permute(3, 0, 1, 2)[None].float() / 127.5 - 1.0  # [1, 3, T, H, W] in [-1, 1]
-        if t > 1:  # the causal VAE encodes its first frame alone: repeat one in front, drop it
-            clip = torch.cat([clip[:, :, :1], clip], dim=2)
-        parts = []
-        for i, size in enumerate(cfg.camera_sizes()):
-            top, left = self._camera_origin(i)
-            parts.append(self._encode_clip(clip[..., top : top + size[0], left : left + size[1]]))
+        first, state = self._encode_frames(x[:1], None)
+        if t == 1:
+            return first
+        return self._encode_frames(x, state)[0]
+
+    @torch.no_grad()
+    def encode_stream(
+        self, cache: LingBotCache, frames: np.ndarray | Tensor
+    ) -> tuple[Tensor, LingBotCache]:
+        """E of the episode's next canvas frames uint8 [T, *frame_size, 3], as LingBot-VA's
+        streaming VAE encodes them: -> (latents [T', C, h, w], the cache with the VAE state
+        advanced past the frames; the history is unchanged and `cache` stays valid).
+
+        The first call of an episode takes the initial observation, T = 1 (the causal VAE
+        encodes its first frame alone). Later calls take whole latent frames, T a multiple of
+        frames_per_latent, T' = T / frames_per_latent; while the initial latent is held as frame
+        0 of the first chunk (committed, not yet followed by a chunk), it is put in front, so
+        T' = 1 + T / frames_per_latent and the latents line up with the imagined chunk."""
+        x = self._frames(frames)
+        t, r = x.shape[0], self.config.frames_per_latent
+        if cache.encoder is None and t != 1:
+            raise ValueError(
+                f"an episode's first observation is one frame (the causal VAE encodes it alone), "
+                f"got {t}"
+            )
+        if cache.encoder is not None and (t < r or t % r):
+            raise ValueError(
+                f"after the first observation, encode a multiple of {r} frames, got {t}"
+            )
+        latents, state = self._encode_frames(x, cache.encoder)
+        if cache.pinned is not None:
+            latents = torch.cat([cache.pinned[None], latents])
+        return latents, replace(cache, encoder=state)
+
+    def _camera_groups(self) -> list[list[int]]:
+        """Cameras encoded together, as one batch with one streaming state, as LingBot-VA
+        groups them: robotwin_tshape, the head camera and then the two (half-size) wrist cameras;
+        width, all the cameras."""
+        if self.config.layout == "robotwin_tshape":
+            return [[0], [1, 2]]
+        return [list(range(len(self.config.cameras)))]
+
+    def _encode_frames(
+        self, frames: Tensor, state: tuple[tuple[Any, ...], ...] | None
+    ) -> tuple[Tensor, tuple[tuple[Any, ...], ...]]:
+        """Canvas frames uint8 [T, *frame_size, 3] and the VAE state per camera group (None:
+        fresh) -> (latents [T', C, h, w] tiled as the canvas, the advanced state)."""
+        cfg = self.config
+        # LingBot-VA's scaling to [-1, 1], op for op
+        clip = frames.permute(3, 0, 1, 2)[None].float() / 255.0 * 2.0 - 1.0  # [1, 3, T, H, W]
+        sizes = cfg.camera_sizes()
+        groups = self._camera_groups()
+        states = state if state is not None else (None,) * len(groups)
+        parts: dict[int, Tensor] = {}
+        advanced = []
+        for group, group_state in zip(groups, states, strict=True):
+            crops = []
+            for i in group:
+                top, left = self._camera_origin(i)
+                crops.append(clip[..., top : top + sizes[i][0], left : left + sizes[i][1]])
+            mu, group_state = self._vae_chunk(torch.cat(crops), group_state)
+            advanced.append(group_state)
+            for j, i in enumerate(group):
+                parts[i] = mu[j : j + 1]
         latents = torch.zeros(1, self.channels, parts[0].shape[2], *cfg.latent_size)
-        for i, (part, size) in enumerate(zip(parts, cfg.camera_sizes(), strict=True)):
+        for i, size in enumerate(sizes):
             top, left = self._camera_origin(i)
             top, left = top // 16, left // 16
-            latents[..., top : top + size[0] // 16, left : left + size[1] // 16] = part
-        if t > 1:
-            latents = latents[:, :, 1:]
-        return latents[0].permute(1, 0, 2, 3).contiguous()  # [T', C, h, w]
+            latents[..., top : top + size[0] // 16, left : left + size[1] // 16] = parts[i]
+        return latents[0].permute(1, 0, 2, 3).contiguous(), tuple(advanced)
 
-    def _encode_clip(self, clip: Tensor) -> Tensor:
-        """One camera's clip [1, 3, T, H, W] in [-1, 1] -> normalized mean latents [1, C, T', h, w]."""
-        p = next(self.vae.parameters())
-        mu = self.vae.encode(clip.to(p.device, p.dtype)).latent_dist.mean.float().cpu()
-        mean = self.latents_mean.view(1, -1, 1, 1, 1)
-        std = self.latents_std.view(1, -1, 1, 1, 1)
-        return (mu - mean) / std
+    def _vae_chunk(
+        self, clip: Tensor, state: tuple[Any, ...] | None
+    ) -> tuple[Tensor, tuple[Any, ...]]:
+        """Clips [B, 3, T, H, W] in [-1, 1] through the VAE's encoder with its feature cache:
+        -> (normalized mean latents [B, C, T', h, w], float32 on the CPU, the new feature cache).
+
+        The encoder only ever replaces entries of the list it is given, so running it on a copy
+        leaves `state` valid for another call (the cache stays functional)."""
+        vae = self.vae
+        p = next(vae.parameters())
+        x = _patchify(clip.to(p.device, p.dtype), getattr(vae.config, "patch_size", None))
+        feat = list(state) if state is not None else [None] * self._encoder_convs()
+        enc = vae.quant_conv(vae.encoder(x, feat_cache=feat, feat_idx=[0]))
+        mu = enc.chunk(2, dim=1)[0]
+        mean = self.latents_mean.to(mu.device).view(1, -1, 1, 1, 1)
+        inv_std = (1.0 / self.latents_std).to(mu.device).view(1, -1, 1, 1, 1)
+        return ((mu.float() - mean) * inv_std).cpu(), tuple(feat)
+
+    def _encoder_convs(self) -> int:
+        """Causal convolutions in the VAE's encoder: the length of its feature cache."""
+        counts = getattr(self.vae, "_cached_conv_counts", None)
+        if counts and "encoder" in counts:
+            return int(counts["encoder"])
+        return sum(type(m).__name__ == "WanCausalConv3d" for m in self.vae.encoder.modules())
 
     @torch.no_grad()
     def commit(
@@ -688,18 +802,36 @@ class LingBotWAM:
         executed_actions: Tensor | None,
     ) -> LingBotCache:
         """Append the real latents [T, C, h, w] and then the executed actions [L', A] (zero-padded
-        to whole latent frames) to the history; returns a new cache."""
+        to whole latent frames) to the history; returns a new cache.
+
+        The initial observation (nothing committed yet, no executed actions, T = 1) is held as
+        frame 0 of the first chunk instead, as LingBot-VA conditions its first chunk on it. The
+        first chunk's latents must then begin with it, as `encode_stream` returns them, and are
+        written together at frames 0..T-1."""
         cfg = self.config
         if latents.ndim != 4 or tuple(latents.shape[1:]) != self.spec.latent_shape[1:]:
             raise ValueError(
                 f"latents must be [T, {self.spec.latent_shape[1:]}], got {tuple(latents.shape)}"
+            )
+        if not cache.keys and cache.pinned is None and executed_actions is None:
+            if latents.shape[0] != 1:
+                raise ValueError(
+                    f"the initial observation is one latent frame, got {latents.shape[0]}"
+                )
+            return replace(cache, pinned=latents[0].detach().to("cpu", torch.float32).clone())
+        if cache.pinned is not None and not torch.equal(
+            latents[0].detach().to("cpu", torch.float32), cache.pinned
+        ):
+            raise ValueError(
+                "the first chunk's latents must begin with the initial observation's, which is "
+                "its frame 0: encode the chunk's frames with encode_stream"
             )
         rows = 2 if (self.video_cfg or self.action_cfg) else 1
         video = latents.permute(1, 0, 2, 3)[None].to(self.dtype)  # [1, C, T, h, w]
         start = cache.next_frame
         _, ctxs = self._video_pass(cache, video, 0.0, rows, record=True, start=start)
         new_kv = [c.record[0] for c in ctxs]  # type: ignore[index]
-        cache = self._append(cache, new_kv, latents.shape[0])
+        cache = replace(self._append(cache, new_kv, latents.shape[0]), pinned=None)
         if executed_actions is not None:
             a = torch.as_tensor(executed_actions, dtype=torch.float32).to(self.device)
             per = cfg.action_per_frame
@@ -748,20 +880,42 @@ class LingBotWAM:
         )
 
     def _require(self, cache: LingBotCache) -> None:
-        if not cache.keys:
+        if not cache.keys and cache.pinned is None:
             raise RuntimeError("commit at least one real frame before sampling")
 
+    @staticmethod
+    def _pin(cache: LingBotCache, x: Tensor) -> Tensor:
+        """x [N, F, C, h, w] with frame 0 replaced by the held initial latent (first chunk)."""
+        if cache.pinned is None:
+            return x
+        z = cache.pinned.to(x.device, x.dtype)[None, None].expand(x.shape[0], 1, -1, -1, -1)
+        return torch.cat([z, x[:, 1:]], 1)
+
+    @staticmethod
+    def _held_velocity(x: Tensor, target: Tensor | float, sigma: float) -> Tensor:
+        """(x - target) / sigma: the velocity whose Euler steps land a held frame exactly on its
+        value at sigma = 0, whatever x holds (the flow of a point mass there)."""
+        return (x - target) / sigma if sigma > 0 else torch.zeros_like(x)
+
     def video_velocity(self, cache: LingBotCache, x: Tensor, sigma: float) -> Tensor:
-        """v(x, sigma | C) for x [N, F, C, h, w], guided; differentiable in x, writes nothing."""
+        """v(x, sigma | C) for x [N, F, C, h, w], guided; differentiable in x, writes nothing.
+        On the first chunk, frame 0 is the held initial latent z: the model sees z there, clean,
+        and its velocity is (x_0 - z) / sigma."""
         self._require(cache)
         n, f = x.shape[0], x.shape[1]
         rows = 2 if self.video_cfg else 1
-        out, _ = self._video_pass(cache, x.permute(0, 2, 1, 3, 4), sigma, rows)
+        pinned = cache.pinned is not None
+        video = self._pin(cache, x).permute(0, 2, 1, 3, 4)
+        out, _ = self._video_pass(cache, video, sigma, rows, pinned=pinned)
         v = self._to_patch(out, f).to(self.acc)  # [rows N, C, F, h, w]
         if rows == 2:
             cond, uncond = v[:n], v[n:]
             v = uncond + self.config.guidance_scale * (cond - uncond)
-        return v.permute(0, 2, 1, 3, 4).to(x.device, x.dtype)
+        v = v.permute(0, 2, 1, 3, 4).to(x.device, x.dtype)
+        if pinned:
+            z = cache.pinned.to(x.device, x.dtype)  # type: ignore[union-attr]
+            v = torch.cat([self._held_velocity(x[:, :1], z, sigma), v[:, 1:]], 1)
+        return v
 
     @torch.no_grad()
     def prepare_actions(self, cache: LingBotCache, video: Tensor) -> LingBotActionCondition:
@@ -769,7 +923,8 @@ class LingBotWAM:
         keys and values as that candidate's context for the action flow."""
         self._require(cache)
         rows = 2 if self.action_cfg else 1
-        _, ctxs = self._video_pass(cache, video.permute(0, 2, 1, 3, 4), 0.0, rows, record=True)
+        video = self._pin(cache, video).permute(0, 2, 1, 3, 4)
+        _, ctxs = self._video_pass(cache, video, 0.0, rows, record=True)
         return LingBotActionCondition(
             cache=cache,
             video_kv=[c.record[0] for c in ctxs],
@@ -777,11 +932,19 @@ class LingBotWAM:
         )
 
     def action_velocity(self, condition: LingBotActionCondition, x: Tensor, sigma: float) -> Tensor:
-        """v(a, sigma | z_hat, C) for x [N, L, A_active] (the model's normalized space)."""
+        """v(a, sigma | z_hat, C) for x [N, L, A_active] (the model's normalized space). On the
+        first chunk the actions of latent frame 0 are held at zero (LingBot-VA's action_cond):
+        the model sees them so, clean, and their velocity is x / sigma."""
         cache, rows, cfg = condition.cache, condition.rows, self.config
-        n = x.shape[0]
-        inp = self._actions_in(x.to(self.device, self.acc), cfg.frames).repeat(rows, 1, 1, 1, 1)
+        n, per = x.shape[0], cfg.action_per_frame
+        pinned = cache.pinned is not None
+        a = x.to(self.device, self.acc)
+        if pinned:
+            a = torch.cat([torch.zeros_like(a[:, :per]), a[:, per:]], 1)
+        inp = self._actions_in(a, cfg.frames).repeat(rows, 1, 1, 1, 1)
         t = torch.full((rows * n, cfg.frames), 1000.0 * sigma, device=self.device)
+        if pinned:
+            t[:, 0] = 0.0
         grid = self._grid(rows * n, cfg.frames, cache.next_frame, True)
         ctxs = [
             _LayerContext(history=cache.history(i, rows), extra=condition.video_kv[i])
@@ -792,7 +955,10 @@ class LingBotWAM:
             cond, uncond = out[:n], out[n:]
             out = uncond + cfg.action_guidance_scale * (cond - uncond)
         # [N, F * per, A_model] -> the active channels, in order
-        return out[..., torch.tensor(cfg.action_channels, device=out.device)].to(x.device, x.dtype)
+        out = out[..., torch.tensor(cfg.action_channels, device=out.device)].to(x.device, x.dtype)
+        if pinned:
+            out = torch.cat([self._held_velocity(x[:, :per], 0.0, sigma), out[:, per:]], 1)
+        return out
 
 
 # ------------------------------------------------------------------------------ loading

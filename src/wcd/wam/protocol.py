@@ -36,7 +36,9 @@ imagined videos (LingBot-VA: the predicted video written into the KV cache)."""
 
 @dataclass(frozen=True)
 class WAMSpec:
-    """Static facts about a backbone that the planner and the scores rely on."""
+    """Static facts about a backbone that the planner, the scores, the server and the episode
+    runners rely on. Optional behaviour is declared by implementing `RobotActionTransform` or
+    `ObservationComposer`."""
 
     name: str
     """A short name for logs and server metadata."""
@@ -52,6 +54,37 @@ class WAMSpec:
     """Euler schedule of the action flow."""
     state_dim: int = 0
     """Proprioception size committed with each frame (0 if the backbone takes none)."""
+    frame_dtype: str | None = None
+    """NumPy dtype name of the frames `encode` takes, e.g. "uint8". The server refuses
+    observation images of another dtype and announces this one in its metadata. None: uint8 for
+    image frames [H, W, 3], float32 for any other frame shape (see `frame_numpy_dtype`)."""
+    frames_per_latent: int = 1
+    """Real frames the backbone encodes into one latent frame (LingBot-VA's Wan VAE: 4). The
+    server then takes up to K * frames_per_latent frames per feedback and leaves grouping them to
+    `encode`. 1: one real key frame per latent frame."""
+    camera: str | None = None
+    """The camera the backbone's training frames came from (e.g. a Meta-World camera name);
+    episode runners render observations with it. None: unknown, the runner's own default."""
+    first_chunk_holds_observation: bool = False
+    """Whether latent frame 0 of an episode's first chunk is the initial observation itself
+    (LingBot-VA pins it), so that the first chunk imagines K - 1 new frames and its actions for
+    frame 0 are never executed. The server then needs no padding of the first reply."""
+
+    def __post_init__(self) -> None:
+        if self.frames_per_latent < 1:
+            raise ValueError(f"frames_per_latent must be >= 1, got {self.frames_per_latent}")
+        if self.frame_dtype is not None:
+            try:
+                np.dtype(self.frame_dtype)
+            except TypeError:
+                raise ValueError(f"frame_dtype {self.frame_dtype!r} is no NumPy dtype") from None
+
+    @property
+    def frame_numpy_dtype(self) -> np.dtype:
+        """The dtype of one real frame: `frame_dtype`, or its default for `frame_shape`."""
+        if self.frame_dtype is not None:
+            return np.dtype(self.frame_dtype)
+        return np.dtype(np.uint8 if len(self.frame_shape) == 3 else np.float32)
 
     @property
     def frames_per_chunk(self) -> int:
@@ -82,6 +115,11 @@ class WorldActionModel(Protocol):
     depends on row n of the input only (no cross-candidate interaction), and `video_velocity` is
     differentiable in x (no in-place writes into persistent state on that path), so that one
     vector-Jacobian product gives every candidate's own Hutchinson divergence estimate.
+
+    Anything more a backbone offers is declared: static facts in its `spec` (fields with
+    defaults), optional behaviour by implementing the whole of `RobotActionTransform` or
+    `ObservationComposer` (checked with isinstance; half a protocol counts as none). The built-in
+    backbones name the protocols they implement among their base classes.
     """
 
     @property
@@ -92,7 +130,11 @@ class WorldActionModel(Protocol):
         ...
 
     def encode(self, frames: np.ndarray | Tensor) -> Tensor:
-        """E: real frames [T, *frame_shape] -> latents [T, C, H, W], in the space of z_hat."""
+        """E: real frames [T, *frame_shape] -> latents [T', C, H, W], in the space of z_hat
+        (T' = T / spec.frames_per_latent; one frame gives one latent frame). Each call on its
+        own, keeping no state. A backbone whose encoder carries state from chunk to chunk (a
+        causal video VAE) implements `StreamingEncoder` too: an episode's observations are
+        encoded with `encode_observation`, which passes that state through the cache."""
         ...
 
     def commit(
@@ -102,9 +144,13 @@ class WorldActionModel(Protocol):
         state: Tensor | None,
         executed_actions: Tensor | None,
     ) -> Cache:
-        """The cache after real observations arrive: latents [T, C, H, W] from `encode`, state
-        [T, S] or None, and the actions executed before them ([L', A], None at episode start).
-        Real observations replace the imagination, as in LingBot-VA."""
+        """The cache after real observations arrive: latents [T, C, H, W] from
+        `encode_observation` (with the cache it returned: a streaming encoder's state is then
+        already past them), state [T, S] or None, and the actions executed before them
+        ([L', A], None at episode start). Real observations replace the imagination, as in
+        LingBot-VA. A chunk's latents line up with its imagined frames z_hat[:T]; a backbone
+        that conditions its first chunk on the initial observation (LingBot-VA holds it as
+        frame 0) returns it in front of the first chunk's latents."""
         ...
 
     def video_velocity(self, cache: Cache, x: Tensor, sigma: float) -> Tensor:
@@ -117,6 +163,78 @@ class WorldActionModel(Protocol):
 
     def action_velocity(self, condition: ActionCondition, x: Tensor, sigma: float) -> Tensor:
         """v(a, sigma | z_hat, C) for x [N, L, A] -> [N, L, A]."""
+        ...
+
+
+@runtime_checkable
+class StreamingEncoder(Protocol):
+    """Optional backbone behaviour: its encoder E carries state through an episode (LingBot-VA's
+    causal Wan VAE keeps the last frames of every causal convolution), so a chunk's latents
+    depend on the frames before it, and encoding the chunk's frames on their own gives others.
+
+    The state lives in the backbone's cache and is as functional as the rest of it: `reset`
+    starts it, `encode_stream` returns a cache with it advanced (the history unchanged), `commit`
+    carries it on. Whoever runs an episode encodes each real frame once, in order, through
+    `encode_observation`, uses those latents for anything else too (the audit), and commits them
+    to the cache it returned. A backbone without it needs nothing: `encode_observation` calls
+    `encode` and hands the cache back unchanged.
+    """
+
+    def encode_stream(self, cache: Cache, frames: np.ndarray | Tensor) -> tuple[Tensor, Cache]:
+        """E of the episode's next real frames [T, *frame_shape] -> (latents [T', C, H, W], as
+        `commit` takes them; the cache with the encoder state advanced past the frames). `cache`
+        itself stays valid and unchanged."""
+        ...
+
+
+def encode_observation(
+    model: WorldActionModel, cache: Cache, frames: np.ndarray | Tensor
+) -> tuple[Tensor, Cache]:
+    """E of an episode's next real frames [T, *frame_shape] -> (latents [T', C, H, W], the cache
+    to commit them to): `encode_stream` for a `StreamingEncoder`, else `encode` and `cache`."""
+    if isinstance(model, StreamingEncoder):
+        return model.encode_stream(cache, frames)
+    return model.encode(frames), cache
+
+
+@runtime_checkable
+class RobotActionTransform(Protocol):
+    """Optional backbone behaviour: its actions live in units of its own (LingBot-VA: quantile
+    normalized to [-1, 1]) and differ from what the robot executes.
+
+    The server maps every action chunk it replies with (chosen and candidates) through
+    `to_robot_actions`, and every executed action a client reports through `from_robot_actions`
+    before the planner sees it. A backbone without it: actions cross the boundary unchanged.
+    """
+
+    def to_robot_actions(self, actions: np.ndarray) -> np.ndarray:
+        """Backbone actions [..., A] -> robot units [..., A] (float32)."""
+        ...
+
+    def from_robot_actions(self, actions: np.ndarray) -> np.ndarray:
+        """Robot units [..., A] -> backbone actions [..., A]; the inverse of `to_robot_actions`."""
+        ...
+
+
+@runtime_checkable
+class ObservationComposer(Protocol):
+    """Optional backbone behaviour: it builds its frame from several cameras itself (LingBot-VA
+    resizes and tiles them into one canvas).
+
+    The server then reads the cameras named by `observation_keys` from each observation map
+    (uint8 [H, W, 3] or [T, H, W, 3] each, any size), announces them in its metadata, and passes
+    each frame's images to `compose_observation`. A backbone without it: the server reads the
+    images under its configured image keys, each already of `spec.frame_shape`.
+    """
+
+    @property
+    def observation_keys(self) -> tuple[str, ...]:
+        """The camera keys `compose_observation` reads, in the backbone's order."""
+        ...
+
+    def compose_observation(self, images: dict[str, np.ndarray]) -> np.ndarray:
+        """One frame's camera images {key: uint8 [H_i, W_i, 3]} -> one frame of
+        `spec.frame_shape`; raises ValueError for an image it cannot use."""
         ...
 
 

@@ -7,7 +7,12 @@ import pytest
 import torch
 
 from wcd.planner import Planner, PlannerConfig
-from wcd.wam.protocol import Observation, WorldActionModel
+from wcd.wam.protocol import (
+    Observation,
+    ObservationComposer,
+    RobotActionTransform,
+    WorldActionModel,
+)
 from wcd.wam.sampling import candidate_noise, propose
 from wcd.wam.tiny import TinyWAM, TinyWAMConfig, TinyWAMNet, load_model, save_model
 
@@ -52,6 +57,10 @@ def test_is_a_world_action_model_with_the_documented_shapes() -> None:
     assert spec.latent_shape == (2, 4, 8, 8)
     assert spec.action_shape == (8, 4)
     assert spec.frame_shape == (64, 64, 3)
+    # declared: uint8 frames, one per latent frame, actions already in robot units
+    assert spec.frame_dtype == "uint8" and spec.frame_numpy_dtype == np.uint8
+    assert spec.frames_per_latent == 1 and spec.camera is None
+    assert not isinstance(wam, RobotActionTransform | ObservationComposer)
     cache = start(wam)
     c = propose(
         wam,
@@ -166,6 +175,13 @@ def test_checkpoint_round_trip_gives_identical_outputs(tmp_path) -> None:
     b = propose(again, start(again), vn, an)
     assert torch.equal(a.video, b.video)
     assert torch.equal(a.actions, b.actions)
+
+
+def test_the_training_camera_of_a_checkpoint_is_declared_in_the_spec(tmp_path) -> None:
+    wam = random_wam(seed=3)
+    save_model(wam.net, tmp_path, extra={"dataset": {"camera": "corner2"}})
+    assert load_model(tmp_path).spec.camera == "corner2"
+    assert TinyWAM(wam.net, camera="topview").spec.camera == "topview"
 
 
 def test_planner_runs_on_tiny_wam_with_wcd() -> None:

@@ -243,6 +243,7 @@ class VideoFlow(nn.Module):
         self.out = nn.Conv2d(w, cfg.frames * c, 3, padding=1)
         # the untrained flow predicts v = 0; training starts from a quiet field
         nn.init.zeros_(self.out.weight)
+        assert self.out.bias is not None
         nn.init.zeros_(self.out.bias)
 
     def encode_history(self, history: Tensor, ctx: Tensor) -> tuple[Tensor, Tensor]:
@@ -310,6 +311,11 @@ class TinyWAMNet(nn.Module):
     Buffers (saved with the weights): `latent_mean`, `latent_std` [C] standardize the raw encoder
     output so that the flows see roughly unit-variance latents; `state_mean`, `state_std` [S]
     standardize proprioception."""
+
+    latent_mean: Tensor
+    latent_std: Tensor
+    state_mean: Tensor
+    state_std: Tensor
 
     def __init__(self, cfg: TinyWAMConfig) -> None:
         super().__init__()
@@ -391,15 +397,15 @@ class TinyWAM:
     Args:
         net: the trained network (put in eval mode; its weights are never changed here).
         name: the name in `spec` and logs.
+        camera: the camera its training frames came from (`spec.camera`; None if unknown).
 
-    Frames are uint8 [64, 64, 3] RGB; proprioception is [4] (hand xyz, gripper opening); an
-    action chunk is [8, 4] in [-1, 1]; an imagined chunk is [2, 4, 8, 8] standardized latents.
+    Frames are uint8 [64, 64, 3] RGB, one real key frame per latent frame; proprioception is [4]
+    (hand xyz, gripper opening); an action chunk is [8, 4] in [-1, 1], the units the robot
+    executes (no `RobotActionTransform`); an imagined chunk is [2, 4, 8, 8] standardized latents.
     """
 
     def __init__(self, net: TinyWAMNet, name: str = "tiny-wam", camera: str | None = None) -> None:
         self.net = net.eval()
-        self.camera = camera
-        """The camera its training frames came from (None if unknown): evaluate with it."""
         for p in self.net.parameters():
             p.requires_grad_(False)
         cfg = net.cfg
@@ -413,11 +419,19 @@ class TinyWAM:
             video_schedule=FlowSchedule(cfg.video_steps, cfg.video_shift),
             action_schedule=FlowSchedule(cfg.action_steps, cfg.action_shift),
             state_dim=cfg.state_dim,
+            frame_dtype="uint8",
+            frames_per_latent=1,
+            camera=camera,
         )
 
     @property
     def spec(self) -> WAMSpec:
         return self._spec
+
+    @property
+    def camera(self) -> str | None:
+        """The camera its training frames came from (None if unknown): `spec.camera`."""
+        return self._spec.camera
 
     @property
     def tasks(self) -> tuple[str, ...]:
@@ -497,26 +511,30 @@ class TinyWAM:
             past[cfg.chunk_length - len(recent) :] = recent
         return past
 
-    def _require(self, cache: TinyCache) -> None:
+    def _require(self, cache: TinyCache) -> tuple[Tensor, Tensor, Tensor]:
+        """(history, history_map, ctx) of `cache`, which must hold a committed frame."""
         if cache.history is None:
             raise RuntimeError("commit at least one real frame before sampling")
+        # `commit` sets the three together
+        assert cache.history_map is not None and cache.ctx is not None
+        return cache.history, cache.history_map, cache.ctx
 
     # -- the two flows ----------------------------------------------------------------------
     def video_velocity(self, cache: TinyCache, x: Tensor, sigma: float) -> Tensor:
-        self._require(cache)
-        n, dtype = x.shape[0], cache.history_map.dtype
-        hist = (cache.history_map.expand(n, -1, -1, -1), cache.ctx.expand(n, -1))
+        _, history_map, ctx = self._require(cache)
+        n, dtype = x.shape[0], history_map.dtype
+        hist = (history_map.expand(n, -1, -1, -1), ctx.expand(n, -1))
         sig = torch.full((n,), float(sigma), dtype=dtype)
         return self.net.video(x.to(dtype), sig, hist).to(x.dtype)
 
     @torch.no_grad()
     def prepare_actions(self, cache: TinyCache, video: Tensor) -> TinyActionCondition:
-        self._require(cache)
+        history, _, ctx = self._require(cache)
         n = video.shape[0]
         feature = self.net.action.encode(
-            cache.history.expand(n, -1, -1, -1, -1),
-            video.to(cache.history.dtype),
-            cache.ctx.expand(n, -1),
+            history.expand(n, -1, -1, -1, -1),
+            video.to(history.dtype),
+            ctx.expand(n, -1),
         )
         return TinyActionCondition(feature=feature)
 

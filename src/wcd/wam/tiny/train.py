@@ -209,7 +209,7 @@ class Split:
 def split_episodes(demos: DemoArrays, cfg: TrainConfig) -> Split:
     """A seeded validation split, stratified by task and scene so both sets cover every task."""
     rng = np.random.default_rng(derive_seed(cfg.seed, "split"))
-    val = []
+    val: list[int] = []
     for t in range(len(demos.tasks)):
         for hard in (False, True):
             idx = np.flatnonzero((demos.task_index == t) & (demos.hard == hard))
@@ -637,6 +637,7 @@ def train(
                 loss = ae_loss(net, frame_batch(demos, pools, cfg.ae_batch, g))
                 parts = {"recon": loss.item()}
             else:
+                assert latents is not None  # encoded for the wam stage
                 eps = _draw_episodes(demos, pools, cfg.wam_batch, g, weight_by_length=True)
                 w = window_batch(demos, latents, model_cfg, eps, g)
                 lv, la = wam_losses(net, w, g, cfg.action_cond_noise)

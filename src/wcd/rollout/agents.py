@@ -1,0 +1,180 @@
+"""In-process agents: WCD's planner, and the backbone's base policy without the planner.
+
+    agent = PlannerAgent(Planner(wam, PlannerConfig(n_candidates=8)), keep=True)
+    episode = run_episode(agent, make_env(wam, "drawer-close"), seed=0, scene="hard")
+    agent.decisions[0].record.scores
+
+`BaseAgent` takes the actions of `PlannerAgent` over ``PlannerConfig(n_candidates=1,
+selector="random")`` (the same noise streams, candidate 0) without the audit, features and
+predictor updates that Base does not use: for long measurements and for finishing branches.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from wcd.planner import Decision, HindsightFn, Planner, StepRecord
+from wcd.rollout.loop import Agent, ChunkOutcome
+from wcd.wam.protocol import (
+    Cache,
+    Candidates,
+    Observation,
+    WorldActionModel,
+    encode_observation,
+)
+from wcd.wam.sampling import candidate_noise, propose
+
+if TYPE_CHECKING:
+    from wcd.envs import MetaWorldEnv
+
+
+def chunk_geometry(model: WorldActionModel) -> tuple[int, int]:
+    """(stride, K) of a backbone: control steps per latent frame, and latent frames per chunk."""
+    spec = model.spec
+    return spec.chunk_length // spec.frames_per_chunk, spec.frames_per_chunk
+
+
+def make_env(model: WorldActionModel, task: str, **overrides: Any) -> MetaWorldEnv:
+    """A `wcd.envs.MetaWorldEnv` for `task` that renders what `model` was trained on (the
+    camera its spec names, if any)."""
+    from wcd.envs import MetaWorldEnv
+
+    camera = model.spec.camera
+    if camera is not None:
+        overrides.setdefault("camera", camera)
+    return MetaWorldEnv(task, **overrides)
+
+
+@dataclass
+class DecisionLog:
+    """One decision step of an episode, as run."""
+
+    record: StepRecord
+    """The planner's record (scores, chosen index, backward errors, timings)."""
+    imagined: torch.Tensor | None
+    """[N, K, C, s, s] every candidate's imagined latent chunk (kept when asked)."""
+    real_frames: np.ndarray
+    """uint8 [K', H, W, 3] the real key frames observed after the chunk (empty unless kept)."""
+    before: np.ndarray
+    """uint8 [H, W, 3] the last real frame before the chunk ran (empty unless kept)."""
+
+
+class PlannerAgent(Agent):
+    """WCD's planner as the agent of an episode.
+
+    Args:
+        planner: a planner over a backbone whose spec matches the environment.
+        keep: keep every candidate's imagined latents and the real frames (for pictures).
+        hindsight: the privileged hook passed to every `Planner.act` (Oracle-N, analyses).
+    """
+
+    def __init__(
+        self, planner: Planner, *, keep: bool = False, hindsight: HindsightFn | None = None
+    ) -> None:
+        super().__init__(*chunk_geometry(planner.model))
+        self.planner, self.keep, self.hindsight = planner, keep, hindsight
+        self.decisions: list[DecisionLog] = []
+        """The episode's decision steps, in order (cleared by `start`)."""
+        self._decision: Decision | None = None
+        self._before: np.ndarray = np.zeros((0, 0, 3), np.uint8)
+
+    def start(self, task: str, seed: int, image: np.ndarray, state: np.ndarray) -> np.ndarray:
+        self.decisions = []
+        self.planner.reset(task, seed=seed)
+        self._before = image
+        first = Observation(frames=image[None], state=state[None])
+        return self._act(first)
+
+    def observe(self, outcome: ChunkOutcome) -> None:
+        assert self._decision is not None, "observe() before start()"
+        key_frames = outcome.key_frames
+        record = self.planner.observe(
+            Observation(frames=key_frames, state=outcome.key_states),
+            executed_actions=outcome.executed,
+        )
+        keep = self.keep
+        self.decisions.append(
+            DecisionLog(
+                record=record,
+                imagined=self._decision.candidates.video.detach().clone() if keep else None,
+                real_frames=key_frames if keep else key_frames[:0],
+                before=self._before if keep else self._before[:0],
+            )
+        )
+        self._before = outcome.chunk.frames[-1]
+
+    def act(self) -> np.ndarray:
+        return self._act(None)
+
+    def _act(self, observation: Observation | None) -> np.ndarray:
+        self._decision = self.planner.act(observation, self.hindsight)
+        return self._decision.actions
+
+
+class BaseAgent(Agent):
+    """The backbone's base policy (N = 1, candidate 0 of the planner's noise streams), with
+    only the bookkeeping Base needs: the cache.
+
+    Args:
+        model: the backbone.
+    """
+
+    def __init__(self, model: WorldActionModel) -> None:
+        super().__init__(*chunk_geometry(model))
+        self.model = model
+        self.cache: Cache = None
+        self.seed = 0
+        self.step = 0
+        """Decision steps taken in this episode (the next chunk's noise stream index)."""
+        self.sampling_seconds: list[float] = []
+        """Seconds of candidate sampling per decision step."""
+        self.last_latents: torch.Tensor | None = None
+        """[k, C, H, W] the latents of the key frames committed last."""
+
+    def start(self, task: str, seed: int, image: np.ndarray, state: np.ndarray) -> np.ndarray:
+        model = self.model
+        self.seed, self.step, self.sampling_seconds = int(seed), 0, []
+        latents, cache = encode_observation(model, model.reset(task), image[None])
+        self.cache = model.commit(cache, latents, torch.as_tensor(state[None]), None)
+        return self.act()
+
+    def observe(self, outcome: ChunkOutcome) -> None:
+        latents, cache = encode_observation(self.model, self.cache, outcome.key_frames)
+        self.cache = self.model.commit(
+            cache,
+            latents,
+            torch.as_tensor(outcome.key_states),
+            torch.as_tensor(outcome.executed),
+        )
+        self.step += 1
+        self.last_latents = latents
+
+    def act(self) -> np.ndarray:
+        t0 = time.perf_counter()
+        actions = self.candidates(1).actions[0].numpy()
+        self.sampling_seconds.append(time.perf_counter() - t0)
+        return actions
+
+    def candidates(self, n: int) -> Candidates:
+        """The planner's first n candidates at this step (candidate 0 is Base's)."""
+        spec = self.model.spec
+        return propose(
+            self.model,
+            self.cache,
+            candidate_noise(self.seed, self.step, n, spec.latent_shape, "video"),
+            candidate_noise(self.seed, self.step, n, spec.action_shape, "action"),
+            keep_video_states=False,
+        )
+
+    def fork(self) -> BaseAgent:
+        """An agent that continues from this one's cache and step (caches are never written in
+        place, so a shallow copy is an independent branch)."""
+        twin = copy.copy(self)
+        twin.sampling_seconds = list(self.sampling_seconds)
+        return twin

@@ -1,0 +1,155 @@
+"""The episode loop reproduces, line for line, the episodes recorded before it existed.
+
+`golden_f019312.jsonl` holds episode lines recorded at commit f019312, when four loops ran
+episodes (the in-process runner, Base without the planner, the pilot's branching and the two
+robot-side client loops): sweep groups of WCD, Oracle-N (branching at every step), Base and
+Random-N; a pilot prefix branched four ways; a Base episode; and episodes through a real
+policy server in both message sets. Each is run again here through `wcd.rollout` and compared
+with its recorded line, timings aside: every choice, step count and success exactly, every score
+to 1e-6 relative (the lines store 7 significant digits).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from wcd.eval.config import Group, SweepConfig
+from wcd.eval.runner import GroupRunner, run_pilot
+from wcd.online.predictor import PredictorConfig
+from wcd.planner import PlannerConfig
+from wcd.rollout.agents import BaseAgent, make_env
+from wcd.rollout.loop import run_episode
+from wcd.wam.tiny import REFERENCE_DIR, load_model
+
+GOLDEN = Path(__file__).with_name("golden_f019312.jsonl")
+UNTIMED = ("timings", "seconds", "pid", "round_trip_ms")
+
+pytestmark = pytest.mark.skipif(
+    not (REFERENCE_DIR / "model.safetensors").exists(), reason="needs the reference TinyWAM"
+)
+
+
+def strip(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: strip(v) for k, v in x.items() if k not in UNTIMED}
+    if isinstance(x, list):
+        return [strip(v) for v in x]
+    return x
+
+
+def assert_same(got: Any, want: Any, where: str = "") -> None:
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and sorted(got) == sorted(want), f"{where}: keys differ"
+        for k in want:
+            assert_same(got[k], want[k], f"{where}.{k}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), f"{where}: lengths differ"
+        for i, (g, w) in enumerate(zip(got, want, strict=True)):
+            assert_same(g, w, f"{where}[{i}]")
+    elif isinstance(want, float) and not isinstance(got, bool):
+        assert isinstance(got, int | float), f"{where}: {got!r} is not a number"
+        assert (math.isnan(got) and math.isnan(want)) or math.isclose(
+            got, want, rel_tol=1e-6, abs_tol=1e-12
+        ), f"{where}: {got!r} != {want!r}"
+    else:
+        assert got == want and type(got) is type(want), f"{where}: {got!r} != {want!r}"
+
+
+@pytest.fixture(scope="module")
+def golden() -> list[dict[str, Any]]:
+    return [json.loads(line) for line in GOLDEN.read_text().splitlines()]
+
+
+@pytest.fixture(scope="module")
+def lines() -> list[dict[str, Any]]:
+    """The recorded runs, run again through the rollout loop (1 torch thread, as recorded)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield _run_all()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run_all() -> list[dict[str, Any]]:
+    predictor = PredictorConfig(warmup=2, train_steps=3, hidden=16)
+    sweep = SweepConfig(
+        tasks="drawer-close,reach",
+        scenes=("hard",),
+        n=(4,),
+        episodes=3,
+        max_steps=48,
+        pilot_seeds=1,
+        pilot_prefixes=(1,),
+        pilot_n=4,
+        planner=PlannerConfig(predictor=predictor),
+    )
+    out: list[dict[str, Any]] = []
+    for variant, task, n, episodes in [
+        ("wcd", "drawer-close", 4, 3),
+        ("oracle", "reach", 4, 1),
+        ("base", "reach", 1, 1),
+        ("random", "drawer-close", 4, 1),
+    ]:
+        runner = GroupRunner(sweep, Group(task, "hard", variant, n, 0))
+        out.extend(runner.run(k) for k in range(episodes))
+        runner.close()
+    out.append(run_pilot(sweep, ("reach", "hard", 12345, 1)))
+    wam = load_model()
+    env = make_env(wam, "drawer-close", max_steps=48)
+    ep = run_episode(BaseAgent(wam), env, 5, "hard")
+    out.append(
+        {
+            "kind": "base_episode",
+            "task": ep.task,
+            "seed": 5,
+            "success": ep.success,
+            "steps": ep.steps,
+        }
+    )
+    from wcd.serve import BackgroundServer, PolicyClient, ServerConfig
+    from wcd.serve.runtime import run_lingbot_episode, run_remote_episode
+
+    config = PlannerConfig(n_candidates=4, selector="wcd", seed=7, predictor=predictor)
+    with BackgroundServer(wam, ServerConfig(port=0), config) as srv:
+        for loop, kind in [(run_remote_episode, "remote"), (run_lingbot_episode, "lingbot")]:
+            with PolicyClient(port=srv.port) as client:
+                for seed in (3, 4):
+                    r = loop(client, env, seed, "hard", max_steps=48)
+                    out.append(
+                        {
+                            "kind": kind,
+                            "task": r.task,
+                            "seed": seed,
+                            "success": r.success,
+                            "steps": r.steps,
+                            "chosen": r.chosen,
+                            "records": r.records,
+                        }
+                    )
+    env.close()
+    return [strip(json.loads(json.dumps(row))) for row in out]
+
+
+def test_the_recording_covers_every_loop(golden) -> None:
+    kinds = [g["kind"] for g in golden]
+    assert kinds.count("episode") == 6 and {"pilot", "base_episode", "remote", "lingbot"} <= set(
+        kinds
+    )
+    # the recording is not trivial: branching, both phases, a success, several choices
+    episodes = [g for g in golden if g["kind"] == "episode"]
+    assert any(g["success"] for g in episodes)
+    assert any("branch" in d for g in episodes for d in g["decisions"])
+    assert {d["phase"] for g in episodes for d in g["decisions"]} == {"pre-warm", "post-warm"}
+
+
+def test_every_recorded_episode_is_reproduced(lines, golden) -> None:
+    assert len(lines) == len(golden)
+    for got, want in zip(lines, golden, strict=True):
+        assert_same(got, want, f"{want['kind']} {want.get('variant', '')} seed {want['seed']}")
