@@ -13,6 +13,7 @@ S = dict(
     effort=[0.2, 0.9, 0.1, 0.5],
     predictor=[0.5, 0.4, 0.3, 0.1],
     hindsight=[0.7, 0.2, 0.9, 0.8],
+    progress=[0.1, 0.6, 0.3, 0.2],
 )
 
 
@@ -74,12 +75,29 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
         make_selector("action").choose(StepScores(n=2), 0.5, False, g())
     with pytest.raises(ValueError, match="unknown selector"):
         make_selector("best")
-    assert set(SELECTORS) == {"random", "action", "surprisal", "predictor", "wcd", "oracle"}
+    assert set(SELECTORS) == {
+        "random",
+        "action",
+        "surprisal",
+        "predictor",
+        "wcd",
+        "oracle",
+        "oracle-progress",
+    }
 
 
 def test_oracle_ignores_non_finite_hindsight():
     s = scores(hindsight=[float("nan"), 0.5, 0.1, float("inf")])
     assert make_selector("oracle").choose(s, 0.5, False, g()).index == 2
+
+
+def test_the_progress_oracle_takes_the_most_progress_and_ignores_non_finite_values():
+    s = scores(progress=[0.2, float("nan"), 1.3, float("inf")])
+    choice = make_selector("oracle-progress").choose(s, 0.5, False, g())
+    assert choice.index == 2  # the largest finite progress, not the NaN or inf
+    assert make_selector("oracle-progress").needs(True) == {"progress"}
+    with pytest.raises(ValueError, match="progress"):
+        make_selector("oracle-progress").choose(StepScores(n=2), 0.5, False, g())
 
 
 def test_the_registry_is_the_evaluations_variants():
@@ -96,7 +114,10 @@ def test_the_registry_is_the_evaluations_variants():
     assert list(VARIANT_LABELS) == list(VARIANTS)
     assert all(VARIANT_LABELS[name] == cls.label for name, cls in SELECTORS.items())
     assert set(get_args(SelectorName)) == set(SELECTORS)
-    assert [name for name, cls in SELECTORS.items() if cls.privileged] == ["oracle"]
+    assert [name for name, cls in SELECTORS.items() if cls.privileged] == [
+        "oracle",
+        "oracle-progress",
+    ]
     assert all(make_selector(name).name == name for name in SELECTORS)
 
 

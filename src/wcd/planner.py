@@ -44,12 +44,24 @@ from wcd.scores.surprisal import (
     draw_probes,
     replay_surprisal,
 )
-from wcd.select import Choice, SelectorName, StepScores, make_selector
+from wcd.select import PRIVILEGED_SCORES, Choice, SelectorName, StepScores, make_selector
 from wcd.wam.protocol import Candidates, Observation, WorldActionModel, encode_observation
 from wcd.wam.sampling import candidate_noise, propose
 
-HindsightFn = Callable[[Candidates], Tensor]
-"""Privileged hook: the hindsight error of every candidate ([N]), e.g. by branching a simulator."""
+
+@dataclass
+class PrivilegedScores:
+    """What a simulator that executed every candidate knows about them."""
+
+    hindsight: Tensor | None = None
+    """[N] each candidate's imagined chunk against the real frames it produced (lower: truer)."""
+    progress: Tensor | None = None
+    """[N] the task progress each candidate's chunk made (higher: more)."""
+
+
+HindsightFn = Callable[[Candidates], "Tensor | PrivilegedScores"]
+"""Privileged hook, e.g. by branching a simulator: every candidate's hindsight error ([N]), or
+`PrivilegedScores` with the progress too."""
 
 
 @dataclass(frozen=True)
@@ -59,7 +71,7 @@ class PlannerConfig:
     n_candidates: int = 8
     """N, candidates sampled per decision step."""
     selector: SelectorName = "wcd"
-    """random, action, surprisal, predictor, wcd or oracle."""
+    """random, action, surprisal, predictor, wcd, oracle or oracle-progress."""
     lambda_base: float = 0.5
     """lambda_base, the fusion weight of the video score at the start of each episode."""
     z_eps: float = 1e-6
@@ -88,6 +100,16 @@ class PlannerConfig:
         if not 0.0 <= self.lambda_base <= 1.0:
             raise ValueError(f"lambda_base must be in [0, 1], got {self.lambda_base}")
         make_selector(self.selector)  # validates the name
+
+
+def _per_candidate(x: Tensor | None, n: int, what: str) -> Tensor | None:
+    """A hook's [N] scores as float64, checked against the number of candidates."""
+    if x is None:
+        return None
+    x = torch.as_tensor(x, dtype=torch.float64).flatten()
+    if x.numel() != n:
+        raise ValueError(f"the hindsight hook returned {x.numel()} {what} for {n} candidates")
+    return x
 
 
 def _list(x: Tensor | None) -> list[float] | None:
@@ -253,7 +275,7 @@ class Planner:
             needs = needs | {"surprisal", "effort"} | ({"predictor"} if warm else set())
             if hindsight is not None:
                 needs.add("hindsight")
-        if "hindsight" in needs and hindsight is None:
+        if needs & PRIVILEGED_SCORES and hindsight is None:
             raise ValueError(f"selector {cfg.selector!r} needs the privileged hindsight hook")
 
         candidates, surprisal = self._sample("surprisal" in needs, timings)
@@ -290,6 +312,7 @@ class Planner:
                 "effort": _list(scores.effort),
                 "predictor": _list(scores.predictor),
                 "hindsight": _list(scores.hindsight),
+                "progress": _list(scores.progress),
                 "fused": _list(choice.fused),
             },
             timings=timings,
@@ -363,14 +386,16 @@ class Planner:
             t0 = time.perf_counter()
             scores.predictor = self.state.predictor.score(features)
             timings["predictor_score"] = time.perf_counter() - t0
-        if "hindsight" in needs and hindsight is not None:
+        if needs & PRIVILEGED_SCORES and hindsight is not None:
             t0 = time.perf_counter()
-            h = torch.as_tensor(hindsight(candidates), dtype=torch.float64).flatten()
-            if h.numel() != scores.n:
-                raise ValueError(
-                    f"the hindsight hook returned {h.numel()} errors for {scores.n} candidates"
-                )
-            scores.hindsight = h
+            out = hindsight(candidates)
+            if not isinstance(out, PrivilegedScores):
+                out = PrivilegedScores(hindsight=torch.as_tensor(out))
+            scores.hindsight = _per_candidate(out.hindsight, scores.n, "hindsight errors")
+            scores.progress = _per_candidate(out.progress, scores.n, "progress values")
+            missing = sorted(n for n in needs & PRIVILEGED_SCORES if getattr(scores, n) is None)
+            if missing:
+                raise ValueError(f"the hindsight hook gave no {', '.join(missing)} scores")
             timings["hindsight"] = time.perf_counter() - t0
         return features
 

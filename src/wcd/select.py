@@ -10,6 +10,7 @@ The paper's ablation (Table 4) plus the privileged upper bound:
 | predictor   | predictor (random before warm-up)    | -            | yes              |
 | wcd         | surprisal -> predictor after warm-up | path effort  | yes              |
 | oracle      | hindsight error from the simulator (privileged: branch and execute all) |
+| oracle-progress | task progress from the simulator: success within the chunk, else the reward at its end (privileged) |
 
 Each selector says which scores it needs at a step (`needs`), so the planner computes only those:
 after warm-up, WCD no longer asks for surprisal and the divergence replay is skipped.
@@ -29,19 +30,26 @@ from torch import Tensor
 
 from wcd.scores.normalize import argmin_choice, fuse, zscore
 
-SelectorName = Literal["random", "action", "surprisal", "predictor", "wcd", "oracle"]
-Score = Literal["surprisal", "effort", "predictor", "hindsight"]
+SelectorName = Literal[
+    "random", "action", "surprisal", "predictor", "wcd", "oracle", "oracle-progress"
+]
+Score = Literal["surprisal", "effort", "predictor", "hindsight", "progress"]
+PRIVILEGED_SCORES: frozenset[Score] = frozenset({"hindsight", "progress"})
+"""Scores only a simulator that executed every candidate can give (`wcd.planner.HindsightFn`)."""
 
 
 @dataclass
 class StepScores:
-    """Raw scores of the N candidates of one step (lower is better); None if not computed."""
+    """Raw scores of the N candidates of one step, [N] each; None if not computed. Lower is
+    better for all but `progress`."""
 
     n: int
     surprisal: Tensor | None = None
     effort: Tensor | None = None
     predictor: Tensor | None = None
     hindsight: Tensor | None = None
+    progress: Tensor | None = None
+    """Task progress each candidate's chunk made when executed (higher is better)."""
 
     def get(self, name: Score) -> Tensor:
         value = getattr(self, name)
@@ -199,8 +207,28 @@ class OracleN(Selector):
         return Choice(index=argmin_choice(ranked), fused=h)
 
 
+class ProgressOracle(Selector):
+    """Most task progress, supplied by a simulator that executed every candidate (privileged):
+    a candidate whose chunk reaches success first, then the highest reward at the chunk's end.
+    Greedy over one chunk, so a lower bound of what best-of-N could gain."""
+
+    name = "oracle-progress"
+    label = "Progress-Oracle-N"
+    privileged = True
+
+    def needs(self, warm):
+        return {"progress"}
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        p = torch.as_tensor(scores.get("progress"), dtype=torch.float64)
+        lowest = float(torch.finfo(p.dtype).max)
+        ranked = torch.where(torch.isfinite(p), -p, torch.full_like(p, lowest))
+        return Choice(index=argmin_choice(ranked), fused=ranked)
+
+
 SELECTORS: dict[str, type[Selector]] = {
-    cls.name: cls for cls in (RandomN, ActionOnly, SurprisalOnly, PredictorOnly, WCD, OracleN)
+    cls.name: cls
+    for cls in (RandomN, ActionOnly, SurprisalOnly, PredictorOnly, WCD, OracleN, ProgressOracle)
 }
 """Every selector by name, in the paper's order (the order of the evaluation's variants)."""
 

@@ -65,3 +65,22 @@ def test_cluster_bootstrap_mean_and_interval() -> None:
     assert cluster_bootstrap([])[3] == 0
     m, lo1, hi1, _ = cluster_bootstrap([[5.0]])
     assert m == 5.0 and math.isnan(lo1) and math.isnan(hi1)
+
+
+def test_paired_capture_is_the_share_of_the_gap_a_variant_closes() -> None:
+    from wcd.base.stats import paired_capture
+
+    # y (reference) 2/10, z (oracle) 6/10, x 4/10: x closes half the gap
+    y = [True, True] + [False] * 8
+    z = [True] * 6 + [False] * 4
+    x = [True] * 4 + [False] * 6
+    out = paired_capture(x, y, z, reps=2000, seed=1)
+    assert out["capture"] == pytest.approx(0.5) and out["gap"] == pytest.approx(0.4)
+    assert out["lo"] < 0.5 < out["hi"] and out["n"] == 10
+    assert paired_capture(z, y, z)["capture"] == pytest.approx(1.0)
+    assert paired_capture(y, y, z)["capture"] == pytest.approx(0.0)
+    # no gap: no share to speak of
+    assert math.isnan(paired_capture(x, y, y)["capture"])
+    assert paired_capture(x, y, y)["undefined"] == 1.0
+    with pytest.raises(ValueError, match="equal lengths"):
+        paired_capture(x, y, z[:3])

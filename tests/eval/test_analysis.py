@@ -235,3 +235,32 @@ def test_random_picks_replay_from_the_episode_seed(rule: str) -> None:
         assert selector.choose(back.step_scores(), back.lam, back.warm, generator).index == r.chosen
         expected = None if selector.uniform(r.warm) else r.chosen
         assert S.rule_choice(back.to_dict(), rule) == expected
+
+
+def test_headroom_and_capture_are_paired_over_the_episodes_all_variants_ran() -> None:
+    # per task: Base k, Random-N k, the progress oracle k, WCD k (the first k seeds succeed)
+    ks = {"base": 2, "random": 3, "oracle-progress": 7, "wcd": 5}
+    lines = [
+        {
+            "task": task,
+            "scene": "hard",
+            "variant": v,
+            "n": 1 if v == "base" else 4,
+            "seed": seed,
+            "success": seed < k,
+        }
+        for v, k in ks.items()
+        for task in ("a", "b")
+        for seed in range(10)
+    ]
+    h = A.headroom(lines, "hard", 4)
+    assert h is not None and h["n"] == 4
+    assert h["headroom"]["diff"] == pytest.approx(0.5) and h["headroom"]["n"] == 20
+    assert h["headroom"]["lo"] > 0  # 10 of 20 pairs won, none lost
+    wcd = h["capture"]["wcd"]
+    assert wcd["capture"] == pytest.approx((0.5 - 0.3) / (0.7 - 0.3)) and wcd["n"] == 20
+    assert wcd["lo"] < wcd["capture"] < wcd["hi"]
+    assert h["capture"]["random"]["capture"] == pytest.approx(0.0)
+    assert set(h["capture"]) == {"random", "wcd"}
+    # without the oracle there is no headroom to speak of
+    assert A.headroom([e for e in lines if e["variant"] != "oracle-progress"], "hard", 4) is None

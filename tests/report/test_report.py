@@ -96,3 +96,37 @@ def test_report_parts_agree(results: Path) -> None:  # noqa: F811
     # NaN (a rate over no episodes) is written as null: plain JSON for any reader
     data_json = json.loads((path.parent / "report.json").read_text(), parse_constant=no_constant)
     assert data_json["n_main"] == 4 and "4" in data_json["scenes"]["hard"]["success"]
+
+
+def test_the_report_states_headroom_and_capture(tmp_path: Path) -> None:
+    from wcd.eval.store import append_line
+    from wcd.report import build_report
+
+    ks = {"base": 2, "random": 3, "oracle-progress": 7, "wcd": 5}
+    for v, k in ks.items():
+        n = 1 if v == "base" else 4
+        for seed in range(10):
+            append_line(
+                tmp_path / "episodes.jsonl",
+                {
+                    "kind": "episode",
+                    "group": f"a|hard|{v}|n{n}|g0",
+                    "task": "a",
+                    "scene": "hard",
+                    "variant": v,
+                    "n": n,
+                    "seed_group": 0,
+                    "episode": seed,
+                    "seed": seed,
+                    "success": seed < k,
+                    "steps": 10,
+                    "seconds": 1.0,
+                    "decisions": [],
+                },
+            )
+    path = build_report(tmp_path)
+    text = path.read_text()
+    assert "Headroom of best-of-4: Progress-Oracle-N minus Base = +50.0 [" in text
+    assert "| WCD | 50 % |" in text  # (0.5 - 0.3) / (0.7 - 0.3)
+    data = json.loads((path.parent / "report.json").read_text())
+    assert data["scenes"]["hard"]["headroom"]["capture"]["wcd"]["capture"] == pytest.approx(0.5)

@@ -6,7 +6,8 @@ robot-side client loops): sweep groups of WCD, Oracle-N (branching at every step
 Random-N; a pilot prefix branched four ways; a Base episode; and episodes through a real
 policy server in both message sets. Each is run again here through `wcd.rollout` and compared
 with its recorded line, timings aside: every choice, step count and success exactly, every score
-to 1e-6 relative (the lines store 7 significant digits).
+to 1e-6 relative (the lines store 7 significant digits). Fields added to the lines since the
+recording are not compared.
 """
 
 from __future__ import annotations
@@ -45,7 +46,8 @@ def strip(x: Any) -> Any:
 
 def assert_same(got: Any, want: Any, where: str = "") -> None:
     if isinstance(want, dict):
-        assert isinstance(got, dict) and sorted(got) == sorted(want), f"{where}: keys differ"
+        # keys the recording lacks are fields added since; every recorded key must be there
+        assert isinstance(got, dict) and set(want) <= set(got), f"{where}: keys missing"
         for k in want:
             assert_same(got[k], want[k], f"{where}.{k}")
     elif isinstance(want, list):

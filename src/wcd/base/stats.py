@@ -6,6 +6,8 @@
   (Newcombe 1998, method 10): Wilson intervals of both rates combined with the (adjusted) phi
   correlation of the 2x2 table of paired outcomes. It is narrower than an unpaired interval when the two
   variants tend to succeed on the same episodes.
+- `paired_capture`: (x - y) / (z - y) over paired outcomes, the share of a gap that a variant
+  closes, with a percentile bootstrap over pairs.
 - `cluster_bootstrap`: a percentile bootstrap of a mean over values that come in clusters
   (decision steps within episodes), resampling whole clusters.
 - `spearman`: Spearman's rank correlation with average ranks for ties.
@@ -19,7 +21,15 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["cluster_bootstrap", "newcombe_paired", "rankdata", "rate", "spearman", "wilson"]
+__all__ = [
+    "cluster_bootstrap",
+    "newcombe_paired",
+    "paired_capture",
+    "rankdata",
+    "rate",
+    "spearman",
+    "wilson",
+]
 
 
 def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -126,6 +136,48 @@ def spearman(
     rx, ry = rx - rx.mean(), ry - ry.mean()
     denom = math.sqrt(float(rx @ rx) * float(ry @ ry))
     return float(rx @ ry) / denom if denom > 0 else math.nan
+
+
+def paired_capture(
+    x: Sequence[bool],
+    y: Sequence[bool],
+    z: Sequence[bool],
+    reps: int = 4000,
+    seed: int = 0,
+    level: float = 0.95,
+) -> dict[str, float | int]:
+    """(rate x - rate y) / (rate z - rate y) on outcomes paired by index, with a percentile
+    bootstrap interval that resamples the pairs: how much of the gap from y to z that x closes.
+
+    Resamples whose gap z - y is not positive have no share to speak of; they count in
+    `undefined` (the fraction of resamples) and the interval is taken over the others.
+
+    Returns:
+        capture (NaN when the observed gap is not positive), lo, hi, n, gap, undefined.
+    """
+    if not len(x) == len(y) == len(z):
+        raise ValueError(f"paired outcomes need equal lengths, got {len(x)}, {len(y)}, {len(z)}")
+    xs, ys, zs = (np.asarray(v, dtype=np.float64) for v in (x, y, z))
+    n = len(xs)
+    nan = math.nan
+    if n == 0:
+        return {"capture": nan, "lo": nan, "hi": nan, "n": 0, "gap": nan, "undefined": 1.0}
+    gap = float(zs.mean() - ys.mean())
+    capture = float(xs.mean() - ys.mean()) / gap if gap > 0 else nan
+    idx = np.random.default_rng(seed).integers(0, n, size=(reps, n))
+    gaps = zs[idx].mean(axis=1) - ys[idx].mean(axis=1)
+    ok = gaps > 0
+    shares = (xs[idx].mean(axis=1) - ys[idx].mean(axis=1))[ok] / gaps[ok]
+    alpha = (1 - level) / 2
+    lo, hi = np.quantile(shares, [alpha, 1 - alpha]) if len(shares) else (nan, nan)
+    return {
+        "capture": capture,
+        "lo": float(lo),
+        "hi": float(hi),
+        "n": n,
+        "gap": gap,
+        "undefined": float(1 - ok.mean()),
+    }
 
 
 def cluster_bootstrap(

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from wcd.base.stats import newcombe_paired, rate
+from wcd.base.stats import newcombe_paired, paired_capture, rate
 from wcd.eval.config import VARIANT_LABELS, VARIANTS, variant_key
 from wcd.select import make_selector
 
@@ -35,7 +35,8 @@ TIMING_KEYS = (
 
 
 def variant_order(names: Iterable[str]) -> list[str]:
-    """Variants in the paper's order (base, random, action, surprisal, predictor, wcd, oracle)."""
+    """Variants in the paper's order (base, random, action, surprisal, predictor, wcd, oracle),
+    then the progress oracle."""
     known = list(VARIANTS)
     return sorted(set(names), key=lambda v: (known.index(v) if v in known else len(known), v))
 
@@ -141,6 +142,46 @@ def paired_differences(
             }
         )
     return rows
+
+
+def headroom(
+    episodes: list[Episode], scene: str, n: int, oracle: str = "oracle-progress"
+) -> dict[str, Any] | None:
+    """Best-of-N's headroom and how much of it each variant captures, at N = `n`.
+
+    headroom = `oracle` - Base (paired by episode, Newcombe's interval); a variant's capture =
+    (variant - Random-N) / (`oracle` - Random-N), paired over the episodes all three ran, with a
+    bootstrap interval (`wcd.base.stats.paired_capture`). None unless Base, Random-N and the
+    oracle were run at this scene (and N).
+    """
+    runs = {
+        v: {_paired_key(e): bool(e["success"]) for e in _select(episodes, scene, v, n)}
+        for v in variant_order(e["variant"] for e in episodes)
+    }
+    if not (runs.get("base") and runs.get("random") and runs.get(oracle)):
+        return None
+    both = sorted(set(runs[oracle]) & set(runs["base"]))
+    out: dict[str, Any] = {
+        "oracle": oracle,
+        "n": n,
+        "headroom": newcombe_paired(
+            [runs[oracle][k] for k in both], [runs["base"][k] for k in both]
+        ),
+        "capture": {},
+    }
+    for variant, mine in runs.items():
+        if variant in ("base", oracle):
+            continue
+        keys = sorted(set(mine) & set(runs["random"]) & set(runs[oracle]))
+        out["capture"][variant] = {
+            "label": VARIANT_LABELS.get(variant, variant),
+            **paired_capture(
+                [mine[k] for k in keys],
+                [runs["random"][k] for k in keys],
+                [runs[oracle][k] for k in keys],
+            ),
+        }
+    return out
 
 
 def n_scaling(episodes: list[Episode], scene: str) -> dict[str, list[dict[str, Any]]]:

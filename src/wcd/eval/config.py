@@ -55,7 +55,7 @@ class SweepConfig:
     scenes: tuple[str, ...] = ("hard",)
     """Scenes to evaluate: easy and/or hard."""
     variants: tuple[str, ...] = tuple(VARIANTS)
-    """Variants: base, random, action, surprisal, predictor, wcd, oracle."""
+    """Variants: base, random, action, surprisal, predictor, wcd, oracle, oracle-progress."""
     n: tuple[int, ...] = (8,)
     """Candidate counts N for every variant but base (base always samples one); N = 1 of a
     non-base variant is skipped, since it is Base."""
@@ -170,5 +170,5 @@ def groups(sweep: SweepConfig, tasks: tuple[str, ...]) -> list[Group]:
                     for g in range(sweep.seed_groups):
                         out.append(Group(task, scene, variant, n, g))
     # expensive groups first so that the last worker is not left with the longest group
-    cost = {"oracle": 3, "wcd": 2, "surprisal": 2}
+    cost = {"oracle": 3, "oracle-progress": 3, "wcd": 2, "surprisal": 2}
     return sorted(out, key=lambda gr: (-cost.get(gr.variant, 1) * gr.n, gr))

@@ -33,6 +33,9 @@ class SceneResults:
     """task -> variant -> rate at the main N."""
     n_scaling: dict[str, Table]
     """variant -> success against N."""
+    headroom: dict[str, Any] | None = None
+    """Progress-Oracle-N minus Base, and each variant's capture of it (`analysis.headroom`);
+    None unless Base, Random-N and the progress oracle ran."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -41,6 +44,7 @@ class SceneResults:
             "vs_random": self.vs_random,
             "per_task": self.per_task,
             "n_scaling": self.n_scaling,
+            "headroom": self.headroom,
         }
 
 
@@ -95,6 +99,7 @@ def _scene(
         vs_random=A.paired_differences(episodes, horizons, scene, n_main, "random"),
         per_task=A.task_table(episodes, scene, n_main),
         n_scaling=A.n_scaling(episodes, scene),
+        headroom=A.headroom(episodes, scene, n_main),
     )
 
 

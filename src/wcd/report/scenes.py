@@ -17,6 +17,7 @@ def scene_section(scene: str, sd: SceneResults, n_main: int) -> Part:
     part = Part([f"## Success, {scene} scenes", ""])
     part.extend(_success(scene, sd))
     part.lines += _paired(sd, n_main)
+    part.lines += _headroom(sd)
     part.lines += _per_task(sd, n_main)
     part.extend(_n_scaling(scene, sd))
     return part
@@ -47,6 +48,35 @@ def _paired(sd: SceneResults, n_main: int) -> list[str]:
             )
             lines += [""]
     return lines
+
+
+def _headroom(sd: SceneResults) -> list[str]:
+    h = sd.headroom
+    if h is None:
+        return []
+    lines = [
+        f"Headroom of best-of-{h['n']}: {label(h['oracle'])} minus Base = "
+        f"{diff_cell(h['headroom'])}. Capture = (variant - Random-N) / ({label(h['oracle'])} - "
+        "Random-N), paired over episodes, 95 % bootstrap interval:",
+        "",
+    ]
+    lines += table(
+        ["variant", "capture", "95 % interval", "episodes"],
+        [
+            [
+                c["label"],
+                _share(c["capture"]),
+                f"[{_share(c['lo'])}, {_share(c['hi'])}]",
+                str(c["n"]),
+            ]
+            for c in h["capture"].values()
+        ],
+    )
+    return [*lines, ""]
+
+
+def _share(x: float) -> str:
+    return "-" if x != x else f"{100 * x:.0f} %"
 
 
 def _per_task(sd: SceneResults, n_main: int) -> list[str]:

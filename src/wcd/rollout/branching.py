@@ -1,9 +1,10 @@
 """Privileged measurements by branching a simulator: every candidate executed from one state.
 
-- `BranchHindsight`: the hindsight hook of `Planner.act` (Oracle-N, selection analyses). At a
-  decision step it executes each candidate's whole action chunk from the same state, encodes the
-  real key frames each branch produced and compares them with that candidate's imagined latents:
-  b_n = mean_k MSE(z_hat_{n,k}, E(o^n_k)). Restoring is bitwise (`wcd.envs.MetaWorldEnv.snapshot`),
+- `BranchHindsight`: the privileged hook of `Planner.act` (Oracle-N, Progress-Oracle-N,
+  selection analyses). At a decision step it executes each candidate's whole action chunk from
+  the same state, encodes the real key frames each branch produced and compares them with that
+  candidate's imagined latents, b_n = mean_k MSE(z_hat_{n,k}, E(o^n_k)), and scores the task
+  progress the chunk made (`chunk_progress`). Restoring is bitwise (`wcd.envs.MetaWorldEnv.snapshot`),
   so branching never changes the episode: the executed candidate's hindsight error equals the
   planner's backward error for it exactly.
 - `branch_prefix`: run Base for a prefix of decision steps, then execute each of N candidates
@@ -14,15 +15,19 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor
 
 from wcd.online.audit import frame_errors
+from wcd.planner import PrivilegedScores
 from wcd.rollout.agents import BaseAgent, chunk_geometry
 from wcd.rollout.loop import Agent, BranchableEnvironment, ChunkOutcome, EpisodeRunner, execute
 from wcd.wam.protocol import Candidates, WorldActionModel
+
+if TYPE_CHECKING:
+    from wcd.envs.chunk import ChunkResult
 
 
 def each_branch(
@@ -45,6 +50,14 @@ def each_branch(
             yield execute(env, chunk_actions, agent)
     finally:
         env.restore(snap)
+
+
+def chunk_progress(chunk: ChunkResult) -> float:
+    """The task progress of an executed chunk, one number that orders chunks by success within
+    the chunk first, then by the environment's dense reward at its end: 1[success] + r / (1 + |r|)
+    (the reward squashed into (-1, 1), whatever its scale)."""
+    reward = float(chunk.rewards[-1])
+    return float(chunk.successes.any()) + reward / (1.0 + abs(reward))
 
 
 def _spread(x: Tensor) -> float:
@@ -75,11 +88,13 @@ class BranchHindsight:
         self.log: list[dict[str, Any]] = []
         """One entry per call: real/imagined/action spreads and per-branch chunk success."""
 
-    def __call__(self, candidates: Candidates) -> Tensor:
+    def __call__(self, candidates: Candidates) -> PrivilegedScores:
         errors: list[float] = []
         reals: list[Tensor] = []
         succeeded: list[bool] = []
         travel: list[float] = []
+        rewards: list[float] = []
+        progress: list[float] = []
         start = self.env.privileged_obs[:3]  # hand xyz, as in the proprioception
         branches = each_branch(self.env, candidates.actions, self._geometry)
         for i, outcome in enumerate(branches):
@@ -88,6 +103,8 @@ class BranchHindsight:
             reals.append(real)
             chunk = outcome.chunk
             succeeded.append(bool(chunk.successes.any()))
+            rewards.append(float(chunk.rewards[-1]))
+            progress.append(chunk_progress(chunk))
             travel.append(float(((chunk.states[-1, :3] - start) ** 2).sum() ** 0.5))
         common = min(r.shape[0] for r in reals)  # branches that ended early have fewer frames
         self.log.append(
@@ -99,9 +116,13 @@ class BranchHindsight:
                 # metres the hand moved over each branch's chunk: does a low hindsight error
                 # just mean a candidate that barely moves?
                 "hand_travel": travel,
+                "chunk_reward": rewards,
             }
         )
-        return torch.tensor(errors, dtype=torch.float64)
+        return PrivilegedScores(
+            hindsight=torch.tensor(errors, dtype=torch.float64),
+            progress=torch.tensor(progress, dtype=torch.float64),
+        )
 
 
 @dataclass
