@@ -83,6 +83,7 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
         "wcd",
         "oracle",
         "oracle-progress",
+        "first",
     }
 
 
@@ -106,13 +107,15 @@ def test_the_registry_is_the_evaluations_variants():
     from wcd.eval.config import BASE, VARIANT_LABELS, VARIANTS
     from wcd.select import SelectorName
 
-    # every selector is a variant and every variant but Base is a selector, in the same order
-    assert list(VARIANTS) == [BASE, *SELECTORS]
+    # every selector but First is a variant and every variant but Base a selector, in order
+    runs = [name for name, cls in SELECTORS.items() if cls.variant]
+    assert runs == [n for n in SELECTORS if n != "first"]
+    assert list(VARIANTS) == [BASE, *runs]
     assert VARIANTS[BASE] == ("random", True)
-    assert all(VARIANTS[name] == (name, False) for name in SELECTORS)
+    assert all(VARIANTS[name] == (name, False) for name in runs)
     assert all(selector in SELECTORS for selector, _ in VARIANTS.values())
     assert list(VARIANT_LABELS) == list(VARIANTS)
-    assert all(VARIANT_LABELS[name] == cls.label for name, cls in SELECTORS.items())
+    assert all(VARIANT_LABELS[name] == SELECTORS[name].label for name in runs)
     assert set(get_args(SelectorName)) == set(SELECTORS)
     assert [name for name, cls in SELECTORS.items() if cls.privileged] == [
         "oracle",

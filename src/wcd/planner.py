@@ -202,6 +202,26 @@ class Planner:
         return self.state is not None and self.state.warm
 
     @property
+    def cache(self) -> Any:
+        """The backbone's cache: the real frames and actions committed in this episode."""
+        return self._cache
+
+    @property
+    def episode_seed(self) -> int:
+        """The seed of the current episode (its candidate noise streams derive from it)."""
+        return self._episode_seed
+
+    @property
+    def step(self) -> int:
+        """Decision steps observed in this episode (the next decision's index)."""
+        return self._step
+
+    @property
+    def last_real(self) -> Tensor | None:
+        """[C, H, W] the last real latent frame committed (None before the first)."""
+        return self._last_real
+
+    @property
     def lam(self) -> float:
         return self._fusion.value
 

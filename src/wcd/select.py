@@ -31,7 +31,7 @@ from torch import Tensor
 from wcd.scores.normalize import argmin_choice, fuse, zscore
 
 SelectorName = Literal[
-    "random", "action", "surprisal", "predictor", "wcd", "oracle", "oracle-progress"
+    "random", "action", "surprisal", "predictor", "wcd", "oracle", "oracle-progress", "first"
 ]
 Score = Literal["surprisal", "effort", "predictor", "hindsight", "progress"]
 PRIVILEGED_SCORES: frozenset[Score] = frozenset({"hindsight", "progress"})
@@ -79,6 +79,8 @@ class Selector:
     privileged: ClassVar[bool] = False
     """Whether it needs the hindsight errors of every candidate, i.e. a simulator that can be
     branched to execute them all; no deployable robot has them."""
+    variant: ClassVar[bool] = True
+    """Whether the evaluation runs it as a variant of its own."""
 
     def needs(self, warm: bool) -> set[Score]:
         raise NotImplementedError
@@ -207,6 +209,22 @@ class OracleN(Selector):
         return Choice(index=argmin_choice(ranked), fused=h)
 
 
+class First(Selector):
+    """Always candidate 0, the base policy's own sample, while every score is still computed:
+    the base policy's episodes, scored (the testbed's decision states). Not an evaluation
+    variant: its outcomes are Base's."""
+
+    name = "first"
+    label = "First (Base's sample)"
+    variant = False
+
+    def needs(self, warm):
+        return set()
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        return Choice(index=0)
+
+
 class ProgressOracle(Selector):
     """Most task progress, supplied by a simulator that executed every candidate (privileged):
     a candidate whose chunk reaches success first, then the highest reward at the chunk's end.
@@ -228,7 +246,16 @@ class ProgressOracle(Selector):
 
 SELECTORS: dict[str, type[Selector]] = {
     cls.name: cls
-    for cls in (RandomN, ActionOnly, SurprisalOnly, PredictorOnly, WCD, OracleN, ProgressOracle)
+    for cls in (
+        RandomN,
+        ActionOnly,
+        SurprisalOnly,
+        PredictorOnly,
+        WCD,
+        OracleN,
+        ProgressOracle,
+        First,
+    )
 }
 """Every selector by name, in the paper's order (the order of the evaluation's variants)."""
 

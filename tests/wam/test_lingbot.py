@@ -409,7 +409,8 @@ def test_schedules_equal_lingbot_vas_scheduler() -> None:
     """Our shifted Euler schedules are LingBot-VA's FlowMatchScheduler (sigma_min 0, one extra
     step), and the transformer gets its timesteps, 1000 sigma."""
     from wcd.flow import FlowSchedule
-    from wcd.wam.lingbot import _load_file, lingbot_source
+    from wcd.wam.lingbot import lingbot_source
+    from wcd.wam.lingbot.source import _load_file
 
     root = lingbot_source()
     sched = _load_file("wcd_lingbot_va_scheduler", root / "wan_va" / "utils" / "scheduler.py")

@@ -26,13 +26,13 @@ BASE = "base"
 # variant -> (selector, whether N is forced to 1): Base, then one variant per registered selector
 VARIANTS: dict[str, tuple[str, bool]] = {
     BASE: ("random", True),
-    **{name: (name, False) for name in SELECTORS},
+    **{name: (name, False) for name, cls in SELECTORS.items() if cls.variant},
 }
 """The paper's Table 4 variants plus Base (N = 1) and the privileged Oracle-N."""
 
 VARIANT_LABELS: dict[str, str] = {
     BASE: "Base (N=1)",
-    **{name: cls.label for name, cls in SELECTORS.items()},
+    **{name: cls.label for name, cls in SELECTORS.items() if cls.variant},
 }
 
 

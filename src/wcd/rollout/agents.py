@@ -172,6 +172,14 @@ class BaseAgent(Agent):
             keep_video_states=False,
         )
 
+    @classmethod
+    def following(cls, planner: Planner) -> BaseAgent:
+        """The base policy at the planner's current decision step: its cache, episode seed and
+        step, so that it goes on with the noise streams the planner's candidate 0 would use."""
+        agent = cls(planner.model)
+        agent.cache, agent.seed, agent.step = planner.cache, planner.episode_seed, planner.step
+        return agent
+
     def fork(self) -> BaseAgent:
         """An agent that continues from this one's cache and step (caches are never written in
         place, so a shallow copy is an independent branch)."""

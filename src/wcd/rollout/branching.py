@@ -23,7 +23,14 @@ from torch import Tensor
 from wcd.online.audit import frame_errors
 from wcd.planner import PrivilegedScores
 from wcd.rollout.agents import BaseAgent, chunk_geometry
-from wcd.rollout.loop import Agent, BranchableEnvironment, ChunkOutcome, EpisodeRunner, execute
+from wcd.rollout.loop import (
+    Agent,
+    BranchableEnvironment,
+    ChunkOutcome,
+    Episode,
+    EpisodeRunner,
+    execute,
+)
 from wcd.wam.protocol import Candidates, WorldActionModel
 
 if TYPE_CHECKING:
@@ -144,6 +151,33 @@ class BranchResult:
     """Mean over action entries of the std across the N candidates' action chunks."""
 
 
+def finish_branches(
+    runner: EpisodeRunner, base: BaseAgent, candidates: Candidates
+) -> list[tuple[Episode, Tensor]]:
+    """Execute each candidate's chunk from the runner's current state and finish its episode
+    with the base policy (`base`, at this decision step); the environment is put back after.
+
+    Returns per candidate (the finished episode, the latents [k, C, H, W] of the real key frames
+    its chunk produced).
+    """
+    env = runner.env
+    assert hasattr(env, "snapshot"), "branching needs an environment with snapshot/restore"
+    out = []
+    snap = env.snapshot()
+    try:
+        for i in range(candidates.n):
+            env.restore(snap)
+            agent = base.fork()
+            branch = runner.fork(agent, candidates.actions[i].detach().to(torch.float32).numpy())
+            branch.step()  # the candidate's chunk, then Base to the end
+            assert agent.last_latents is not None
+            real = agent.last_latents
+            out.append((branch.run(), real))
+    finally:
+        env.restore(snap)
+    return out
+
+
 def branch_prefix(
     wam: WorldActionModel,
     env: Any,
@@ -163,29 +197,18 @@ def branch_prefix(
         if runner.done:
             return None
     cands = base.candidates(n)
-    hindsight, success, lengths = [], [], []
-    snap = env.snapshot()
-    try:
-        for i in range(n):
-            env.restore(snap)
-            agent = base.fork()
-            branch = runner.fork(agent, cands.actions[i].numpy())
-            branch.step()  # the candidate's chunk, then Base to the end
-            assert agent.last_latents is not None  # the step committed its real key frames
-            err = frame_errors(cands.video[i], agent.last_latents)
-            hindsight.append(float(torch.nanmean(err)))
-            episode = branch.run()
-            success.append(episode.success)
-            lengths.append(episode.steps)
-    finally:
-        env.restore(snap)
+    branches = finish_branches(runner, base, cands)
+    hindsight = [
+        float(torch.nanmean(frame_errors(cands.video[i], real)))
+        for i, (_, real) in enumerate(branches)
+    ]
     return BranchResult(
         task=env.task,
         scene=scene,
         seed=int(seed),
         prefix=prefix,
         hindsight=hindsight,
-        success=success,
-        steps=lengths,
+        success=[episode.success for episode, _ in branches],
+        steps=[episode.steps for episode, _ in branches],
         action_spread=float(cands.actions.std(dim=0).mean()),
     )
