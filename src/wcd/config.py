@@ -17,9 +17,12 @@ import itertools
 import textwrap
 import types
 import typing
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
-T = TypeVar("T")
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+T = TypeVar("T", bound="DataclassInstance")
 
 
 @functools.cache
@@ -33,8 +36,9 @@ def field_docs(cls: type) -> dict[str, str]:
             tree = ast.parse(textwrap.dedent(inspect.getsource(klass)))
         except (OSError, TypeError):
             continue
-        body = tree.body[0].body  # type: ignore[attr-defined]
-        for node, nxt in itertools.pairwise(body):
+        class_def = tree.body[0]
+        assert isinstance(class_def, ast.ClassDef)
+        for node, nxt in itertools.pairwise(class_def.body):
             if (
                 isinstance(node, ast.AnnAssign)
                 and isinstance(node.target, ast.Name)
@@ -48,6 +52,11 @@ def field_docs(cls: type) -> dict[str, str]:
 
 def _resolved_hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
+
+
+def _is_dataclass_type(tp: Any) -> typing.TypeGuard[type[DataclassInstance]]:
+    """Whether the resolved annotation `tp` is a dataclass (a nested config)."""
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
 
 
 def _scalar_parser(tp: Any) -> tuple[Any, dict[str, Any]]:
@@ -81,7 +90,9 @@ def _parse_bool(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"expected a boolean (true/false), got {text!r}")
 
 
-def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str) -> None:
+def add_config_args(
+    parser: argparse.ArgumentParser, cls: type[DataclassInstance], prefix: str
+) -> None:
     """Add one ``--{prefix}.{field}`` option per (nested) field of the dataclass `cls`.
 
     Defaults are left unset (None) so that only the options given on the command line override
@@ -93,7 +104,7 @@ def add_config_args(parser: argparse.ArgumentParser, cls: type, prefix: str) -> 
     for f in dataclasses.fields(cls):
         tp = hints[f.name]
         name = f"{prefix}.{f.name}"
-        if dataclasses.is_dataclass(tp):
+        if _is_dataclass_type(tp):
             add_config_args(parser, tp, name)
             continue
         parse, extra = _scalar_parser(tp)
@@ -119,13 +130,13 @@ def config_from_args(
     for f in dataclasses.fields(cls):
         name = f"{prefix}.{f.name}"
         tp = hints[f.name]
-        if dataclasses.is_dataclass(tp):
+        if _is_dataclass_type(tp):
             changes[f.name] = config_from_args(tp, args, name, getattr(current, f.name))
             continue
         value = getattr(args, name, None)
         if value is not None:
             changes[f.name] = value
-    return dataclasses.replace(current, **changes)  # type: ignore[type-var]
+    return dataclasses.replace(current, **changes)
 
 
 def to_dict(config: Any) -> dict[str, Any]:
@@ -143,7 +154,7 @@ def from_dict(cls: type[T], data: dict[str, Any]) -> T:
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         tp = hints[key]
-        if dataclasses.is_dataclass(tp) and isinstance(value, dict):
+        if _is_dataclass_type(tp) and isinstance(value, dict):
             kwargs[key] = from_dict(tp, value)
         elif typing.get_origin(tp) is tuple and isinstance(value, list):
             kwargs[key] = tuple(value)
