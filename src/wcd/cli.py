@@ -22,6 +22,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "client": ("wcd.commands.client", "run Meta-World episodes through a WCD policy server"),
     "eval": ("wcd.commands.eval", "evaluation sweeps: tasks x scenes x variants x N x seeds"),
     "report": ("wcd.commands.report", "a Markdown report with figures from a results folder"),
+    "testbed": ("wcd.commands.testbed", "branch-outcome testbed: build once, score rules offline"),
 }
 
 

@@ -44,7 +44,14 @@ from wcd.scores.surprisal import (
     draw_probes,
     replay_surprisal,
 )
-from wcd.select import PRIVILEGED_SCORES, Choice, SelectorName, StepScores, make_selector
+from wcd.select import (
+    PRIVILEGED_SCORES,
+    Choice,
+    Score,
+    SelectorName,
+    StepScores,
+    make_selector,
+)
 from wcd.wam.protocol import Candidates, Observation, WorldActionModel, encode_observation
 from wcd.wam.sampling import candidate_noise, propose
 
@@ -290,9 +297,11 @@ class Planner:
         timings: dict[str, float] = {}
         t_start = time.perf_counter()
         warm = self.state.warm
-        needs = self.selector.needs(warm)
+        needs: set[Score] = set(self.selector.needs(warm))
         if cfg.score_all:
-            needs = needs | {"surprisal", "effort"} | ({"predictor"} if warm else set())
+            needs |= {"surprisal", "effort"}
+            if warm:
+                needs.add("predictor")
             if hindsight is not None:
                 needs.add("hindsight")
         if needs & PRIVILEGED_SCORES and hindsight is None:
@@ -389,7 +398,7 @@ class Planner:
         self,
         candidates: Candidates,
         scores: StepScores,
-        needs: set[str],
+        needs: set[Score],
         hindsight: HindsightFn | None,
         timings: dict[str, float],
     ) -> Features:

@@ -112,6 +112,11 @@ class PlannerAgent(Agent):
     def act(self) -> np.ndarray:
         return self._act(None)
 
+    @property
+    def decision(self) -> Decision | None:
+        """The decision whose chunk runs next (its candidates, scores and record)."""
+        return self._decision
+
     def _act(self, observation: Observation | None) -> np.ndarray:
         self._decision = self.planner.act(observation, self.hindsight)
         return self._decision.actions

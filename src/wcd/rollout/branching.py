@@ -161,7 +161,9 @@ def finish_branches(
     its chunk produced).
     """
     env = runner.env
-    assert hasattr(env, "snapshot"), "branching needs an environment with snapshot/restore"
+    assert isinstance(env, BranchableEnvironment), (
+        "branching needs an environment with snapshot/restore"
+    )
     out = []
     snap = env.snapshot()
     try:

@@ -22,7 +22,7 @@ import dataclasses
 import time
 from collections.abc import Collection
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -52,6 +52,7 @@ class Environment(Protocol):
         ...
 
 
+@runtime_checkable
 class BranchableEnvironment(Environment, Protocol):
     """An environment whose whole state can be copied and put back (a simulator, not a robot):
     what the privileged branching hooks need. See `wcd.envs.MetaWorldEnv.snapshot`."""
@@ -134,6 +135,8 @@ class Episode:
     """Environment steps executed."""
     chunks: int = 0
     """Action chunks executed (decision steps)."""
+    last_reward: float | None = None
+    """The environment's reward after the last action executed."""
     seconds: float = 0.0
 
 
@@ -184,6 +187,7 @@ class EpisodeRunner:
         ep.steps += chunk.n
         ep.chunks += 1
         ep.success = ep.success or bool(chunk.successes.any())
+        ep.last_reward = float(chunk.rewards[-1])
         self.agent.observe(outcome)
         self.last_frame = chunk.frames[-1]
         self.done = chunk.done or ep.success or (budget is not None and ep.steps >= budget)

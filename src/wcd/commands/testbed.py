@@ -1,0 +1,84 @@
+"""``wcd testbed``: the branch-outcome testbed, built once, then any selection rule scored offline.
+
+    wcd testbed build --out runs/testbed --testbed.split tune --workers 2
+    wcd testbed build --out runs/testbed-quick --testbed.tasks drawer-close,reach \\
+        --testbed.episodes 1 --testbed.steps 1,3 --testbed.scenes hard
+    wcd testbed score runs/testbed                 # every rule, in seconds
+
+Running the same build again finishes an interrupted one (group by group). Every
+``--testbed.*`` option is a field of `wcd.testbed.config.TestbedConfig`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from wcd.cli import UserError
+from wcd.config import add_config_args, config_from_args
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``wcd testbed``."""
+    from wcd.testbed.config import TestbedConfig
+
+    sub = parser.add_subparsers(dest="action", metavar="ACTION")
+    sub.required = True
+    build = sub.add_parser("build", help="run the base policy and branch every candidate")
+    build.add_argument("--out", required=True, help="testbed folder (created or finished)")
+    build.add_argument("--workers", type=int, default=1, help="[default: %(default)s]")
+    build.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_config_args(build, TestbedConfig, "testbed")
+    score = sub.add_parser("score", help="score every selection rule on a built testbed")
+    score.add_argument("root", help="testbed folder")
+    score.add_argument("--json", default=None, help="also write the metrics to this file")
+
+
+def run(args: argparse.Namespace) -> int:
+    return _build(args) if args.action == "build" else _score(args)
+
+
+def _build(args: argparse.Namespace) -> int:
+    from wcd.testbed.build import build_testbed
+    from wcd.testbed.config import TestbedConfig
+
+    try:
+        config = config_from_args(TestbedConfig, args, "testbed")
+    except (TypeError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+    if args.workers < 1:
+        raise UserError(f"--workers must be >= 1, got {args.workers}")
+    t0 = time.perf_counter()
+    try:
+        summary = build_testbed(config, args.out, args.workers, progress=not args.no_progress)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    built = sum(summary["built"].values())
+    print(
+        f"{built} decision states in {len(summary['built'])} new groups "
+        f"({summary['groups']} in all) in {time.perf_counter() - t0:.0f} s; "
+        f"wcd testbed score {args.out}"
+    )
+    return 0
+
+
+def _score(args: argparse.Namespace) -> int:
+    from wcd.base.atomic import atomic_write_json
+    from wcd.base.jsonable import jsonable
+    from wcd.testbed.score import score_lines, score_states
+    from wcd.testbed.store import load_states
+
+    t0 = time.perf_counter()
+    try:
+        states = load_states(args.root)
+    except FileNotFoundError as exc:
+        raise UserError(str(exc)) from None
+    if not states:
+        raise UserError(f"{args.root} holds no decision states yet")
+    result = score_states(states)
+    for line in score_lines(result):
+        print(line)
+    print(f"scored in {time.perf_counter() - t0:.1f} s")
+    if args.json:
+        atomic_write_json(args.json, jsonable(result))
+    return 0

@@ -1,0 +1,126 @@
+"""Scoring selection rules on a testbed: each rule's pick against the branches' outcomes.
+
+A rule is either a registered selector run on the state's recorded scores (the real selector,
+as `wcd.eval.selection.rule_choice` runs it) or a signal of `wcd.testbed.signals` (its argmin).
+Per rule: how often its pick's episode succeeded against a uniformly random pick (the mean over
+the branches), overall and on the states whose branches disagree, the regret against the best
+branch, and the mean within-state Spearman correlation of its score with each branch's eventual
+success and with its chunk's progress. Intervals resample whole episodes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from typing import Any
+
+import numpy as np
+import torch
+
+from wcd.base.stats import cluster_bootstrap, spearman
+from wcd.select import SELECTORS, make_selector
+from wcd.testbed.signals import SIGNALS
+from wcd.testbed.store import State
+
+
+def selector_pick(state: State, name: str) -> tuple[int, np.ndarray | None] | None:
+    """The selector's pick at the state and the score it minimized ([N], lower better); None
+    where the recorded scores do not determine the pick (a uniform draw, a missing score)."""
+    record = state.record
+    selector = make_selector(name)
+    if selector.uniform(record.warm):
+        return None
+    try:
+        choice = selector.choose(record.step_scores(), record.lam, record.warm, torch.Generator())
+    except ValueError:
+        return None
+    fused = None if choice.fused is None else choice.fused.detach().numpy().astype(np.float64)
+    return choice.index, fused
+
+
+def rule_picks(state: State) -> dict[str, tuple[int, np.ndarray | None]]:
+    """Every rule's (pick, score) at the state."""
+    out: dict[str, tuple[int, np.ndarray | None]] = {}
+    for name, cls in SELECTORS.items():
+        if cls.variant:
+            pick = selector_pick(state, name)
+            if pick is not None:
+                out[name] = pick
+    for name, (signal, _) in SIGNALS.items():
+        values = signal(state)
+        finite = np.where(np.isfinite(values), values, np.inf)
+        out[name] = (int(np.argmin(finite)), values)
+    return out
+
+
+def _interval(per_episode: dict[str, list[float]]) -> dict[str, float]:
+    mean, lo, hi, count = cluster_bootstrap(list(per_episode.values()))
+    return {"mean": mean, "lo": lo, "hi": hi, "states": count}
+
+
+def score_states(states: list[State]) -> dict[str, Any]:
+    """Every rule's metrics over `states` (see the module docstring)."""
+    acc: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
+        lambda: defaultdict(lambda: defaultdict(list))
+    )
+    for state in states:
+        episode = f"{state.line['task']}|{state.line['scene']}|{state.line['seed']}"
+        success = state.success.astype(np.float64)
+        for name, (pick, score) in rule_picks(state).items():
+            m = acc[name]
+            gain = success[pick] - success.mean()
+            m["gain"][episode].append(gain)
+            m["pick_success"][episode].append(success[pick])
+            m["random_success"][episode].append(success.mean())
+            m["regret"][episode].append(success.max() - success[pick])
+            if state.disagree:
+                m["gain_disagree"][episode].append(gain)
+                m["pick_success_disagree"][episode].append(success[pick])
+                m["random_success_disagree"][episode].append(success.mean())
+            if score is not None:
+                for outcome, values in (("success", success), ("progress", state.progress)):
+                    rho = spearman(-score, values)
+                    if math.isfinite(rho):
+                        m[f"spearman_{outcome}"][episode].append(rho)
+    return {
+        "states": len(states),
+        "disagree": sum(s.disagree for s in states),
+        "rules": {
+            name: {metric: _interval(values) for metric, values in metrics.items()}
+            for name, metrics in acc.items()
+        },
+    }
+
+
+def privileged(name: str) -> bool:
+    if name in SELECTORS:
+        return SELECTORS[name].privileged
+    return SIGNALS[name][1]
+
+
+def score_lines(result: dict[str, Any]) -> list[str]:
+    """A plain-text table of `score_states`' result, one rule a line."""
+
+    def cell(m: dict[str, Any], key: str, points: bool = True) -> str:
+        c = m.get(key)
+        if c is None or not math.isfinite(c["mean"]):
+            return "-"
+        scale, digits = (100.0, 1) if points else (1.0, 2)
+        lo = c["lo"] if math.isfinite(c["lo"]) else math.nan
+        hi = c["hi"] if math.isfinite(c["hi"]) else math.nan
+        return (
+            f"{scale * c['mean']:+.{digits}f} [{scale * lo:+.{digits}f}, {scale * hi:+.{digits}f}]"
+        )
+
+    lines = [
+        f"{result['states']} states, {result['disagree']} where the branches disagree on success",
+        f"{'rule':<30} {'gain vs random (pts)':>24} {'gain, disagreeing':>24} "
+        f"{'rho success':>20} {'rho progress':>20}",
+    ]
+    for name, m in result["rules"].items():
+        tag = f"{name}{' (privileged)' if privileged(name) else ''}"
+        lines.append(
+            f"{tag:<30} {cell(m, 'gain'):>24} {cell(m, 'gain_disagree'):>24} "
+            f"{cell(m, 'spearman_success', False):>20} {cell(m, 'spearman_progress', False):>20}"
+        )
+    return lines

@@ -1,0 +1,61 @@
+"""Candidate scores computed from a testbed state's stored latents (lower is better).
+
+Each signal maps a `State` to [N] scores. Reward-free signals use only what a robot has at
+decision time (the imagined latents, the actions, the last real frame); privileged ones use the
+branches' real outcomes and are diagnostics, never selectors.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from wcd.testbed.store import State
+
+Signal = Callable[[State], np.ndarray]
+
+
+def _imagined_steps(state: State) -> np.ndarray:
+    """[N, K] mean squared change of each imagined latent frame from the one before it (the
+    first from the last real frame)."""
+    video = state.array("video")
+    prev = np.concatenate(
+        [np.broadcast_to(state.array("last_real"), video[:, :1].shape), video[:, :-1]], axis=1
+    )
+    return ((video - prev) ** 2).mean(axis=(2, 3, 4))
+
+
+def imagined_motion(state: State) -> np.ndarray:
+    """Minus how much each candidate imagines the scene to change: prefers the futures that
+    move (a candidate that stands still is easy to predict, and makes no progress)."""
+    return -_imagined_steps(state).mean(axis=1)
+
+
+def action_magnitude(state: State) -> np.ndarray:
+    """Minus the mean absolute action of each chunk: prefers the candidates that act."""
+    return -np.abs(state.array("actions")).mean(axis=(1, 2))
+
+
+def real_motion(state: State) -> np.ndarray:
+    """(privileged) Minus how much each branch's real latents changed over its chunk."""
+    real = state.array("real")
+    first = np.broadcast_to(state.array("last_real"), real[:, :1].shape)
+    steps = np.diff(np.concatenate([first, real], axis=1), axis=1)
+    return -np.nanmean(steps**2, axis=(1, 2, 3, 4))
+
+
+def motion_normalized_hindsight(state: State) -> np.ndarray:
+    """(privileged) The hindsight error relative to how much the real scene changed, so that a
+    candidate cannot win by predicting stillness."""
+    h = np.asarray(state.line["record"]["scores"]["hindsight"], dtype=np.float64)
+    return h / (-real_motion(state) + 1e-8)
+
+
+SIGNALS: dict[str, tuple[Signal, bool]] = {
+    "imagined_motion": (imagined_motion, False),
+    "action_magnitude": (action_magnitude, False),
+    "real_motion": (real_motion, True),
+    "motion_normalized_hindsight": (motion_normalized_hindsight, True),
+}
+"""name -> (signal, privileged)."""

@@ -1,0 +1,67 @@
+"""Reading a testbed back: one `State` per decision state, its arrays loaded on demand."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from wcd.record import StepRecord
+from wcd.testbed.build import CONFIG
+
+
+@dataclass
+class State:
+    """One decision state: the candidates' scores and every branch's outcome."""
+
+    line: dict[str, Any]
+    """The stored line (ids, the planner's record, the branches)."""
+    arrays: Any = field(repr=False)
+    """The group's npz file (opened lazily by numpy)."""
+    key: str
+    """This state's prefix in `arrays`."""
+
+    @cached_property
+    def record(self) -> StepRecord:
+        return StepRecord.from_dict(self.line["record"])
+
+    @property
+    def n(self) -> int:
+        return int(self.line["n"])
+
+    @cached_property
+    def success(self) -> np.ndarray:
+        """bool [N] whether each branch's episode, finished by Base, succeeded."""
+        return np.asarray([b["success"] for b in self.line["branches"]], dtype=bool)
+
+    @cached_property
+    def progress(self) -> np.ndarray:
+        """[N] the progress each branch's own chunk made (success in it, then its end reward)."""
+        return np.asarray(self.line["record"]["scores"]["progress"], dtype=np.float64)
+
+    @property
+    def disagree(self) -> bool:
+        """Whether the branches differ in eventual success (where a choice can matter)."""
+        return bool(self.success.any() and not self.success.all())
+
+    def array(self, name: str) -> np.ndarray:
+        """video [N, K, C, H, W] (imagined), real [N, K, C, H, W] (NaN past a branch's end),
+        actions [N, L, A], last_real [C, H, W]."""
+        return np.asarray(self.arrays[f"{self.key}/{name}"])
+
+
+def load_states(root: str | Path) -> list[State]:
+    """Every state of the testbed in `root`, in group then state order."""
+    root = Path(root)
+    if not (root / CONFIG).exists():
+        raise FileNotFoundError(f"{root} is not a testbed (no {CONFIG}); run wcd testbed build")
+    states = []
+    for path in sorted((root / "states").glob("*.jsonl")):
+        arrays = np.load(root / "arrays" / f"{path.stem}.npz")
+        for i, text in enumerate(path.read_text().splitlines()):
+            states.append(State(line=json.loads(text), arrays=arrays, key=str(i)))
+    return states

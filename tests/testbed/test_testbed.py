@@ -1,0 +1,103 @@
+"""The branch-outcome testbed, built for real on a small set, then scored offline."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from wcd.eval.config import SweepConfig, episode_seed
+from wcd.testbed.build import build_testbed, states_path
+from wcd.testbed.config import TestbedConfig
+from wcd.testbed.score import rule_picks, score_states
+from wcd.testbed.store import load_states
+from wcd.wam.tiny import REFERENCE_DIR
+
+pytestmark = pytest.mark.skipif(
+    not (REFERENCE_DIR / "model.safetensors").exists(), reason="needs the reference TinyWAM"
+)
+
+SMALL = TestbedConfig(
+    tasks="drawer-close", scenes=("hard",), episodes=2, steps=(0, 2), n=3, max_steps=40
+)
+
+
+@pytest.fixture(scope="module")
+def testbed(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("testbed")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        build_testbed(SMALL, root, workers=1, progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    return root
+
+
+def test_every_state_holds_its_branches_and_branch_zero_is_the_base_episode(testbed) -> None:
+    states = load_states(testbed)
+    assert [s.line["step"] for s in states] == [0, 2, 0, 2]
+    for s in states:
+        assert s.n == 3 and len(s.line["branches"]) == 3 and s.record.chosen == 0
+        # candidate 0 is Base's own sample, finished by Base: the episode the testbed ran
+        assert s.line["branches"][0]["success"] == s.line["base_success"]
+        assert s.line["branches"][0]["steps"] == s.line["base_steps"]
+        assert s.array("video").shape == (3, 2, 4, 8, 8)
+        assert s.array("real").shape == (3, 2, 4, 8, 8)
+        assert s.array("actions").shape == (3, 8, 4)
+        assert np.isfinite(s.progress).all()
+        # the privileged hindsight error is the imagination against the stored real latents
+        err = ((s.array("video") - s.array("real")) ** 2).mean(axis=(2, 3, 4)).mean(axis=1)
+        assert np.allclose(err, s.record.scores["hindsight"], rtol=1e-4)
+
+
+def test_scoring_matches_the_picks_and_the_branch_outcomes(testbed) -> None:
+    states = load_states(testbed)
+    result = score_states(states)
+    assert result["states"] == 4
+    picks = [rule_picks(s)["oracle-progress"][0] for s in states]
+    assert picks == [int(np.argmax(s.progress)) for s in states]
+    # the gain of a rule is its pick's eventual success minus the branches' mean
+    gains = [s.success[p] - s.success.mean() for s, p in zip(states, picks, strict=True)]
+    assert result["rules"]["oracle-progress"]["gain"]["mean"] == pytest.approx(np.mean(gains))
+    # the progress oracle's score is the progress itself: a perfect rank correlation
+    rho = result["rules"]["oracle-progress"].get("spearman_progress")
+    assert rho is None or rho["mean"] == pytest.approx(1.0)
+
+
+def test_a_build_resumes_by_group_and_refuses_another_config(testbed) -> None:
+    before = states_path(testbed, "drawer-close", "hard").stat().st_mtime_ns
+    summary = build_testbed(SMALL, testbed, workers=1, progress=False)
+    assert summary["built"] == {}  # nothing left to do
+    assert states_path(testbed, "drawer-close", "hard").stat().st_mtime_ns == before
+    with pytest.raises(ValueError, match="another testbed"):
+        build_testbed(TestbedConfig(tasks="reach", n=3), testbed, progress=False)
+    assert json.loads((testbed / "testbed.json").read_text())["n"] == 3
+
+
+def test_not_a_testbed_is_a_clear_error(tmp_path) -> None:
+    with pytest.raises(FileNotFoundError, match="not a testbed"):
+        load_states(tmp_path)
+
+
+def test_testbed_seeds_are_disjoint_from_the_sweeps_and_between_splits() -> None:
+    tasks, sweep = ("drawer-close", "reach"), SweepConfig()
+    evaluated = {
+        episode_seed(sweep, t, sc, 0, i)
+        for t in tasks
+        for sc in ("easy", "hard")
+        for i in range(500)
+    }
+    for split in ("tune", "test"):
+        cfg = TestbedConfig(split=split)
+        mine = {
+            cfg.episode_seed(t, sc, i) for t in tasks for sc in ("easy", "hard") for i in range(50)
+        }
+        assert not mine & evaluated
+    tune, test = TestbedConfig(split="tune"), TestbedConfig(split="test")
+    assert tune.episode_seed("reach", "hard", 0) != test.episode_seed("reach", "hard", 0)
+    with pytest.raises(ValueError, match="split"):
+        TestbedConfig(split="eval")
