@@ -11,6 +11,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from typing import Any, TypeVar
+
+T = TypeVar("T", bound=Any)
 
 # verb -> (module, one-line help)
 VERBS: dict[str, tuple[str, str]] = {
@@ -28,6 +31,24 @@ VERBS: dict[str, tuple[str, str]] = {
 
 class UserError(Exception):
     """An error caused by the user's input; printed as one line, without a traceback."""
+
+
+def parsed_config(cls: type[T], args: argparse.Namespace, prefix: str) -> T:
+    """The config `cls` from its ``--prefix.*`` options; a field the config refuses is a
+    `UserError` (one line naming it)."""
+    from wcd.config import config_from_args
+
+    try:
+        return config_from_args(cls, args, prefix)
+    except (TypeError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+
+
+def at_least(value: int, minimum: int, option: str) -> int:
+    """`value`, or a `UserError` saying that `option` must be >= `minimum`."""
+    if value < minimum:
+        raise UserError(f"{option} must be >= {minimum}, got {value}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -130,30 +130,32 @@ class RandomN(Selector):
         return Choice(index=_random(scores.n, generator))
 
 
-class ActionOnly(Selector):
+class _LowestScore(Selector):
+    """Lowest value of one score (z-scored within the step), at every phase."""
+
+    score: ClassVar[Score]
+
+    def needs(self, warm):
+        return {self.score}
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        return _argmin_of(scores, self.score, z_eps)
+
+
+class ActionOnly(_LowestScore):
     """Lowest action path effort."""
 
     name = "action"
     label = "Action-only"
-
-    def needs(self, warm):
-        return {"effort"}
-
-    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
-        return _argmin_of(scores, "effort", z_eps)
+    score = "effort"
 
 
-class SurprisalOnly(Selector):
+class SurprisalOnly(_LowestScore):
     """Lowest video flow surprisal, throughout (no warm-up switch)."""
 
     name = "surprisal"
     label = "Surprisal-only"
-
-    def needs(self, warm):
-        return {"surprisal"}
-
-    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
-        return _argmin_of(scores, "surprisal", z_eps)
+    score = "surprisal"
 
 
 class PredictorOnly(Selector):
@@ -191,22 +193,37 @@ class WCD(Selector):
         return Choice(index=argmin_choice(fused), fused=fused, video_score=video_name)
 
 
-class OracleN(Selector):
-    """Lowest hindsight error, supplied by a simulator that executed every candidate (privileged)."""
+def _finite_argmin(x: Tensor) -> Choice:
+    """The lowest finite value (non-finite ones rank last); `fused` is the ranking."""
+    x = torch.as_tensor(x, dtype=torch.float64)
+    worst = torch.full_like(x, float(torch.finfo(x.dtype).max))
+    ranked = torch.where(torch.isfinite(x), x, worst)
+    return Choice(index=argmin_choice(ranked), fused=ranked)
+
+
+class _SimulatorScore(Selector):
+    """The best finite value of a score that only a simulator which executed every candidate
+    can supply (privileged); `fused` is that score as recorded."""
+
+    privileged = True
+    score: ClassVar[Score]
+    higher_is_better: ClassVar[bool] = False
+
+    def needs(self, warm):
+        return {self.score}
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        x = torch.as_tensor(scores.get(self.score), dtype=torch.float64)
+        choice = _finite_argmin(-x if self.higher_is_better else x)
+        return Choice(index=choice.index, fused=x)
+
+
+class OracleN(_SimulatorScore):
+    """Lowest hindsight error: the candidate whose imagination comes truest."""
 
     name = "oracle"
     label = "Oracle-N"
-    privileged = True
-
-    def needs(self, warm):
-        return {"hindsight"}
-
-    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
-        h = torch.as_tensor(scores.get("hindsight"), dtype=torch.float64)
-        ranked = torch.where(
-            torch.isfinite(h), h, torch.full_like(h, float(torch.finfo(h.dtype).max))
-        )
-        return Choice(index=argmin_choice(ranked), fused=h)
+    score = "hindsight"
 
 
 class First(Selector):
@@ -225,23 +242,15 @@ class First(Selector):
         return Choice(index=0)
 
 
-class ProgressOracle(Selector):
-    """Most task progress, supplied by a simulator that executed every candidate (privileged):
-    a candidate whose chunk reaches success first, then the highest reward at the chunk's end.
-    Greedy over one chunk, so a lower bound of what best-of-N could gain."""
+class ProgressOracle(_SimulatorScore):
+    """Most task progress: a candidate whose chunk reaches success first, then the highest
+    reward at the chunk's end. Greedy over one chunk, so a lower bound of what best-of-N could
+    gain."""
 
     name = "oracle-progress"
     label = "Progress-Oracle-N"
-    privileged = True
-
-    def needs(self, warm):
-        return {"progress"}
-
-    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
-        p = torch.as_tensor(scores.get("progress"), dtype=torch.float64)
-        lowest = float(torch.finfo(p.dtype).max)
-        ranked = torch.where(torch.isfinite(p), -p, torch.full_like(p, lowest))
-        return Choice(index=argmin_choice(ranked), fused=ranked)
+    score = "progress"
+    higher_is_better = True
 
 
 SELECTORS: dict[str, type[Selector]] = {

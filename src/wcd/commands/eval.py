@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import argparse
 
-from wcd.cli import UserError
-from wcd.config import add_config_args, config_from_args
+from wcd.cli import UserError, at_least, parsed_config
+from wcd.config import add_config_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,12 +42,8 @@ def run(args: argparse.Namespace) -> int:
     from wcd.eval.config import SweepConfig
     from wcd.eval.sweep import run_sweep
 
-    try:
-        sweep = config_from_args(SweepConfig, args, "sweep")
-    except (TypeError, ValueError) as exc:
-        raise UserError(str(exc)) from None
-    if args.workers < 0:
-        raise UserError(f"--workers must be >= 0, got {args.workers}")
+    sweep = parsed_config(SweepConfig, args, "sweep")
+    at_least(args.workers, 0, "--workers")
     try:
         result = run_sweep(
             sweep,

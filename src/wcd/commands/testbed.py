@@ -14,8 +14,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from wcd.cli import UserError
-from wcd.config import add_config_args, config_from_args
+from wcd.cli import UserError, at_least, parsed_config
+from wcd.config import add_config_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -42,15 +42,11 @@ def _build(args: argparse.Namespace) -> int:
     from wcd.testbed.build import build_testbed
     from wcd.testbed.config import TestbedConfig
 
-    try:
-        config = config_from_args(TestbedConfig, args, "testbed")
-    except (TypeError, ValueError) as exc:
-        raise UserError(str(exc)) from None
-    if args.workers < 1:
-        raise UserError(f"--workers must be >= 1, got {args.workers}")
+    config = parsed_config(TestbedConfig, args, "testbed")
     t0 = time.perf_counter()
     try:
-        summary = build_testbed(config, args.out, args.workers, progress=not args.no_progress)
+        workers = at_least(args.workers, 1, "--workers")
+        summary = build_testbed(config, args.out, workers, progress=not args.no_progress)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     built = sum(summary["built"].values())

@@ -48,8 +48,10 @@ def run(args: argparse.Namespace) -> int:
     """Train; prints the final validation losses and where the model is."""
     import torch
 
+    from wcd.wam.tiny.batches import load_demos
+    from wcd.wam.tiny.checkpoint import STATE_META
     from wcd.wam.tiny.model import CONFIG_FILE, WEIGHTS_FILE, TinyWAMConfig
-    from wcd.wam.tiny.train import STATE_META, TrainConfig, load_demos, train
+    from wcd.wam.tiny.train import TrainConfig, train
 
     try:
         cfg = config_from_args(TrainConfig, args, "train")

@@ -17,6 +17,7 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -83,10 +84,19 @@ def run_pilot_local(sweep_dict: dict[str, Any], job: PilotJob, root: str) -> int
     return 1
 
 
-def run_serial(
-    sweep: SweepConfig, groups: list[Group], pilots: list[PilotJob], root: Path, tick: Callable
-) -> None:
+@dataclass(frozen=True)
+class Work:
+    """What a backend runs: the sweep's remaining groups and pilot prefixes, into `root`."""
+
+    sweep: SweepConfig
+    groups: list[Group]
+    pilots: list[PilotJob]
+    root: Path
+
+
+def run_serial(work: Work, tick: Callable) -> None:
     """Everything in this process, one after the other (tests and debugging)."""
+    sweep, groups, pilots, root = work.sweep, work.groups, work.pilots, work.root
     d = sweep.to_dict()
     for job in pilots:
         run_pilot_local(d, job, str(root))
@@ -96,15 +106,9 @@ def run_serial(
         tick()
 
 
-def run_pool(
-    sweep: SweepConfig,
-    groups: list[Group],
-    pilots: list[PilotJob],
-    root: Path,
-    workers: int,
-    tick: Callable,
-) -> None:
+def run_pool(work: Work, workers: int, tick: Callable) -> None:
     """A local process pool (spawned processes: MuJoCo's GL context does not survive a fork)."""
+    sweep, groups, pilots, root = work.sweep, work.groups, work.pilots, work.root
     d = sweep.to_dict()
     ctx = mp.get_context("spawn")
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
@@ -146,16 +150,9 @@ class _GroupActor:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
-def run_ray(
-    sweep: SweepConfig,
-    groups: list[Group],
-    pilots: list[PilotJob],
-    root: Path,
-    workers: int,
-    tick: Callable,
-    address: str | None = None,
-) -> None:
+def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None) -> None:
     """One Ray actor per group (at most `workers` alive at once), results in completion order."""
+    sweep, groups, pilots, root = work.sweep, work.groups, work.pilots, work.root
     try:
         import ray
     except ImportError as exc:

@@ -66,7 +66,7 @@ def run_sweep(
             "ray" (`workers` actors at a time).
     """
     from wcd.eval.analysis import summary
-    from wcd.eval.backends import run_pool, run_ray, run_serial
+    from wcd.eval.backends import Work, run_pool, run_ray, run_serial
 
     root = Path(out)
     store = ResultsStore(root)
@@ -106,13 +106,14 @@ def run_sweep(
         last[0] = n
 
     t0 = time.perf_counter()
+    work = Work(sweep, remaining, pilots, root)
     if backend == "ray":
-        run_ray(sweep, remaining, pilots, root, max(1, workers), tick, ray_address)
+        run_ray(work, max(1, workers), tick, ray_address)
     elif backend == "local":
         if workers <= 0:
-            run_serial(sweep, remaining, pilots, root, tick)
+            run_serial(work, tick)
         else:
-            run_pool(sweep, remaining, pilots, root, workers, tick)
+            run_pool(work, workers, tick)
     else:
         raise ValueError(f"unknown backend {backend!r}; choose local or ray")
     tick()

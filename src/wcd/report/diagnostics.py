@@ -151,13 +151,11 @@ def spread_section(data: ReportData) -> Part:
 
 def early_error_section(data: ReportData) -> Part:
     """Failure rate by quartile of the early imagination-reality mismatch (paper Figure 5)."""
-    part = Part()
     early = data.early_error
     if not early["quartiles"]:
-        return part
+        return Part()
+    part = Part(["## Early imagination-reality mismatch and failure", ""])
     part.lines += [
-        "## Early imagination-reality mismatch and failure",
-        "",
         f"Log backward error of the first {early['depth']} decision steps, z-scored per "
         "(task, scene, step) and averaged per episode; episodes cut into quartiles of that "
         f"score (all variants pooled, {early['episodes']} episodes). Mean score of failed "

@@ -7,6 +7,7 @@ data.to_dict()                          # the layout of report.json
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,14 +39,8 @@ class SceneResults:
     None unless Base, Random-N and the progress oracle ran."""
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "success": self.success,
-            "vs_base": self.vs_base,
-            "vs_random": self.vs_random,
-            "per_task": self.per_task,
-            "n_scaling": self.n_scaling,
-            "headroom": self.headroom,
-        }
+        """Every field, in order (the layout of a scene in report.json)."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
 
 
 @dataclass(frozen=True)

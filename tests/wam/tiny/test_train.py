@@ -9,8 +9,9 @@ import torch
 
 from tests.wam.tiny.test_model import small_cfg
 from wcd.wam.tiny import load_model
+from wcd.wam.tiny.batches import load_demos
 from wcd.wam.tiny.synthetic import ToyDemos
-from wcd.wam.tiny.train import TrainConfig, load_demos, train
+from wcd.wam.tiny.train import TrainConfig, train
 
 TINY_TRAIN = TrainConfig(
     ae_steps=12,

@@ -9,21 +9,11 @@ training code cannot tell the difference, and it costs nothing to make.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import ClassVar
 
 import numpy as np
 
-
-@dataclass
-class ToyEpisode:
-    frames: np.ndarray
-    states: np.ndarray
-    actions: np.ndarray
-    task: str
-    instruction: str
-    scene: str
-    seed: int
+from wcd.data.reader import Episode
 
 
 class ToyDemos:
@@ -57,10 +47,10 @@ class ToyDemos:
     def __len__(self) -> int:
         return len(self._eps)
 
-    def episode(self, i: int) -> ToyEpisode:
+    def episode(self, i: int) -> Episode:
         return self._eps[i]
 
-    def _make(self, task: str, i: int, length: int, size: int, hard: bool, seed: int) -> ToyEpisode:
+    def _make(self, task: str, i: int, length: int, size: int, hard: bool, seed: int) -> Episode:
         rng = np.random.default_rng([seed, i, sum(map(ord, task))])
         goal = np.asarray(self.GOALS.get(task, (0.3, 0.3)))
         pos = rng.uniform(-0.5, 0.5, size=2)
@@ -74,7 +64,7 @@ class ToyDemos:
             a = np.clip((goal - pos) * 4.0 + rng.normal(0, 0.2, size=2), -1, 1)
             actions.append(np.array([a[0], a[1], 0.0, 0.0], dtype=np.float32))
             pos = np.clip(pos + 0.05 * a, -1, 1)
-        return ToyEpisode(
+        return Episode(
             frames=np.stack(frames).astype(np.uint8),
             states=np.stack(states),
             actions=np.stack(actions),

@@ -1,0 +1,124 @@
+"""The resumable state of a TinyWAM training run and the run folder's files.
+
+A run folder holds `STATE_FILE` (weights, EMA weights, optimizer moments) with `STATE_META`
+(stage, step, history, configs), written together as one unit, and `LOG_FILE`, one JSON record
+per validation. `load_state` rebuilds exactly what `save_state` wrote, so a resumed run continues
+bit for bit where the saved one stopped.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import Tensor
+
+from wcd.base.atomic import atomic_write_folder
+from wcd.config import from_dict, to_dict
+from wcd.wam.tiny.model import TinyWAMConfig, TinyWAMNet
+from wcd.wam.tiny.train_config import TrainConfig
+
+STAGE_PARTS = {"ae": ("encoder", "decoder"), "wam": ("context", "video", "action")}
+STATE_FILE = "train_state.safetensors"
+STATE_META = "train_state.json"
+LOG_FILE = "log.jsonl"
+
+
+def stage_params(net: TinyWAMNet, stage: str) -> list[tuple[str, torch.nn.Parameter]]:
+    """The (name, parameter) pairs that `stage` trains: those of its `STAGE_PARTS` modules."""
+    return [(n, p) for n, p in net.named_parameters() if n.split(".")[0] in STAGE_PARTS[stage]]
+
+
+@dataclass
+class TrainState:
+    """Everything needed to continue a run: weights, EMA weights, optimizer, stage and step."""
+
+    stage: str
+    step: int
+    net: TinyWAMNet
+    ema: dict[str, Tensor]
+    optimizer: torch.optim.Optimizer
+    history: list[dict[str, Any]] = field(default_factory=list)
+    """Validation records so far."""
+    wall: float = 0.0
+    """Seconds spent training so far (over all sessions of the run)."""
+
+
+def make_optimizer(net: TinyWAMNet, stage: str, cfg: TrainConfig) -> torch.optim.Optimizer:
+    """AdamW over the parameters of `stage` (the trainer sets the learning rate of each step)."""
+    params = [p for _, p in stage_params(net, stage)]
+    lr = cfg.ae_lr if stage == "ae" else cfg.wam_lr
+    return torch.optim.AdamW(params, lr=lr, weight_decay=cfg.weight_decay)
+
+
+def save_state(
+    state: TrainState, directory: Path, model_cfg: TinyWAMConfig, cfg: TrainConfig
+) -> None:
+    """Write the resumable state (`STATE_FILE` tensors, `STATE_META` JSON) as one unit.
+
+    The two files must agree (tensors of step k with the JSON of step k), so `directory` is
+    replaced whole by a copy holding both (`atomic_write_folder`, its other files carried over
+    as hard links): a crash at any point leaves the previous pair or the new one.
+    """
+    tensors = {
+        f"net.{k}": v.detach().clone().contiguous() for k, v in state.net.state_dict().items()
+    }
+    tensors.update({f"ema.{k}": v.clone().contiguous() for k, v in state.ema.items()})
+    opt = state.optimizer.state_dict()
+    for idx, st in opt["state"].items():
+        for key, val in st.items():
+            tensors[f"opt.{idx}.{key}"] = torch.as_tensor(val).clone().contiguous()
+    meta = {
+        "stage": state.stage,
+        "step": state.step,
+        "wall": state.wall,
+        "history": state.history,
+        "param_groups": opt["param_groups"],
+        "model": to_dict(model_cfg),
+        "train": to_dict(cfg),
+    }
+
+    def write(folder: Path) -> None:
+        save_file(tensors, str(folder / STATE_FILE))
+        (folder / STATE_META).write_text(json.dumps(meta, indent=1))
+
+    atomic_write_folder(directory, write, keep_other_entries=True)
+
+
+def append_log(directory: Path, record: dict[str, Any]) -> None:
+    """Append one validation record to the run's log; opened per record because checkpoint
+    writes replace the run folder, so a handle held across them could point at an old copy."""
+    with (directory / LOG_FILE).open("a") as fh:
+        fh.write(json.dumps(record) + "\n")
+
+
+def load_state(directory: Path) -> tuple[TrainState, TinyWAMConfig, TrainConfig]:
+    """Inverse of `save_state`."""
+    meta = json.loads((directory / STATE_META).read_text())
+    tensors = load_file(str(directory / STATE_FILE))
+    model_cfg = from_dict(TinyWAMConfig, meta["model"])
+    cfg = from_dict(TrainConfig, meta["train"])
+    net = TinyWAMNet(model_cfg)
+    net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
+    ema = {k[4:]: v for k, v in tensors.items() if k.startswith("ema.")}
+    optimizer = make_optimizer(net, meta["stage"], cfg)
+    opt_state: dict[int, dict[str, Tensor]] = {}
+    for k, v in tensors.items():
+        if k.startswith("opt."):
+            _, idx, key = k.split(".", 2)
+            opt_state.setdefault(int(idx), {})[key] = v
+    optimizer.load_state_dict({"state": opt_state, "param_groups": meta["param_groups"]})
+    state = TrainState(
+        stage=meta["stage"],
+        step=meta["step"],
+        net=net,
+        ema=ema,
+        optimizer=optimizer,
+        history=meta["history"],
+        wall=meta["wall"],
+    )
+    return state, model_cfg, cfg
