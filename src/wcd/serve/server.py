@@ -41,7 +41,9 @@ from websockets.http11 import Request, Response
 from wcd.online.state import TaskState, TaskStateStore
 from wcd.planner import PlannerConfig
 from wcd.scores.features import feature_dims
-from wcd.serve.session import ProtocolError, Session, SessionConfig
+from wcd.serve.config import SessionConfig
+from wcd.serve.errors import ProtocolError
+from wcd.serve.session import Session
 from wcd.serve.wire import WireError, packb, unpackb
 from wcd.wam.protocol import WorldActionModel
 

@@ -1,0 +1,161 @@
+"""LingBot-VA's messages (its RoboTwin and LIBERO clients): maps without a ``type`` field.
+
+    {"reset": True, "prompt": str, "seed": int?}             -> {}
+    {"obs": [{...}, ...] or {...}, ...}                      -> {"action": [A, F, N], summary}
+    {"compute_kv_cache": True, "obs": [{...}, ...],
+     "state": [A, F, N]?}                                    -> {"record": ...}
+
+``action`` is the chunk in LingBot-VA's layout: action channels, latent frames, actions per
+latent frame. Its clients skip the first latent frame of the first chunk (it stands for the
+initial observation in LingBot-VA), so the first reply of an episode gets a zero frame in front
+(`SessionConfig.lingbot_first_frame_pad`), and the executed actions sent back with it lose it
+again. ``compute_kv_cache`` carries the key frames the chunk produced and the executed actions
+(as ``state``). Other fields (guidance scales, save_visualization, ...) are ignored, as
+LingBot-VA's own server ignores them, so that newer clients keep working.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from wcd.serve.core import SessionCore
+from wcd.serve.errors import ProtocolError
+from wcd.serve.inputs import InputReader, as_array
+from wcd.wam.protocol import Observation
+
+
+def is_true(value: Any) -> bool:
+    """A flag set as LingBot-VA's clients set it: True, or the integer 1."""
+    return value is True or (
+        isinstance(value, int | np.integer) and not isinstance(value, bool) and value == 1
+    )
+
+
+@dataclass
+class FramePadding:
+    """The zero latent frame in front of an episode's first ``action`` reply."""
+
+    next: bool = False
+    """The next ``action`` reply gets the zero frame (set by a LingBot-VA reset)."""
+    pending: bool = False
+    """The reply of the chunk that awaits feedback got it, so its executed actions carry it."""
+
+    def clear(self) -> None:
+        self.next = self.pending = False
+
+
+class LingBotDialect:
+    """Translates LingBot-VA's messages into calls of the session core.
+
+    Args:
+        core: the session's episode and planner.
+        inputs: the reader of observations and executed actions.
+        padding: the zero-frame state, shared with the openpi dialect (whose replies never
+            carry one) and cleared by the core at every episode start.
+    """
+
+    def __init__(self, core: SessionCore, inputs: InputReader, padding: FramePadding) -> None:
+        self.core = core
+        self.inputs = inputs
+        self.padding = padding
+        # a backbone whose first chunk already holds the observation has nothing to skip
+        self.pad_first = (
+            core.config.lingbot_first_frame_pad and not core.spec.first_chunk_holds_observation
+        )
+
+    @staticmethod
+    def accepts(msg: dict[str, Any]) -> bool:
+        """Whether `msg` is one of LingBot-VA's messages."""
+        return is_true(msg.get("reset")) or is_true(msg.get("compute_kv_cache")) or "obs" in msg
+
+    def handle(self, msg: dict[str, Any]) -> dict[str, Any]:
+        """Answer a map that `accepts` took."""
+        if is_true(msg.get("reset")):
+            return self.reset(msg)
+        if is_true(msg.get("compute_kv_cache")):
+            return self.feedback(msg)
+        return self.infer(msg)
+
+    def reset(self, msg: dict[str, Any]) -> dict[str, Any]:
+        task = msg.get("task", msg.get("prompt"))
+        if not isinstance(task, str) or not task.strip():
+            raise ProtocolError("bad_request", "reset needs a non-empty string 'prompt'")
+        seed = msg.get("seed")
+        if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
+            raise ProtocolError("bad_request", f"seed must be a non-negative integer, got {seed!r}")
+        self.core.start(task, seed)
+        self.padding.next = self.pad_first
+        return {}
+
+    def infer(self, msg: dict[str, Any]) -> dict[str, Any]:
+        core = self.core
+        core.ensure_episode()
+        observation = None
+        if core.step == 0:
+            source = msg["obs"]
+            if isinstance(source, list):
+                source = source[-1] if source else None
+            observation = self.inputs.observation(source, first=True)
+        decision = core.act(observation)
+        spec = core.spec
+        k = spec.frames_per_chunk
+        per = spec.chunk_length // k
+        # [L, A] -> [A, F, N]: LingBot-VA's action layout (channels, latent frames, per frame)
+        action = core.to_robot(decision.actions).reshape(k, per, -1).transpose(2, 0, 1)
+        self.padding.pending = self.padding.next
+        if self.padding.next:
+            action = np.concatenate([np.zeros_like(action[:, :1]), action], axis=1)
+            self.padding.next = False
+        return {
+            "action": np.ascontiguousarray(action, dtype=np.float32),
+            **core.summary(decision, msg),
+        }
+
+    def feedback(self, msg: dict[str, Any]) -> dict[str, Any]:
+        if not self.core.pending:
+            raise ProtocolError(
+                "out_of_order", "compute_kv_cache needs an infer first (nothing to audit)"
+            )
+        frames = msg.get("obs")
+        if isinstance(frames, dict):
+            frames = [frames]
+        if not isinstance(frames, list) or not frames:
+            raise ProtocolError(
+                "bad_observation",
+                "compute_kv_cache needs 'obs', a non-empty list of key frames",
+            )
+        key_frames = self._key_frames(self.inputs.stack(frames))
+        executed = None
+        if msg.get("state") is not None:
+            executed = self._executed(msg["state"])
+        return {"record": self.core.observe(key_frames, executed)}
+
+    def _executed(self, state: Any) -> np.ndarray:
+        """The executed action array [A, F, N] (as replied) -> [L', A]."""
+        arr = as_array(state, "state", float_only=True)
+        spec = self.core.spec
+        a = spec.action_shape[1]
+        if arr.ndim != 3 or arr.shape[0] != a:
+            raise ProtocolError(
+                "bad_request",
+                f"'state' must be the action array [{a}, F, N], got {list(arr.shape)}",
+            )
+        if self.padding.pending and arr.shape[1] == spec.frames_per_chunk + 1:
+            arr = arr[:, 1:]  # the zero frame we put in front of the first chunk
+        flat = arr.transpose(1, 2, 0).reshape(-1, a)
+        return self.inputs.actions(flat, "state")
+
+    def _key_frames(self, observation: Observation) -> Observation:
+        """LingBot-VA clients send several frames per latent frame (its VAE compresses 4 frames
+        into one); keep the last frame of each latent frame's group."""
+        frames = np.asarray(observation.frames)
+        t, k = frames.shape[0], self.core.spec.frames_per_chunk
+        if t <= k or self.inputs.frames_per_latent > 1:  # the backbone encodes the groups itself
+            return observation
+        group = t // k
+        idx = [group * (i + 1) - 1 for i in range(k)]
+        state = None if observation.state is None else np.asarray(observation.state)[idx]
+        return Observation(frames=frames[idx], state=state)
