@@ -203,7 +203,7 @@ def _finite_argmin(x: Tensor) -> Choice:
 
 class _SimulatorScore(Selector):
     """The best finite value of a score that only a simulator which executed every candidate
-    can supply (privileged); `fused` is that score as recorded."""
+    can supply (privileged); `fused` is that score, signed so that lower is better."""
 
     privileged = True
     score: ClassVar[Score]
@@ -214,8 +214,8 @@ class _SimulatorScore(Selector):
 
     def choose(self, scores, lam, warm, generator, z_eps=1e-6):
         x = torch.as_tensor(scores.get(self.score), dtype=torch.float64)
-        choice = _finite_argmin(-x if self.higher_is_better else x)
-        return Choice(index=choice.index, fused=x)
+        lower_better = -x if self.higher_is_better else x
+        return Choice(index=_finite_argmin(lower_better).index, fused=lower_better)
 
 
 class OracleN(_SimulatorScore):

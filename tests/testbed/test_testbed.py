@@ -64,8 +64,8 @@ def test_scoring_matches_the_picks_and_the_branch_outcomes(testbed) -> None:
     gains = [s.success[p] - s.success.mean() for s, p in zip(states, picks, strict=True)]
     assert result["rules"]["oracle-progress"]["gain"]["mean"] == pytest.approx(np.mean(gains))
     # the progress oracle's score is the progress itself: a perfect rank correlation
-    rho = result["rules"]["oracle-progress"].get("spearman_progress")
-    assert rho is None or rho["mean"] == pytest.approx(1.0)
+    assert result["rules"]["oracle-progress"]["spearman_progress"]["mean"] == pytest.approx(1.0)
+    assert set(result["outcomes"]) == {"hard"} and result["outcomes"]["hard"]["states"] == 4
 
 
 def test_a_build_resumes_by_group_and_refuses_another_config(testbed) -> None:

@@ -85,11 +85,37 @@ def score_states(states: list[State]) -> dict[str, Any]:
     return {
         "states": len(states),
         "disagree": sum(s.disagree for s in states),
+        "outcomes": outcome_summary(states),
         "rules": {
             name: {metric: _interval(values) for metric, values in metrics.items()}
             for name, metrics in acc.items()
         },
     }
+
+
+def outcome_summary(states: list[State]) -> dict[str, dict[str, float]]:
+    """Per scene: how often the branches of a state disagree on eventual success, all fail
+    (a failure no choice among the candidates avoids), or all succeed; and the correlation, on
+    the same states, of the hindsight error with how much each branch's real scene changed."""
+    from wcd.testbed.signals import real_motion
+
+    out: dict[str, dict[str, float]] = {}
+    for scene in sorted({s.line["scene"] for s in states}):
+        mine = [s for s in states if s.line["scene"] == scene]
+        rhos = [
+            spearman(np.asarray(s.record.scores["hindsight"], dtype=np.float64), -real_motion(s))
+            for s in mine
+        ]
+        finite = [r for r in rhos if math.isfinite(r)]
+        out[scene] = {
+            "states": len(mine),
+            "disagree": float(np.mean([s.disagree for s in mine])),
+            "all_fail": float(np.mean([not s.success.any() for s in mine])),
+            "all_succeed": float(np.mean([s.success.all() for s in mine])),
+            "branch_success": float(np.mean([s.success.mean() for s in mine])),
+            "rho_hindsight_real_motion": float(np.mean(finite)) if finite else math.nan,
+        }
+    return out
 
 
 def privileged(name: str) -> bool:
@@ -117,6 +143,13 @@ def score_lines(result: dict[str, Any]) -> list[str]:
         f"{'rule':<30} {'gain vs random (pts)':>24} {'gain, disagreeing':>24} "
         f"{'rho success':>20} {'rho progress':>20}",
     ]
+    for scene, o in result.get("outcomes", {}).items():
+        lines.insert(
+            1 + len(lines) - 2,
+            f"  {scene}: {o['states']} states, branches disagree {100 * o['disagree']:.0f} %, "
+            f"all fail {100 * o['all_fail']:.0f} %, all succeed {100 * o['all_succeed']:.0f} %; "
+            f"rho(hindsight, real motion) {o['rho_hindsight_real_motion']:+.2f}",
+        )
     for name, m in result["rules"].items():
         tag = f"{name}{' (privileged)' if privileged(name) else ''}"
         lines.append(

@@ -52,10 +52,28 @@ def motion_normalized_hindsight(state: State) -> np.ndarray:
     return h / (-real_motion(state) + 1e-8)
 
 
+def moving_hindsight(state: State, quantile: float = 0.75) -> np.ndarray:
+    """(privileged) The hindsight error over the latent cells that really changed most (the top
+    quarter of |real - last real| per branch and frame), so that the static background, which
+    every candidate predicts alike, does not dominate it."""
+    video, real = state.array("video"), state.array("real")
+    change = np.abs(real - state.array("last_real"))
+    out = np.empty(len(video))
+    for i in range(len(video)):
+        ok = np.isfinite(change[i])
+        if not ok.any():
+            out[i] = np.nan
+            continue
+        moving = ok & (change[i] >= np.quantile(change[i][ok], quantile))
+        out[i] = float(((video[i] - real[i])[moving] ** 2).mean())
+    return out
+
+
 SIGNALS: dict[str, tuple[Signal, bool]] = {
     "imagined_motion": (imagined_motion, False),
     "action_magnitude": (action_magnitude, False),
     "real_motion": (real_motion, True),
     "motion_normalized_hindsight": (motion_normalized_hindsight, True),
+    "moving_hindsight": (moving_hindsight, True),
 }
 """name -> (signal, privileged)."""
