@@ -101,3 +101,19 @@ def test_testbed_seeds_are_disjoint_from_the_sweeps_and_between_splits() -> None
     assert tune.episode_seed("reach", "hard", 0) != test.episode_seed("reach", "hard", 0)
     with pytest.raises(ValueError, match="split"):
         TestbedConfig(split="eval")
+
+
+def test_the_score_command_prints_every_rule_and_writes_the_metrics(
+    testbed, tmp_path, capsys
+) -> None:
+    from wcd.cli import main
+
+    out = tmp_path / "score.json"
+    assert main(["testbed", "score", str(testbed), "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert (
+        "4 states" in text and "oracle-progress (privileged)" in text and "imagined_motion" in text
+    )
+    assert json.loads(out.read_text())["states"] == 4
+    assert main(["testbed", "score", str(tmp_path / "nothing")]) == 2
+    assert "not a testbed" in capsys.readouterr().err
