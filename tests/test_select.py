@@ -14,6 +14,7 @@ S = dict(
     predictor=[0.5, 0.4, 0.3, 0.1],
     hindsight=[0.7, 0.2, 0.9, 0.8],
     progress=[0.1, 0.6, 0.3, 0.2],
+    magnitude=[-0.4, -0.1, -0.9, -0.3],
 )
 
 
@@ -84,6 +85,7 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
         "oracle",
         "oracle-progress",
         "first",
+        "magnitude",
     }
 
 
@@ -99,6 +101,19 @@ def test_the_progress_oracle_takes_the_most_progress_and_ignores_non_finite_valu
     assert make_selector("oracle-progress").needs(True) == {"progress"}
     with pytest.raises(ValueError, match="progress"):
         make_selector("oracle-progress").choose(StepScores(n=2), 0.5, False, g())
+
+
+def test_magnitude_takes_the_candidate_that_acts_most():
+    from wcd.scores.magnitude import action_magnitude
+
+    actions = torch.zeros(3, 8, 4)
+    actions[1] = 0.9  # the largest mean absolute action
+    actions[2, :, 0] = -1.0
+    m = action_magnitude(actions)
+    assert m.tolist() == pytest.approx([0.0, -0.9, -0.25])
+    s = StepScores(n=3, magnitude=m)
+    assert make_selector("magnitude").choose(s, 0.5, False, g()).index == 1
+    assert make_selector("magnitude").needs(False) == {"magnitude"}
 
 
 def test_the_registry_is_the_evaluations_variants():

@@ -37,6 +37,7 @@ from wcd.online.state import TaskState, TaskStateStore
 from wcd.record import StepRecord
 from wcd.scores.effort import path_effort
 from wcd.scores.features import Features, candidate_features, feature_dims
+from wcd.scores.magnitude import action_magnitude
 from wcd.scores.surprisal import (
     Surprisal,
     SurprisalAccumulator,
@@ -78,7 +79,8 @@ class PlannerConfig:
     n_candidates: int = 8
     """N, candidates sampled per decision step."""
     selector: SelectorName = "wcd"
-    """random, action, surprisal, predictor, wcd, oracle or oracle-progress."""
+    """random, action, surprisal, predictor, wcd, magnitude, oracle or oracle-progress (and
+    first: Base's own sample with every score computed)."""
     lambda_base: float = 0.5
     """lambda_base, the fusion weight of the video score at the start of each episode."""
     z_eps: float = 1e-6
@@ -299,7 +301,7 @@ class Planner:
         warm = self.state.warm
         needs: set[Score] = set(self.selector.needs(warm))
         if cfg.score_all:
-            needs |= {"surprisal", "effort"}
+            needs |= {"surprisal", "effort", "magnitude"}
             if warm:
                 needs.add("predictor")
             if hindsight is not None:
@@ -342,6 +344,7 @@ class Planner:
                 "predictor": _list(scores.predictor),
                 "hindsight": _list(scores.hindsight),
                 "progress": _list(scores.progress),
+                "magnitude": _list(scores.magnitude),
                 "fused": _list(choice.fused),
             },
             timings=timings,
@@ -408,6 +411,8 @@ class Planner:
             t0 = time.perf_counter()
             scores.effort = path_effort(candidates.action_trace, self.config.effort_eps)
             timings["effort"] = time.perf_counter() - t0
+        if "magnitude" in needs:
+            scores.magnitude = action_magnitude(candidates.actions)
         t0 = time.perf_counter()
         features = candidate_features(candidates, self._last_real)
         timings["features"] = time.perf_counter() - t0

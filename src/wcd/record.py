@@ -19,7 +19,7 @@ import torch
 
 from wcd.select import StepScores
 
-SELECTOR_SCORES = ("surprisal", "effort", "predictor", "hindsight", "progress")
+SELECTOR_SCORES = ("surprisal", "effort", "predictor", "hindsight", "progress", "magnitude")
 """The recorded scores that are selector inputs (the others, stderr and fused, are outputs)."""
 
 
@@ -37,7 +37,7 @@ class StepRecord:
     explored: bool
     scores: dict[str, list[float] | None]
     """Raw scores per candidate: surprisal, surprisal_stderr, effort, predictor, hindsight,
-    progress, fused."""
+    progress, magnitude, fused."""
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
     """Seconds spent per phase of the step (left out of lines compared across runs)."""
     frame_errors: list[float] | None = None

@@ -10,6 +10,7 @@ The paper's ablation (Table 4) plus the privileged upper bound:
 | predictor   | predictor (random before warm-up)    | -            | yes              |
 | wcd         | surprisal -> predictor after warm-up | path effort  | yes              |
 | oracle      | hindsight error from the simulator (privileged: branch and execute all) |
+| magnitude   | -                                    | largest mean absolute action | - |
 | oracle-progress | task progress from the simulator: success within the chunk, else the reward at its end (privileged) |
 
 Each selector says which scores it needs at a step (`needs`), so the planner computes only those:
@@ -31,9 +32,17 @@ from torch import Tensor
 from wcd.scores.normalize import argmin_choice, fuse, zscore
 
 SelectorName = Literal[
-    "random", "action", "surprisal", "predictor", "wcd", "oracle", "oracle-progress", "first"
+    "random",
+    "action",
+    "surprisal",
+    "predictor",
+    "wcd",
+    "oracle",
+    "oracle-progress",
+    "first",
+    "magnitude",
 ]
-Score = Literal["surprisal", "effort", "predictor", "hindsight", "progress"]
+Score = Literal["surprisal", "effort", "predictor", "hindsight", "progress", "magnitude"]
 PRIVILEGED_SCORES: frozenset[Score] = frozenset({"hindsight", "progress"})
 """Scores only a simulator that executed every candidate can give (`wcd.planner.HindsightFn`)."""
 
@@ -50,6 +59,8 @@ class StepScores:
     hindsight: Tensor | None = None
     progress: Tensor | None = None
     """Task progress each candidate's chunk made when executed (higher is better)."""
+    magnitude: Tensor | None = None
+    """Minus each candidate's mean absolute action (`wcd.scores.magnitude`)."""
 
     def get(self, name: Score) -> Tensor:
         value = getattr(self, name)
@@ -158,6 +169,14 @@ class SurprisalOnly(_LowestScore):
     score = "surprisal"
 
 
+class Magnitude(_LowestScore):
+    """Largest mean absolute action: the candidate that acts most decisively (reward-free)."""
+
+    name = "magnitude"
+    label = "Action-magnitude"
+    score = "magnitude"
+
+
 class PredictorOnly(Selector):
     """Lowest predicted backward error once warm; uniformly random before (no labels yet)."""
 
@@ -264,6 +283,7 @@ SELECTORS: dict[str, type[Selector]] = {
         OracleN,
         ProgressOracle,
         First,
+        Magnitude,
     )
 }
 """Every selector by name, in the paper's order (the order of the evaluation's variants)."""

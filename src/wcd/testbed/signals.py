@@ -32,11 +32,6 @@ def imagined_motion(state: State) -> np.ndarray:
     return -_imagined_steps(state).mean(axis=1)
 
 
-def action_magnitude(state: State) -> np.ndarray:
-    """Minus the mean absolute action of each chunk: prefers the candidates that act."""
-    return -np.abs(state.array("actions")).mean(axis=(1, 2))
-
-
 def real_motion(state: State) -> np.ndarray:
     """(privileged) Minus how much each branch's real latents changed over its chunk."""
     real = state.array("real")
@@ -71,7 +66,6 @@ def moving_hindsight(state: State, quantile: float = 0.75) -> np.ndarray:
 
 SIGNALS: dict[str, tuple[Signal, bool]] = {
     "imagined_motion": (imagined_motion, False),
-    "action_magnitude": (action_magnitude, False),
     "real_motion": (real_motion, True),
     "motion_normalized_hindsight": (motion_normalized_hindsight, True),
     "moving_hindsight": (moving_hindsight, True),

@@ -9,8 +9,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from wcd.record import StepRecord
+from wcd.scores.magnitude import action_magnitude
 from wcd.testbed.build import CONFIG
 
 
@@ -27,7 +29,13 @@ class State:
 
     @cached_property
     def record(self) -> StepRecord:
-        return StepRecord.from_dict(self.line["record"])
+        """The planner's record; scores that are functions of the stored candidates alone and
+        that the recording lacks (it predates them) are filled in from the arrays."""
+        record = StepRecord.from_dict(self.line["record"])
+        if record.scores.get("magnitude") is None:
+            actions = torch.as_tensor(self.array("actions"))
+            record.scores["magnitude"] = action_magnitude(actions).tolist()
+        return record
 
     @property
     def n(self) -> int:
