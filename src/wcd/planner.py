@@ -190,8 +190,8 @@ class Planner:
         planner seed and the episode count)."""
         if not isinstance(task, str) or not task:
             raise ValueError("task must be a non-empty string")
-        self.task = task
-        self.state = self.store.get(task)
+        state = self.store.get(task)  # may refuse the task: then nothing here changes
+        self.task, self.state = task, state
         self.state.episodes += 1
         self.episodes += 1
         self._episode_seed = (
