@@ -9,7 +9,9 @@ wrong shape (random types, unknown types and fields, out-of-order requests); arr
 dtypes, shapes, byte counts, NaN and inf, refused dtypes; text frames; oversized payloads.
 
 Counted: messages sent, error replies by code, crashes (an ``internal_error`` reply, a dropped
-connection, a reply that is not a map, or a server that stops answering). The run ends by
+connection, a reply that is not a map, or a server that stops answering). An oversized payload is
+answered by closing the connection with code 1009 (the server never buffers more than
+``max_message_bytes``); that is counted as its refusal, and the run goes on over a new connection. The run ends by
 checking that the task's replay buffer holds exactly one row per accepted feedback. Exit status 1 when anything crashed or the state does not add up.
 """
 
@@ -164,8 +166,12 @@ def main() -> int:
             sent += 1
             try:
                 reply = client.send_raw(data)
-            except ConnectionClosed:
-                crashes += 1
+            except ConnectionClosed as exc:
+                too_big = len(data) > cfg.max_message_bytes
+                if too_big and exc.rcvd is not None and exc.rcvd.code == 1009:
+                    codes["closed 1009 (message too big)"] += 1
+                else:
+                    crashes += 1
                 client = PolicyClient(port=srv.port)
                 client.reset(TASK, seed=args.seed)
                 pending = client.infer(frame, state)

@@ -242,3 +242,36 @@ def test_bad_use_raises_clear_errors():
         PlannerConfig(selector="nope")
     with pytest.raises(ValueError, match="task"):
         planner.reset("")
+
+
+def test_a_withdrawn_act_leaves_the_episode_as_if_it_never_ran():
+    # random selection draws from the episode's stream: a withdrawn act must give its draws back
+    model, cfg = make(selector="random", exploration=0.5)
+
+    def episode(withdraw_at: set[int]):
+        world = LinearWorld(model, noise=0.05, seed=1)
+        first = Observation(frames=world.initial_frames())
+        planner = Planner(model, cfg)
+        planner.reset("t", seed=3)
+        chosen = []
+        for m in range(4):
+            obs = first if m == 0 else None
+            if m in withdraw_at:
+                before = planner.position()
+                planner.act(obs)
+                planner.withdraw(before)
+            decision = planner.act(obs)
+            chosen.append(decision.record.chosen)
+            planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
+        return chosen
+
+    assert episode({0, 2}) == episode(set())
+    world = LinearWorld(model, noise=0.05, seed=1)
+    first = Observation(frames=world.initial_frames())
+    planner = Planner(model, cfg)
+    planner.reset("t", seed=3)
+    before = planner.position()
+    d = planner.act(first)
+    planner.observe(Observation(frames=world.execute(torch.as_tensor(d.actions))))
+    with pytest.raises(RuntimeError, match="withdraw"):
+        planner.withdraw(before)

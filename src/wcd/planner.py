@@ -125,6 +125,17 @@ def _list(x: Tensor | None) -> list[float] | None:
     return None if x is None else [float(v) for v in x.detach().to(torch.float64).flatten()]
 
 
+@dataclass(frozen=True)
+class PlannerPosition:
+    """A planner's episode position between decisions (see `Planner.position`)."""
+
+    cache: Any
+    last_real: Tensor | None
+    generator: Tensor
+    """The selection stream's generator state."""
+    step: int
+
+
 @dataclass
 class Decision:
     """The chosen action chunk and how it was chosen."""
@@ -209,6 +220,25 @@ class Planner:
     @property
     def warm(self) -> bool:
         return self.state is not None and self.state.warm
+
+    def position(self) -> PlannerPosition:
+        """Where the episode stands before an `act`, to `withdraw` to if its chunk is refused."""
+        return PlannerPosition(
+            cache=self._cache,
+            last_real=self._last_real,
+            generator=self._generator.get_state(),
+            step=self._step,
+        )
+
+    def withdraw(self, position: PlannerPosition) -> None:
+        """Undo the `act`s since `position`: its cache (an act commits the episode's first
+        observation; backbones return a new cache from `commit`), its draws from the selection
+        stream, and the pending decision. The task's predictor and buffer are only read by an
+        act, so they need nothing."""
+        if position.step != self._step:
+            raise RuntimeError("withdraw() undoes acts, not observed steps")
+        self._cache, self._last_real, self._pending = position.cache, position.last_real, None
+        self._generator.set_state(position.generator)
 
     @property
     def cache(self) -> Any:

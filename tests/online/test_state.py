@@ -1,6 +1,9 @@
-"""Per-task state: round trips, a simulated restart, and crash-safe saving."""
+"""Per-task state: round trips, a simulated restart, crash-safe saving, free-text task names,
+bounded memory and unusable files."""
 
+import logging
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -9,7 +12,9 @@ import textwrap
 import pytest
 import torch
 
+import wcd.online.state as st
 from tests.online.test_predictor import synthetic
+from wcd.base.seeds import derive_seed
 from wcd.online import PredictorConfig, TaskState, TaskStateStore, task_filename
 
 DIMS = (10, 8, 2)
@@ -138,3 +143,151 @@ def _repo_root():
     from pathlib import Path
 
     return Path(__file__).resolve().parents[2]
+
+
+# -- free-text task names, bounded memory, unusable files ------------------------------------------
+COLLIDING = ("pick: =cube", "pick=:$!cube")
+"""Two prompts whose files shared one name under a 32-bit hash (found by a short search)."""
+
+
+def _old_filename(task: str) -> str:
+    """The file name the earlier scheme gave a task (80 safe characters, a 32-bit hash)."""
+    return (
+        f"{re.sub(r'[^A-Za-z0-9_.-]+', '_', task)[:80]}-{derive_seed(task) % 16**8:08x}.safetensors"
+    )
+
+
+def _rows(store, task, n, seed):
+    store.get(task).learn(*synthetic(n, seed=seed))
+
+
+def test_colliding_task_names_keep_separate_state_across_a_restart(tmp_path):
+    a, b = COLLIDING
+    assert _old_filename(a) == _old_filename(b)  # the collision the file names must survive
+    store = TaskStateStore(PredictorConfig(warmup=10), DIMS, directory=tmp_path)
+    _rows(store, a, 5, seed=0)
+    _rows(store, b, 7, seed=1)
+    store.save()
+    again = TaskStateStore(PredictorConfig(warmup=10), DIMS, directory=tmp_path)
+    assert (len(again.get(a).buffer), len(again.get(b).buffer)) == (5, 7)
+    assert (again.get(a).task, again.get(b).task) == COLLIDING
+    assert again.path(a) != again.path(b)
+
+
+def test_an_over_long_task_name_is_refused_before_anything_is_created(tmp_path):
+    store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
+    with pytest.raises(ValueError, match="characters; at most"):
+        store.get("é" * 100_000)  # far over the header size safetensors writes
+    assert store.tasks() == [] and list(tmp_path.iterdir()) == []
+    # the longest accepted name, in the characters that take most header bytes, round-trips
+    longest = "\U0001f600" * st.MAX_TASK_NAME_LENGTH
+    _rows(store, longest, 3, seed=0)
+    store.save()
+    assert len(task_filename(longest)) < 255  # one path component on every common file system
+    assert len(TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path).get(longest).buffer) == 3
+
+
+def test_save_saves_every_task_it_can_and_names_those_it_could_not(tmp_path, monkeypatch):
+    store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
+    for i, task in enumerate(["alpha", "broken", "gamma"]):
+        _rows(store, task, 3 + i, seed=i)
+    real_save = TaskState.save
+
+    def save(self, path):
+        if self.task == "broken":
+            raise OSError(28, "No space left on device")
+        real_save(self, path)
+
+    monkeypatch.setattr(TaskState, "save", save)
+    with pytest.raises(Exception, match="'broken'") as info:
+        store.save()
+    assert isinstance(info.value, st.StateSaveError) and set(info.value.failures) == {"broken"}
+    again = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
+    assert len(again.get("alpha").buffer) == 3 and len(again.get("gamma").buffer) == 5
+    assert not store.path("broken").exists()
+
+
+def test_a_corrupt_task_file_is_moved_aside_logged_and_the_task_starts_afresh(tmp_path, caplog):
+    store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
+    path = store.path("reach")
+    path.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json}")
+    with caplog.at_level(logging.WARNING):
+        state = store.get("reach")
+    assert len(state.buffer) == 0 and state.task == "reach"
+    aside = list(tmp_path.glob(f"{path.name}.corrupt-*"))
+    assert len(aside) == 1 and aside[0].read_bytes().endswith(b"{not json}")
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and aside[0].name in warnings[0].getMessage()
+    # a truncated file, and one holding another task's state, go the same way
+    _rows(store, "reach", 4, seed=0)
+    store.save()
+    path.write_bytes(path.read_bytes()[:-100])
+    other = TaskState("push", PredictorConfig(), *DIMS)
+    other.save(store.path("door"))
+    fresh = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
+    assert len(fresh.get("reach").buffer) == 0 and fresh.get("door").task == "door"
+    assert len(list(tmp_path.glob("*.corrupt-*"))) == 3
+
+
+def test_a_corrupt_file_of_the_old_naming_is_moved_aside_when_the_store_opens(tmp_path, caplog):
+    (tmp_path / "drawer-close-00000000.safetensors").write_bytes(b"not a state file")
+    with caplog.at_level(logging.WARNING):
+        store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
+    assert [p.name.split(".corrupt-")[0] for p in tmp_path.iterdir()] == [
+        "drawer-close-00000000.safetensors"
+    ]
+    assert "not a readable WCD task state" in caplog.text
+    assert len(store.get("drawer-close").buffer) == 0
+
+
+def test_least_recently_used_tasks_are_saved_and_unloaded_and_keep_their_rows(tmp_path):
+    store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path, max_tasks=2)
+    _rows(store, "a", 3, seed=0)
+    _rows(store, "b", 4, seed=1)
+    store.get("a")  # a is now more recent than b
+    _rows(store, "c", 5, seed=2)
+    assert store.tasks() == ["a", "c"] and store.path("b").exists()
+    assert len(store.get("b").buffer) == 4  # loaded back, with its rows; a goes out
+    assert store.tasks() == ["b", "c"] and len(store.get("a").buffer) == 3
+    # a state a planner still holds (an episode in progress) is never unloaded
+    held = store.get("held")
+    for task in ["d", "e", "f"]:
+        store.get(task)
+    assert "held" in store.tasks() and store.get("held") is held
+    # without a directory nothing can be unloaded: a new task beyond the bound is refused
+    memory = TaskStateStore(PredictorConfig(), DIMS, max_tasks=1)
+    memory.get("a")
+    with pytest.raises(ValueError, match="max_tasks=1"):
+        memory.get("b")
+    assert memory.tasks() == ["a"]
+
+
+def test_files_of_the_old_naming_load_and_are_renamed(tmp_path):
+    old = trained_state("reach", rows=24)
+    old.save(tmp_path / _old_filename("reach"))
+    # the two colliding prompts shared one old file: it holds the one saved last
+    trained_state(COLLIDING[1], rows=16, seed=1).save(tmp_path / _old_filename(COLLIDING[1]))
+    store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        [task_filename("reach"), task_filename(COLLIDING[1])]
+    )
+    probe, _ = synthetic(8, seed=3)
+    assert torch.equal(store.get("reach").predictor.predict(probe), old.predictor.predict(probe))
+    assert len(store.get(COLLIDING[1]).buffer) == 16 and len(store.get(COLLIDING[0]).buffer) == 0
+
+
+def test_opening_a_store_reads_no_task_file(tmp_path, monkeypatch):
+    for i in range(5):
+        TaskState(f"task-{i}", PredictorConfig(), *DIMS).save(tmp_path / task_filename(f"task-{i}"))
+    opened = []
+    real_open = st.safe_open
+
+    def counting_open(*args, **kwargs):
+        opened.append(args[0])
+        return real_open(*args, **kwargs)
+
+    monkeypatch.setattr(st, "safe_open", counting_open)
+    store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
+    assert opened == [] and store.tasks() == []
+    store.get("task-3")
+    assert len(opened) == 1

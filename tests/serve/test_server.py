@@ -3,13 +3,21 @@ planner (our messages and LingBot-VA's), error replies, concurrent sessions, res
 
 from __future__ import annotations
 
+import contextlib
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
 import threading
+import time
 import urllib.request
 
 import msgpack
 import numpy as np
 import pytest
-from websockets.exceptions import InvalidStatus
+from websockets.exceptions import ConnectionClosedError, InvalidStatus
 
 from tests.serve.conftest import TASK, planner_config
 from wcd.envs import MetaWorldEnv
@@ -192,7 +200,6 @@ def bad_inputs(frame: np.ndarray) -> list[tuple[str, bytes | dict]]:
             "bad_observation",
             {"type": "infer", "observation": {"image": frame, "state": np.zeros(3, np.float32)}},
         ),
-        ("payload_too_large", packb({"type": "infer", "blob": b"\0" * 400_000})),
     ]
 
 
@@ -265,6 +272,12 @@ def test_every_bad_input_gets_an_error_reply_and_nothing_is_lost(wam, env) -> No
             assert record["step"] == 1 and client.status()["buffer"] == before["buffer"] + 1
         with PolicyClient(port=srv.port) as other:  # the server serves new connections too
             assert other.status(TASK)["buffer"] == before["buffer"] + 1
+            # a request above max_message_bytes is never buffered: websockets closes with 1009
+            with pytest.raises(ConnectionClosedError) as closed:
+                other.send_raw(packb({"type": "infer", "blob": b"\0" * 400_000}))
+            assert closed.value.rcvd is not None and closed.value.rcvd.code == 1009
+        with PolicyClient(port=srv.port) as third:  # and nothing was lost
+            assert third.status(TASK)["buffer"] == before["buffer"] + 1
         assert srv.server.crashes == 0
 
 
@@ -310,7 +323,7 @@ def test_server_restart_restores_predictor_and_buffer(wam, env, tmp_path) -> Non
             first = client.status()
     assert list((tmp_path / "state").glob("*.safetensors"))
     with BackgroundServer(wam, cfg, planner_config(3)) as srv:
-        assert srv.server.restored == [TASK]  # loaded at start
+        assert srv.server.restored == [TASK]  # found at start
         with PolicyClient(port=srv.port) as client:
             restored = client.status(TASK)
             for key in ("buffer", "added", "updates", "episodes", "predictor_checksum", "warm"):
@@ -320,14 +333,29 @@ def test_server_restart_restores_predictor_and_buffer(wam, env, tmp_path) -> Non
             assert client.status()["buffer"] == first["buffer"] + STEPS // 8
 
 
-def test_a_corrupt_state_file_stops_the_server_at_start(wam, tmp_path) -> None:
-    from wcd.serve import PolicyServer
+def test_a_corrupt_state_file_is_moved_aside_and_the_server_serves(
+    wam, env, tmp_path, caplog
+) -> None:
+    """An unreadable task file never stops the server: it is renamed to ``*.corrupt-<time>``
+    with a logged warning, and its task starts afresh."""
+    import logging
+
+    from wcd.online.state import task_filename
 
     state = tmp_path / "state"
     state.mkdir()
-    (state / "drawer-close-00000000.safetensors").write_bytes(b"not a state file")
-    with pytest.raises(ValueError, match="not a readable WCD task state"):
-        PolicyServer(wam, ServerConfig(port=0, state_dir=str(state)), planner_config(2))
+    (state / "drawer-close-00000000.safetensors").write_bytes(b"not a state file")  # old naming
+    (state / task_filename(TASK)).write_bytes(b"not a state file either")
+    cfg = ServerConfig(port=0, state_dir=str(state))
+    with (
+        caplog.at_level(logging.WARNING),
+        BackgroundServer(wam, cfg, planner_config(2)) as srv,
+        PolicyClient(port=srv.port) as client,
+    ):
+        run_remote_episode(client, env, seed=4, max_steps=STEPS)
+        assert client.status()["episodes"] == 1
+    assert len(list(state.glob("*.corrupt-*"))) == 2
+    assert caplog.text.count("not a readable WCD task state") == 2
 
 
 def test_openpi_style_flat_observation_keys_without_a_reset(wam, env) -> None:
@@ -348,3 +376,58 @@ def test_openpi_style_flat_observation_keys_without_a_reset(wam, env) -> None:
             )
             assert reply["actions"].shape == (8, 4) and reply["actions"].dtype == np.float32
             assert client.status()["task"] == TASK and client.status()["pending"]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_wcd_serve_saves_every_acknowledged_feedback_on_a_stop_signal(
+    wam, env, tmp_path, sig: signal.Signals
+) -> None:
+    """`wcd serve` as systemd or a container runtime runs it: with ``save_every 0`` nothing is
+    saved along the way, so every acknowledged row on disk was written by the graceful stop."""
+    from wcd.online.state import TaskState
+    from wcd.wam.tiny import save_model
+
+    state_dir = tmp_path / "state"
+    cmd = [sys.executable, "-m", "wcd.cli", "serve", "--server.port", "0", "--threads", "1"]
+    cmd += ["--server.state_dir", str(state_dir), "--server.save_every", "0"]
+    cmd += ["--planner.n_candidates", "2"]
+    if wam.spec.name != "tiny-wam:reference":  # the test backbone, whatever it is, as a folder
+        save_model(wam.net, tmp_path / "ckpt")
+        cmd += ["--checkpoint", str(tmp_path / "ckpt")]
+    env_vars = {k: v for k, v in os.environ.items() if k != "WCD_API_KEY"}
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env_vars
+    )
+    lines: queue.Queue[str] = queue.Queue()
+    reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout or []], daemon=True)
+    reader.start()
+    output: list[str] = []
+    try:
+        port = None
+        deadline = time.monotonic() + 120
+        while port is None and time.monotonic() < deadline and proc.poll() is None:
+            with contextlib.suppress(queue.Empty):
+                output.append(lines.get(timeout=0.5))
+                found = re.search(r"listening on ws://127\.0\.0\.1:(\d+)", output[-1])
+                port = int(found.group(1)) if found else None
+        assert port is not None, "".join(output)
+        client = PolicyClient(port=port)
+        remote = run_remote_episode(client, env, seed=4, max_steps=STEPS)
+        acknowledged = client.status()["buffer"]
+        assert acknowledged == len(remote.records) == STEPS // 8
+        assert not list(state_dir.glob("*.safetensors"))  # save_every 0: nothing saved yet
+        proc.send_signal(sig)  # the client is still connected, as a robot would be
+        assert proc.wait(timeout=60) == 0
+        client.close()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=30)
+        reader.join(timeout=10)
+    while not lines.empty():
+        output.append(lines.get())
+    (saved,) = state_dir.glob("*.safetensors")
+    state = TaskState.load(saved)
+    assert state.task == TASK and len(state.buffer) == acknowledged, "".join(output)
+    assert state.episodes == 1
+    assert "Traceback" not in "".join(output)

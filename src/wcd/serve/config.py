@@ -4,14 +4,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+
 
 @dataclass(frozen=True)
 class SessionConfig:
     """How a session reads observations and what its replies carry."""
 
     image_keys: tuple[str, ...] = ("image",)
-    """Observation keys of the camera images; several are concatenated along the width (for the
-    first one the aliases in `wcd.serve.inputs.IMAGE_ALIASES` are tried as well)."""
+    """Observation keys of the camera images; several are concatenated along the width, so each
+    is [H, W / n, C] of the backbone's [H, W, C] frame, as the metadata announces (for the first
+    one the aliases in `wcd.serve.inputs.IMAGE_ALIASES` are tried as well)."""
     state_key: str = "state"
     """Observation key of the proprioception."""
     default_task: str | None = None
@@ -26,3 +29,13 @@ class SessionConfig:
     """Attach every candidate's actions and scores to each infer reply by default."""
     return_latents: bool = False
     """Attach every candidate's imagined latents to each infer reply by default."""
+    max_abs_value: float = 1e6
+    """Largest magnitude accepted in a state or an executed action (robot units, as float32).
+    Larger values are refused: they carry no robot's reading, and they drive the backbone's
+    float32 arithmetic to inf and its actions to NaN."""
+
+    def __post_init__(self) -> None:
+        if not self.image_keys or any(not k for k in self.image_keys):
+            raise ValueError("image_keys must name at least one non-empty key")
+        if not 0 < self.max_abs_value < float(np.finfo(np.float32).max):
+            raise ValueError(f"max_abs_value must be a positive float32, got {self.max_abs_value}")

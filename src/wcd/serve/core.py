@@ -3,7 +3,9 @@
 The message formats (`dialect_wcd`, `dialect_openpi`, `dialect_lingbot`) translate their
 messages into these calls and the results into their replies. The core owns the episode (task,
 seed, step) and the order of calls: an infer must be answered by a feedback before the next
-infer. Every refusal is a `ProtocolError`, raised before the planner is touched.
+infer. Every refusal is a `ProtocolError`, raised before the planner is touched, with one
+exception: a chunk that comes out of the planner non-finite is refused after it, and the
+planner is put back where it was (`decide`).
 """
 
 from __future__ import annotations
@@ -17,12 +19,31 @@ import torch
 from wcd.base.jsonable import jsonable
 from wcd.planner import Decision, Planner, PlannerConfig
 from wcd.serve.config import SessionConfig
-from wcd.serve.errors import ProtocolError
+from wcd.serve.errors import ProtocolError, brief
+from wcd.serve.inputs import parse_flag
 from wcd.wam.protocol import Observation, RobotActionTransform, WorldActionModel
 
 
 def _identity(actions: np.ndarray) -> np.ndarray:
     return actions
+
+
+def _refuse_non_finite(what: str) -> ProtocolError:
+    return ProtocolError(
+        "bad_request",
+        f"the planner's {what} for this episode are not finite (NaN or inf); nothing was sent "
+        "and the episode is unchanged (check the observation, or reset)",
+    )
+
+
+def _finite(values: np.ndarray, what: str) -> np.ndarray:
+    """`values` as a float32 array, refused where any is NaN or inf: a robot must never
+    receive such an action."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        arr = np.ascontiguousarray(values, dtype=np.float32)
+    if not np.isfinite(arr).all():
+        raise _refuse_non_finite(what)
+    return arr
 
 
 class SessionCore:
@@ -83,37 +104,71 @@ class SessionCore:
         for callback in self._on_start:
             callback()
 
-    def ensure_episode(self) -> None:
-        """Start the default task's episode where no reset came first (openpi clients)."""
-        if self.task is None:
-            if self.config.default_task is None:
-                raise ProtocolError("out_of_order", "reset (with a task) before the first infer")
-            self.start(self.config.default_task, None)
-
-    def ready_to_infer(self) -> None:
-        """Refuse an infer out of order: before any episode, or while a chunk awaits feedback."""
-        self.ensure_episode()
+    def check_infer(self) -> None:
+        """Refuse an infer out of order: before any episode (without a default task), or while
+        a chunk awaits feedback. Starts nothing, so that the rest of the message can be checked
+        before the episode changes."""
+        if self.task is None and self.config.default_task is None:
+            raise ProtocolError("out_of_order", "reset (with a task) before the first infer")
         if self.pending:
             raise ProtocolError(
                 "out_of_order",
                 "send the feedback of the previous chunk (its key frames) before the next infer",
             )
 
+    @property
+    def first_step(self) -> bool:
+        """The next infer is an episode's first (it reads the observation): no episode yet, or
+        none of its chunks observed."""
+        return self.task is None or self.step == 0
+
+    def reply_options(self, msg: dict[str, Any]) -> tuple[bool, bool]:
+        """Whether an infer's reply carries the candidates and the latents (the message's
+        ``return_candidates`` and ``return_latents``, else the config's)."""
+        return (
+            parse_flag(msg, "return_candidates", self.config.return_candidates),
+            parse_flag(msg, "return_latents", self.config.return_latents),
+        )
+
     # -- infer and feedback ---------------------------------------------------------------------
-    def act(self, observation: Observation | None) -> Decision:
-        """Choose the next chunk; `observation` is required at the first step and ignored by
-        the dialects later (later frames arrive through feedback)."""
-        self.ready_to_infer()
+    def decide(
+        self, observation: Observation | None, options: tuple[bool, bool] = (False, False)
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Choose the next chunk: its actions [L, A] in robot units (float32) and the reply
+        fields every dialect's infer shares (`summary`).
+
+        `observation` is required at the first step and ignored by the dialects later (later
+        frames arrive through feedback); `options` are `reply_options`. Starts the default
+        task's episode where no reset came first (openpi clients). Nothing non-finite is ever
+        returned: a chunk whose actions, candidates or imagined video are NaN or inf is refused,
+        and the planner is put back as it was before, with no chunk pending.
+        """
+        self.check_infer()
+        if self.task is None:
+            assert self.config.default_task is not None  # check_infer refused it otherwise
+            self.start(self.config.default_task, None)
         if self.step == 0 and observation is None:
             raise ProtocolError(
                 "bad_observation", "the first infer of an episode needs an observation"
             )
+        before = self.planner.position()
         try:
             decision = self.planner.act(observation)
         except (ValueError, RuntimeError) as exc:
+            self.planner.withdraw(before)
             raise ProtocolError("bad_request", str(exc)) from None
+        try:
+            actions = _finite(self.to_robot(decision.actions), "actions")
+            summary = self.summary(decision, options)
+            # an audit against a non-finite video could never complete: every feedback of the
+            # chunk would be refused, and every infer after it
+            if not bool(torch.isfinite(decision.candidates.video).all()):
+                raise _refuse_non_finite("imagined video")
+        except ProtocolError:
+            self.planner.withdraw(before)  # no chunk pending, the first observation not committed
+            raise
         self.pending = True
-        return decision
+        return actions, summary
 
     def observe(self, observation: Observation, executed: np.ndarray | None) -> dict[str, Any]:
         """Audit the pending chunk against its real key frames; the step's record as a map."""
@@ -125,9 +180,9 @@ class SessionCore:
         self.step += 1
         return jsonable(record.to_dict())
 
-    def summary(self, decision: Decision, msg: dict[str, Any]) -> dict[str, Any]:
-        """The reply fields every dialect's infer shares: how the chunk was chosen, and the
-        candidates or latents where the message (or the config) asks for them."""
+    def summary(self, decision: Decision, options: tuple[bool, bool]) -> dict[str, Any]:
+        """How the chunk was chosen, and the candidates' actions and scores or their latents
+        where `options` ask for them (the candidates checked finite, in robot units)."""
         rec = decision.record
         out: dict[str, Any] = {
             "chosen": rec.chosen,
@@ -135,14 +190,14 @@ class SessionCore:
             "phase": rec.phase,
             "lam": rec.lam,
         }
-        want_c = msg.get("return_candidates", self.config.return_candidates)
-        want_l = msg.get("return_latents", self.config.return_latents)
-        if want_c is True:
+        want_candidates, want_latents = options
+        if want_candidates:
             out["scores"] = jsonable(rec.scores)
-            out["candidates"] = self.to_robot(
-                decision.candidates.actions.detach().to(torch.float32).numpy()
+            out["candidates"] = _finite(
+                self.to_robot(decision.candidates.actions.detach().to(torch.float32).numpy()),
+                "candidate actions",
             )
-        if want_l is True:
+        if want_latents:
             out["latents"] = decision.candidates.video.detach().to(torch.float32).numpy()
         return out
 
@@ -152,7 +207,7 @@ class SessionCore:
         store = self.planner.store
         known = task in store.tasks() or (store.directory is not None and store.path(task).exists())
         if not known:  # never create state for a task nobody has run
-            raise ProtocolError("bad_request", f"no state for task {task!r} yet")
+            raise ProtocolError("bad_request", f"no state for task {brief(task)} yet")
         state = store.get(task)
         weights = torch.cat([p.detach().flatten() for p in state.predictor.model.parameters()])
         return {

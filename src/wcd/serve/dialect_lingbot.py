@@ -23,8 +23,12 @@ import numpy as np
 
 from wcd.serve.core import SessionCore
 from wcd.serve.errors import ProtocolError
-from wcd.serve.inputs import InputReader, as_array
+from wcd.serve.inputs import InputReader, as_array, parse_seed, parse_task
 from wcd.wam.protocol import Observation
+
+CAPTURES_PER_LATENT = 4
+"""Key frames LingBot-VA's clients capture per latent frame (one every N_per / 4 actions, as its
+VAE compresses 4 frames into each latent frame)."""
 
 
 def is_true(value: Any) -> bool:
@@ -65,6 +69,11 @@ class LingBotDialect:
         self.pad_first = (
             core.config.lingbot_first_frame_pad and not core.spec.first_chunk_holds_observation
         )
+        # the clients capture CAPTURES_PER_LATENT frames per latent frame whatever the backbone
+        # encodes; a list longer than a chunk's worth is refused before any frame is read
+        self.max_key_frames = core.spec.frames_per_chunk * max(
+            CAPTURES_PER_LATENT, inputs.frames_per_latent
+        )
 
     @staticmethod
     def accepts(msg: dict[str, Any]) -> bool:
@@ -80,39 +89,32 @@ class LingBotDialect:
         return self.infer(msg)
 
     def reset(self, msg: dict[str, Any]) -> dict[str, Any]:
-        task = msg.get("task", msg.get("prompt"))
-        if not isinstance(task, str) or not task.strip():
-            raise ProtocolError("bad_request", "reset needs a non-empty string 'prompt'")
-        seed = msg.get("seed")
-        if seed is not None and (not isinstance(seed, int) or isinstance(seed, bool) or seed < 0):
-            raise ProtocolError("bad_request", f"seed must be a non-negative integer, got {seed!r}")
+        task, seed = parse_task(msg), parse_seed(msg.get("seed"))
         self.core.start(task, seed)
         self.padding.next = self.pad_first
         return {}
 
     def infer(self, msg: dict[str, Any]) -> dict[str, Any]:
         core = self.core
-        core.ensure_episode()
+        core.check_infer()
+        options = core.reply_options(msg)
         observation = None
-        if core.step == 0:
+        if core.first_step:
             source = msg["obs"]
             if isinstance(source, list):
                 source = source[-1] if source else None
             observation = self.inputs.observation(source, first=True)
-        decision = core.act(observation)
+        actions, summary = core.decide(observation, options)
         spec = core.spec
         k = spec.frames_per_chunk
         per = spec.chunk_length // k
         # [L, A] -> [A, F, N]: LingBot-VA's action layout (channels, latent frames, per frame)
-        action = core.to_robot(decision.actions).reshape(k, per, -1).transpose(2, 0, 1)
+        action = actions.reshape(k, per, -1).transpose(2, 0, 1)
         self.padding.pending = self.padding.next
         if self.padding.next:
             action = np.concatenate([np.zeros_like(action[:, :1]), action], axis=1)
             self.padding.next = False
-        return {
-            "action": np.ascontiguousarray(action, dtype=np.float32),
-            **core.summary(decision, msg),
-        }
+        return {"action": np.ascontiguousarray(action, dtype=np.float32), **summary}
 
     def feedback(self, msg: dict[str, Any]) -> dict[str, Any]:
         if not self.core.pending:
@@ -127,7 +129,7 @@ class LingBotDialect:
                 "bad_observation",
                 "compute_kv_cache needs 'obs', a non-empty list of key frames",
             )
-        key_frames = self._key_frames(self.inputs.stack(frames))
+        key_frames = self._key_frames(self.inputs.stack(frames, self.max_key_frames))
         executed = None
         if msg.get("state") is not None:
             executed = self._executed(msg["state"])
@@ -135,7 +137,7 @@ class LingBotDialect:
 
     def _executed(self, state: Any) -> np.ndarray:
         """The executed action array [A, F, N] (as replied) -> [L', A]."""
-        arr = as_array(state, "state", float_only=True)
+        arr = as_array(state, "state")
         spec = self.core.spec
         a = spec.action_shape[1]
         if arr.ndim != 3 or arr.shape[0] != a:

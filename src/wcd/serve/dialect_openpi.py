@@ -13,8 +13,6 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
-
 from wcd.serve.core import SessionCore
 from wcd.serve.dialect_lingbot import FramePadding
 from wcd.serve.inputs import InputReader
@@ -48,12 +46,12 @@ class OpenPiDialect:
     def handle(self, msg: dict[str, Any]) -> dict[str, Any]:
         """Answer an infer with flat observation keys: the chunk as actions [L, A]."""
         core = self.core
-        core.ensure_episode()
+        core.check_infer()
+        options = core.reply_options(msg)
         observation = None
-        if core.step == 0:
+        if core.first_step:
             source = {k: msg[k] for k in observation_keys(msg)}
             observation = self.inputs.observation(source, first=True)
-        decision = core.act(observation)
+        actions, summary = core.decide(observation, options)
         self.padding.pending = False
-        actions = np.ascontiguousarray(core.to_robot(decision.actions), dtype=np.float32)
-        return {"actions": actions, **core.summary(decision, msg)}
+        return {"actions": actions, **summary}

@@ -15,11 +15,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import numpy as np
-
 from wcd.serve.core import SessionCore
-from wcd.serve.errors import ProtocolError
-from wcd.serve.inputs import InputReader
+from wcd.serve.errors import ProtocolError, brief
+from wcd.serve.inputs import InputReader, parse_seed, parse_task
 
 
 class WcdDialect:
@@ -58,27 +56,15 @@ class WcdDialect:
         if handler is None:
             raise ProtocolError(
                 "unknown_message",
-                f"unknown message type {kind!r}; expected reset, infer, feedback, metadata or status",
+                f"unknown message type {brief(kind)}; expected reset, infer, feedback, metadata "
+                "or status",
             )
         return handler(msg)
 
     def reset(self, msg: dict[str, Any]) -> dict[str, Any]:
-        task = msg.get("task", msg.get("prompt"))
-        if not isinstance(task, str) or not task.strip():
-            raise ProtocolError(
-                "bad_request", "reset needs a non-empty string 'task' (or 'prompt')"
-            )
-        seed = msg.get("seed")
-        if seed is not None and (
-            not isinstance(seed, int | np.integer)
-            or isinstance(seed, bool)
-            or not 0 <= seed < 2**63
-        ):
-            raise ProtocolError(
-                "bad_request", f"seed must be an integer in [0, 2^63), got {seed!r}"
-            )
+        task, seed = parse_task(msg), parse_seed(msg.get("seed"))
         core = self.core
-        core.start(task, None if seed is None else int(seed))
+        core.start(task, seed)
         state = core.planner.state
         assert state is not None
         return {
@@ -92,14 +78,14 @@ class WcdDialect:
 
     def infer(self, msg: dict[str, Any]) -> dict[str, Any]:
         core = self.core
-        core.ready_to_infer()
+        core.check_infer()
+        options = core.reply_options(msg)
         # later frames arrive through feedback; an observation on a later infer is ignored
         observation = (
-            self.inputs.observation(msg.get("observation"), first=True) if core.step == 0 else None
+            self.inputs.observation(msg.get("observation"), first=True) if core.first_step else None
         )
-        decision = core.act(observation)
-        actions = core.to_robot(decision.actions)
-        return {"type": "infer", "actions": actions, **core.summary(decision, msg)}
+        actions, summary = core.decide(observation, options)
+        return {"type": "infer", "actions": actions, **summary}
 
     def feedback(self, msg: dict[str, Any]) -> dict[str, Any]:
         if not self.core.pending:

@@ -13,11 +13,42 @@ ERROR_CODES = (
 )
 """Every ``error.code`` a reply can carry."""
 
+MAX_MESSAGE_CHARS = 1000
+"""Longest error text a reply carries; longer texts are cut, so that a reply to a refused
+message never grows with what the message held (a 16 MB task name, a huge dtype string)."""
+
+BRIEF_CHARS = 80
+"""How much of a client's value (a task name, a message type) an error text quotes."""
+
+
+def brief(value: object, limit: int = BRIEF_CHARS) -> str:
+    """A short printable form of a client's value for an error text.
+
+    Strings and byte strings are cut before they are quoted, and containers are named by type
+    and size, so that quoting costs no more than `limit` characters whatever the value holds.
+    """
+    if isinstance(value, str | bytes):
+        text = repr(value[:limit])
+        return text if len(value) <= limit else f"{text}... ({len(value)} long)"
+    if isinstance(value, list | tuple | dict | set):
+        return f"a {type(value).__name__} of {len(value)} items"
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
+
+
+def clip(message: str) -> str:
+    """`message` cut to MAX_MESSAGE_CHARS."""
+    if len(message) <= MAX_MESSAGE_CHARS:
+        return message
+    return message[: MAX_MESSAGE_CHARS - 40] + f"... ({len(message)} chars)"
+
 
 class ProtocolError(Exception):
-    """A refused request: `code` is one of ERROR_CODES, the text names the problem."""
+    """A refused request: `code` is one of ERROR_CODES, the text names the problem (cut to
+    MAX_MESSAGE_CHARS)."""
 
     def __init__(self, code: str, message: str) -> None:
+        message = clip(message)
         super().__init__(message)
         self.code = code
         self.message = message

@@ -1,7 +1,7 @@
 """The WCD policy server: a WCD planner per websocket connection over one shared backbone.
 
     server = PolicyServer(load_model(), ServerConfig(port=8000, state_dir="runs/state"))
-    server.serve_forever()                       # or: async with server: ...
+    await server.serve_forever()                 # or: async with server: ...
 
 Transport (openpi's): asyncio `websockets`, no compression, binary msgpack frames (`wcd.serve.wire`).
 On connect the server sends its metadata map; then every request gets exactly one reply, with
@@ -9,36 +9,50 @@ On connect the server sends its metadata map; then every request gets exactly on
 request gets ``{"type": "error", "error": {"code", "message"}}`` and the connection stays open.
 HTTP ``GET /healthz`` answers ``OK``.
 
-Concurrency: requests of all connections run one at a time on a single worker thread. The
-backbone is shared and torch already uses every core for one request, and one worker makes the
-shared per-task state (predictor, buffer) safe without locks. After every feedback the task's
-state is saved atomically to ``state_dir`` (when set), and a restarted server picks it up.
+Concurrency: the event loop only moves bytes. Planner requests (reset, infer, feedback) of all
+connections run one at a time on a single worker thread: the backbone is shared, torch already
+uses every core for one request, and one worker makes the shared per-task state (predictor,
+buffer) safe without locks. Decoding and encoding run on a small codec pool, so that one large
+message never stalls the other connections, and ``metadata``, ``status`` and new sessions are
+answered beside the worker, not behind it (``status`` of a task waits only for a request that
+is changing that task's state). After every feedback the task's state is saved atomically to
+``state_dir`` (when set), and a restarted server picks it up.
+
+Limits: a connection cap (HTTP 503 beyond it), a frame limit equal to ``max_message_bytes``
+(close code 1009 beyond it), keepalive pings, an idle timeout between requests and a read
+timeout for one request to arrive (close codes 1000 and 1008). `stop` is graceful: it stops
+listening, lets every request under way finish and send its reply, closes the connections with
+1001 and saves every task's state.
 
 Security: binds to 127.0.0.1 by default; with an API key every websocket handshake must carry
-``Authorization: Api-Key <key>`` (openpi's header) or ``Api-Key: <key>``; payloads above
-``max_message_bytes`` are refused with an error reply, and frames above four times that close the
-connection (websockets' own limit, so that nothing larger is ever buffered).
+``Authorization: Api-Key <key>`` (openpi's header) or ``Api-Key: <key>``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
+import functools
 import hmac
 import http
 import logging
+import os
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
+from websockets.frames import DATA_OPCODES, CloseCode, Frame
 from websockets.http11 import Request, Response
+from websockets.protocol import State
 
-from wcd.online.state import TaskState, TaskStateStore
+from wcd.online.state import CorruptStateError, TaskStateStore, read_header
 from wcd.planner import PlannerConfig
 from wcd.scores.features import feature_dims
 from wcd.serve.config import SessionConfig
@@ -49,23 +63,60 @@ from wcd.wam.protocol import WorldActionModel
 
 log = logging.getLogger("wcd.serve")
 
+T = TypeVar("T")
+
+INLINE_DECODE_BYTES = 64 * 1024
+"""Requests up to this size are decoded on the event loop: a hop to the codec pool would cost
+more than decoding them."""
+CODEC_THREADS = 2
+"""Threads that decode requests and encode replies."""
+CONTROL_THREADS = 2
+"""Threads that create sessions and answer ``status`` beside the planner worker."""
+MAX_QUEUED_FRAMES = 2
+"""Received frames buffered while a request is being answered before reading pauses: the
+protocol is request/reply, so a client never has more than one request in flight."""
+
 
 @dataclass(frozen=True)
 class ServerConfig:
-    """Where the server listens and what it accepts."""
+    """Where the server listens, what it accepts and how long it waits."""
 
     host: str = "127.0.0.1"
     """Interface to bind; 127.0.0.1 keeps the server local (use 0.0.0.0 only behind a firewall)."""
     port: int = 8000
     """TCP port (0: any free port, see `PolicyServer.port`)."""
     api_key: str | None = None
-    """Required in every handshake as `Authorization: Api-Key <key>` when set."""
+    """Required in every handshake as `Authorization: Api-Key <key>` when set. On the command line
+    it is visible to every user of the machine (ps); prefer $WCD_API_KEY or api_key_file there."""
+    api_key_file: str | None = None
+    """A file holding the API key (surrounding whitespace is stripped); instead of api_key."""
     max_message_bytes: int = 64 * 2**20
-    """Largest request accepted; larger ones get a payload_too_large error reply."""
+    """Largest request accepted; websockets closes a connection that sends a larger one with
+    code 1009 before buffering more than this."""
+    max_connections: int = 32
+    """Most websocket connections open at once; a handshake beyond them gets HTTP 503."""
+    ping_interval: float = 20.0
+    """Seconds between keepalive pings (0: no pings). Clients' websocket libraries answer pings
+    on their own, also while the robot executes a chunk."""
+    ping_timeout: float = 20.0
+    """Seconds to wait for a ping's pong before closing the connection with code 1011 (0: wait
+    forever)."""
+    handshake_timeout: float = 10.0
+    """Seconds a client has to complete the opening handshake (0: no limit)."""
+    idle_timeout: float = 600.0
+    """Seconds a connection may wait between a reply and the first byte of its next request
+    before it is closed with code 1000 (0: no limit)."""
+    read_timeout: float = 60.0
+    """Seconds a request may take to arrive once its first byte has (0: no limit); a slower one
+    closes the connection with code 1008."""
+    shutdown_timeout: float = 30.0
+    """Seconds a graceful stop waits for requests under way before dropping their connections
+    (their task states are still saved)."""
     state_dir: str | None = None
     """Folder of the per-task online state (saved after every feedback, restored on restart)."""
     save_every: int = 1
-    """Save a task's state every this many feedbacks (0: only when a session ends)."""
+    """Save a task's state every this many feedbacks (0: only when a session ends or the server
+    stops)."""
     session: SessionConfig = field(default_factory=SessionConfig)
     """Observation keys and reply options of every session."""
 
@@ -74,10 +125,43 @@ class ServerConfig:
             raise ValueError(f"port must be in [0, 65535], got {self.port}")
         if self.max_message_bytes < 1024:
             raise ValueError("max_message_bytes must be at least 1024")
+        if self.max_connections < 1:
+            raise ValueError(f"max_connections must be >= 1, got {self.max_connections}")
         if self.save_every < 0:
             raise ValueError("save_every must be >= 0")
         if self.api_key is not None and not self.api_key:
             raise ValueError("api_key must be non-empty when set")
+        if self.api_key is not None and self.api_key_file is not None:
+            raise ValueError("set api_key or api_key_file, not both")
+        for name in (
+            "ping_interval",
+            "ping_timeout",
+            "handshake_timeout",
+            "idle_timeout",
+            "read_timeout",
+            "shutdown_timeout",
+        ):
+            value = getattr(self, name)
+            if not value >= 0:  # NaN too
+                raise ValueError(f"{name} must be >= 0 seconds (0: no limit), got {value}")
+
+
+def read_api_key_file(path: str | os.PathLike[str]) -> str:
+    """The API key stored in `path`; a ValueError when it cannot be read or is empty.
+
+    A file that other users can read is accepted with a warning: it is the operator's choice,
+    but it defeats the point of keeping the key off the command line.
+    """
+    try:
+        key = Path(path).read_text(encoding="utf-8").strip()
+        mode = Path(path).stat().st_mode
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"cannot read the API key file {path}: {exc}") from None
+    if not key:
+        raise ValueError(f"the API key file {path} is empty")
+    if mode & 0o077:
+        log.warning("wcd serve: the API key file %s is readable by other users (chmod 600)", path)
+    return key
 
 
 def _error(code: str, message: str, dialect_wcd: bool = True) -> dict[str, Any]:
@@ -85,6 +169,141 @@ def _error(code: str, message: str, dialect_wcd: bool = True) -> dict[str, Any]:
     if dialect_wcd:
         reply["type"] = "error"
     return reply
+
+
+def _writes_task_state(msg: dict[str, Any]) -> bool:
+    """Whether a planner request may change a task's shared state (reset, feedback) and not only
+    read it (infer). When unsure, True: the price is a ``status`` that waits a little."""
+    kind = msg.get("type")
+    if kind is not None:
+        return kind != "infer"
+    return bool(msg.get("reset") or msg.get("compute_kv_cache"))
+
+
+class _Connection(ServerConnection):
+    """A server connection that times its client's requests and says when it is gone.
+
+    Between a reply and the next request two clocks run: the idle clock until the first byte of
+    the next request arrives, then the read clock until its last byte has. Keepalive traffic
+    (pings, pongs) moves neither. `PolicyServer` sets the timeouts when it admits the connection.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.idle_timeout: float | None = None
+        self.read_timeout: float | None = None
+        self.on_lost: Callable[[_Connection], None] | None = None
+        """Called once when the TCP connection is gone (frees its slot under the cap)."""
+        self.busy = False
+        """A request was received and its reply is not sent yet."""
+        self.timed_out: str | None = None
+        """Why the server closed this connection on a timeout ("idle" or "read")."""
+        self._waiting = False
+        self._idle_deadline: float | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_kind: str | None = None
+        self._closing: asyncio.Task[None] | None = None
+
+    # -- the two clocks -------------------------------------------------------------------------
+    def expect_request(self) -> None:
+        """Start the idle clock: the previous reply is sent, the next request may come."""
+        self.busy = False
+        self._waiting = True
+        self._idle_deadline = None
+        if self.idle_timeout is not None:
+            self._idle_deadline = self.loop.time() + self.idle_timeout
+        self._rearm()
+
+    def request_received(self) -> None:
+        """Stop both clocks: a whole request is here and is being answered."""
+        self.busy = True
+        self._waiting = False
+        self._cancel_timer()
+
+    def _request_started(self) -> bool:
+        # Bytes of a frame that is not complete yet, or the first fragments of a message. Control
+        # frames are small and complete within one read, so keepalive leaves both unset.
+        proto = self.protocol
+        return bool(proto.reader.buffer) or proto.current_size is not None
+
+    def _rearm(self) -> None:
+        if not self._waiting or self.protocol.state is not State.OPEN:
+            self._cancel_timer()
+            return
+        if self._request_started():
+            if self._timer_kind != "read":
+                self._cancel_timer()
+                if self.read_timeout is not None:
+                    self._timer = self.loop.call_later(self.read_timeout, self._read_expired)
+                    self._timer_kind = "read"
+        elif self._timer_kind != "idle":
+            self._cancel_timer()
+            if self._idle_deadline is not None:
+                self._timer = self.loop.call_at(self._idle_deadline, self._idle_expired)
+                self._timer_kind = "idle"
+
+    def _cancel_timer(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+        self._timer, self._timer_kind = None, None
+
+    def _read_expired(self) -> None:
+        self._timer, self._timer_kind = None, None
+        if self.protocol.state is not State.OPEN:
+            return
+        self.timed_out = "read"
+        log.info(
+            "wcd serve: %s: a request took more than %g s to arrive; closing",
+            _peer(self),
+            self.read_timeout,
+        )
+        # fail, not close: a client that trickles a frame would not answer a closing handshake,
+        # and what it still sends is dropped at once instead of being buffered
+        self.protocol.fail(CloseCode.POLICY_VIOLATION, "request not received in time")
+        self.send_data()
+        self.transport.close()
+
+    def _idle_expired(self) -> None:
+        self._timer, self._timer_kind = None, None
+        if self.protocol.state is not State.OPEN:
+            return
+        self.timed_out = "idle"
+        log.info("wcd serve: %s: idle for %g s; closing", _peer(self), self.idle_timeout)
+        self.close_soon(CloseCode.NORMAL_CLOSURE, f"idle for more than {self.idle_timeout:g} s")
+
+    def close_soon(self, code: int, reason: str) -> None:
+        """Start the closing handshake without waiting for it."""
+        if self._closing is None and self.protocol.state is State.OPEN:
+            self._closing = self.loop.create_task(self.close(code, reason))
+
+    # -- websockets' hooks ----------------------------------------------------------------------
+    def data_received(self, data: bytes) -> None:
+        super().data_received(data)
+        self._rearm()
+
+    def process_event(self, event: Any) -> None:
+        super().process_event(event)
+        # the last frame of a message: the request is complete, even before recv() returns it
+        if isinstance(event, Frame) and event.opcode in DATA_OPCODES and event.fin:
+            self._waiting = False
+            self._cancel_timer()
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        super().connection_lost(exc)
+        self._cancel_timer()
+        if self.on_lost is not None:
+            on_lost, self.on_lost = self.on_lost, None
+            on_lost(self)
+
+
+def _peer(ws: ServerConnection) -> str:
+    try:
+        addr = ws.remote_address
+    except Exception:  # the transport is already gone
+        return "client"
+    if isinstance(addr, tuple) and len(addr) >= 2:
+        return f"{addr[0]}:{addr[1]}"
+    return str(addr)
 
 
 class PolicyServer:
@@ -105,6 +324,9 @@ class PolicyServer:
         self.model = model
         self.config = config or ServerConfig()
         self.planner_config = planner or PlannerConfig()
+        self._api_key = self.config.api_key
+        if self.config.api_key_file is not None:
+            self._api_key = read_api_key_file(self.config.api_key_file)
         self.store = TaskStateStore(
             self.planner_config.predictor,
             feature_dims(model.spec),
@@ -112,48 +334,75 @@ class PolicyServer:
             seed=self.planner_config.seed,
         )
         self.restored: list[str] = []
-        """Tasks whose saved state was loaded at start."""
+        """Tasks whose saved state was found at start (loaded when first used)."""
         if self.config.state_dir is not None:
             Path(self.config.state_dir).mkdir(parents=True, exist_ok=True)
             self.restored = self._restore()
-        # one worker: the backbone and the task states are touched by one thread at a time
+        # one planner worker: the backbone and the task states are changed by one thread at a time
         self._executor = concurrent.futures.ThreadPoolExecutor(
             max_workers=1, thread_name_prefix="wcd-planner"
         )
+        self._codec = concurrent.futures.ThreadPoolExecutor(
+            max_workers=CODEC_THREADS, thread_name_prefix="wcd-codec"
+        )
+        self._control = concurrent.futures.ThreadPoolExecutor(
+            max_workers=CONTROL_THREADS, thread_name_prefix="wcd-control"
+        )
+        # held by the worker while a request changes a task's state, and by `status` of that
+        # task, so that a status never reads a half-trained predictor
+        self._task_locks: dict[str, threading.Lock] = {}
+        self._task_locks_guard = threading.Lock()
         self._server: Server | None = None
+        self._admitted: set[_Connection] = set()
+        self._stopping = False
         self.connections = 0
+        """Websocket connections served so far."""
+        self.refused = 0
+        """Handshakes refused because `ServerConfig.max_connections` were open."""
         self.errors = 0
         """Error replies sent so far (all connections)."""
         self.crashes = 0
         """Requests that raised an unexpected exception (answered with internal_error)."""
 
     def _restore(self) -> list[str]:
-        """Load every task state in the state directory now, so that a corrupt or mismatched
-        file stops the server at start (a ValueError naming it), not a session later."""
+        """The tasks with a saved state in the state directory, read from the files' headers.
+
+        Their tensors are loaded by the store when a session first resets to the task, so that
+        a folder of many tasks opens at once; an unreadable file is moved aside by the store then
+        (and skipped here), a file of another backbone refuses that task's reset.
+        """
         tasks = []
         for path in sorted(Path(self.config.state_dir or ".").glob("*.safetensors")):
-            task = TaskState.load(path, expected_dims=self.store.dims).task
-            if self.store.path(task) != path:
-                raise ValueError(f"{path} holds task {task!r}, expected in {self.store.path(task)}")
-            self.store.get(task)
-            tasks.append(task)
-        if tasks:
-            log.info("wcd serve: restored %d task state(s): %s", len(tasks), ", ".join(tasks))
+            try:
+                task = read_header(path).get("task")
+            except CorruptStateError:
+                continue
+            if isinstance(task, str) and self.store.path(task) == path:
+                tasks.append(task)
+        if tasks:  # task names are free text: a few, cut short, are enough for a log line
+            shown = ", ".join(repr(t[:40]) for t in tasks[:8]) + (", ..." if len(tasks) > 8 else "")
+            log.info("wcd serve: found %d saved task state(s): %s", len(tasks), shown)
         return tasks
 
     # -- lifecycle ------------------------------------------------------------------------------
     async def start(self) -> None:
         """Bind and start accepting connections (returns once listening)."""
         cfg = self.config
+        self._stopping = False
         self._server = await serve(
             self._handler,
             cfg.host,
             cfg.port,
             compression=None,
-            max_size=4 * cfg.max_message_bytes,
+            max_size=cfg.max_message_bytes,
+            max_queue=MAX_QUEUED_FRAMES,
             process_request=self._process_request,
-            ping_interval=None,  # a long decision must not look like a dead peer
-            ping_timeout=None,
+            process_response=self._process_response,
+            # websockets spells "no limit" None; our configs spell it 0 (settable on a command line)
+            open_timeout=cfg.handshake_timeout or None,
+            ping_interval=cfg.ping_interval or None,
+            ping_timeout=cfg.ping_timeout or None,
+            create_connection=_Connection,
         )
         log.info("wcd serve: listening on ws://%s:%d", cfg.host, self.port)
 
@@ -164,13 +413,41 @@ class PolicyServer:
             return self.config.port
         return int(next(iter(self._server.sockets)).getsockname()[1])
 
+    @property
+    def open_connections(self) -> int:
+        """Websocket connections open now (counted against `ServerConfig.max_connections`)."""
+        return len(self._admitted)
+
     async def stop(self) -> None:
-        """Close every connection, save every task's state, and stop."""
-        if self._server is not None:
-            self._server.close()
-            await self._server.wait_closed()
+        """Stop gracefully: stop listening, let every request under way finish and send its
+        reply, close every connection (code 1001) and save every task's state.
+
+        Idle connections are closed at once. A request still running after
+        `ServerConfig.shutdown_timeout` loses its connection, but the save waits for it, so
+        what it acknowledged to the planner is saved too.
+        """
+        server = self._server
+        if server is not None:
+            self._stopping = True
+            server.close(close_connections=False)  # handshakes under way now get HTTP 503
+            for conn in list(self._admitted):
+                if not conn.busy:  # a busy one closes itself once its reply is sent
+                    conn.close_soon(CloseCode.GOING_AWAY, "server shutting down")
+            try:
+                async with asyncio.timeout(self.config.shutdown_timeout):
+                    await server.wait_closed()
+            except TimeoutError:
+                busy = [conn for conn in self._admitted if conn.busy]
+                log.warning(
+                    "wcd serve: %d request(s) still running after %g s; dropping their connections",
+                    len(busy),
+                    self.config.shutdown_timeout,
+                )
+                for conn in list(self._admitted):
+                    conn.transport.abort()
+                await server.wait_closed()  # the handlers return once the worker is done
             self._server = None
-        await asyncio.get_running_loop().run_in_executor(self._executor, self.store.save)
+        await self._on(self._executor, self.store.save)
 
     async def __aenter__(self) -> PolicyServer:
         await self.start()
@@ -179,76 +456,122 @@ class PolicyServer:
     async def __aexit__(self, *exc: object) -> None:
         await self.stop()
 
-    async def serve_forever(self) -> None:
+    async def serve_forever(self, until: asyncio.Event | None = None) -> None:
+        """Serve until `until` is set (or forever), then `stop`."""
         await self.start()
         try:
-            await asyncio.Future()
+            if until is None:
+                await asyncio.Future()
+            else:
+                await until.wait()
         finally:
             await self.stop()
 
     def close(self) -> None:
-        self._executor.shutdown(wait=True)
+        """Release the worker threads (after `stop`)."""
+        for pool in (self._executor, self._codec, self._control):
+            pool.shutdown(wait=True)
 
-    # -- HTTP: health and authentication ------------------------------------------------------
+    # -- HTTP: health, authentication, the connection cap --------------------------------------
     def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
         if request.path == "/healthz":
             return connection.respond(http.HTTPStatus.OK, "OK\n")
-        key = self.config.api_key
-        if key is not None:
-            header = request.headers.get("Authorization", "")
-            given = header[len("Api-Key ") :] if header.startswith("Api-Key ") else None
-            given = given if given is not None else request.headers.get("Api-Key")
-            if given is None or not hmac.compare_digest(given.encode(), key.encode()):
-                return connection.respond(
-                    http.HTTPStatus.UNAUTHORIZED, "missing or wrong API key\n"
-                )
+        key = self._api_key
+        if key is None:
+            return None
+        authorization = request.headers.get_all("Authorization")
+        api_key = request.headers.get_all("Api-Key")
+        if len(authorization) > 1 or len(api_key) > 1:
+            log.info(
+                "wcd serve: %s: refused a handshake with repeated key headers", _peer(connection)
+            )
+            return connection.respond(
+                http.HTTPStatus.BAD_REQUEST, "send the Authorization or Api-Key header once\n"
+            )
+        given = None
+        if authorization and authorization[0].startswith("Api-Key "):
+            given = authorization[0][len("Api-Key ") :]
+        elif api_key:
+            given = api_key[0]
+        if given is None or not hmac.compare_digest(
+            given.encode("utf-8", "surrogateescape"), key.encode()
+        ):
+            return connection.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong API key\n")
+        return None
+
+    def _process_response(
+        self, connection: ServerConnection, request: Request, response: Response
+    ) -> Response | None:
+        if response.status_code != http.HTTPStatus.SWITCHING_PROTOCOLS:
+            return None  # /healthz, a refused key, a request that is no websocket handshake
+        assert isinstance(connection, _Connection)
+        cap = self.config.max_connections
+        if len(self._admitted) >= cap:
+            self.refused += 1
+            log.info(
+                "wcd serve: %s: refused, %d connections open (max_connections)",
+                _peer(connection),
+                cap,
+            )
+            refusal = connection.respond(
+                http.HTTPStatus.SERVICE_UNAVAILABLE,
+                f"too many connections: {cap} are open, retry later\n",
+            )
+            refusal.headers["Retry-After"] = "5"
+            return refusal
+        # counted from here, not from the handler's start, so that handshakes racing each other
+        # cannot overshoot the cap; the slot is freed when the TCP connection is gone
+        self._admitted.add(connection)
+        connection.on_lost = self._admitted.discard
+        connection.idle_timeout = self.config.idle_timeout or None
+        connection.read_timeout = self.config.read_timeout or None
         return None
 
     # -- websocket ------------------------------------------------------------------------------
-    async def _run(self, fn: Any, *args: Any) -> Any:
-        return await asyncio.get_running_loop().run_in_executor(self._executor, fn, *args)
+    async def _on(self, pool: concurrent.futures.Executor, fn: Callable[..., T], *args: Any) -> T:
+        return await asyncio.get_running_loop().run_in_executor(pool, fn, *args)
+
+    def _task_lock(self, task: str | None) -> contextlib.AbstractContextManager[Any]:
+        if task is None:
+            return contextlib.nullcontext()
+        with self._task_locks_guard:
+            return self._task_locks.setdefault(task, threading.Lock())
+
+    async def _decode(self, data: Any) -> Any:
+        limit = self.config.max_message_bytes
+        if not isinstance(data, bytes | bytearray) or len(data) <= INLINE_DECODE_BYTES:
+            return unpackb(data, max_bytes=limit)
+        return await self._on(self._codec, functools.partial(unpackb, max_bytes=limit), data)
 
     async def _handler(self, ws: ServerConnection) -> None:
+        assert isinstance(ws, _Connection)
         self.connections += 1
-        session = await self._run(
-            Session, self.model, self.planner_config, self.store, self.config.session
+        client = _Client(
+            await self._on(
+                self._control,
+                Session,
+                self.model,
+                self.planner_config,
+                self.store,
+                self.config.session,
+            )
         )
-        await ws.send(packb(session.metadata()))
-        prev_total: float | None = None
-        feedbacks = 0
         try:
-            while True:
+            try:
+                await ws.send(packb(client.session.metadata()))
+            except ConnectionClosed:
+                log.info("wcd serve: %s closed before the metadata was sent", _peer(ws))
+                return
+            prev_total: float | None = None
+            while not self._stopping:
+                ws.expect_request()
                 try:
                     data = await ws.recv()
                 except ConnectionClosed:
                     break
+                ws.request_received()
                 t0 = time.monotonic()
-                wcd_dialect = True
-                try:
-                    msg = unpackb(data, max_bytes=self.config.max_message_bytes)
-                    wcd_dialect = isinstance(msg, dict) and "type" in msg
-                    t1 = time.monotonic()
-                    reply = await self._run(session.handle, msg)
-                    infer_ms = (time.monotonic() - t1) * 1000
-                    if "record" in reply and session.task is not None:
-                        feedbacks += 1
-                        every = self.config.save_every
-                        if self.config.state_dir is not None and every and feedbacks % every == 0:
-                            await self._run(self.store.save, session.task)
-                except WireError as exc:
-                    code = (
-                        "payload_too_large"
-                        if "exceeds the limit" in str(exc)
-                        else "malformed_message"
-                    )
-                    reply, infer_ms = _error(code, str(exc)), 0.0
-                except ProtocolError as exc:
-                    reply, infer_ms = _error(exc.code, exc.message, wcd_dialect), 0.0
-                except Exception as exc:  # a bug: answer, log, keep serving
-                    self.crashes += 1
-                    log.error("wcd serve: internal error\n%s", traceback.format_exc())
-                    reply = _error("internal_error", f"{type(exc).__name__}: {exc}", wcd_dialect)
-                    infer_ms = 0.0
+                reply, infer_ms = await self._answer(client, data)
                 if "error" in reply:
                     self.errors += 1
                 timing = {"infer_ms": infer_ms}
@@ -256,13 +579,85 @@ class PolicyServer:
                     timing["prev_total_ms"] = prev_total * 1000
                 reply["server_timing"] = timing
                 try:
-                    await ws.send(packb(reply))
+                    payload = await self._on(self._codec, packb, reply)
+                except WireError as exc:  # a reply the wire cannot carry is a bug of ours
+                    self.crashes += 1
+                    log.error("wcd serve: cannot encode a reply\n%s", traceback.format_exc())
+                    error = _error("internal_error", str(exc))
+                    error["server_timing"] = timing
+                    payload = packb(error)
+                try:
+                    await ws.send(payload)
                 except ConnectionClosed:
                     break
                 prev_total = time.monotonic() - t0
+            if self._stopping:
+                ws.busy = False
+                await ws.close(CloseCode.GOING_AWAY, "server shutting down")
         finally:
-            if self.config.state_dir is not None and session.task is not None:
-                await self._run(self.store.save, session.task)
+            ws.busy = False
+            task = client.session.task
+            if self.config.state_dir is not None and task is not None:
+                try:
+                    await self._on(self._executor, self.store.save, task)
+                except Exception as exc:  # e.g. a full disk; `stop` tries every task again
+                    log.error("wcd serve: could not save the task state at session end: %s", exc)
+
+    async def _answer(self, client: _Client, data: Any) -> tuple[dict[str, Any], float]:
+        """The reply to one frame and the milliseconds spent computing it."""
+        wcd_dialect = True
+        try:
+            msg = await self._decode(data)
+            wcd_dialect = isinstance(msg, dict) and "type" in msg
+            kind = msg.get("type") if isinstance(msg, dict) else None
+            t1 = time.monotonic()
+            if not isinstance(msg, dict) or kind == "metadata":
+                # no planner behind these: a refusal of a non-map, or the metadata map
+                reply = client.session.handle(msg)
+            elif kind == "status":
+                task = msg.get("task", client.session.task)
+                if isinstance(task, str) and task in self.store.tasks():
+                    reply = await self._on(self._control, self._status, client, msg, task)
+                else:  # may load a state from disk: only the worker adds states to the store
+                    reply = await self._on(self._executor, client.session.handle, msg)
+            else:
+                reply = await self._on(self._executor, self._plan, client, msg)
+            return reply, (time.monotonic() - t1) * 1000
+        except WireError as exc:
+            return _error(exc.code, str(exc)), 0.0
+        except ProtocolError as exc:
+            return _error(exc.code, exc.message, wcd_dialect), 0.0
+        except Exception as exc:  # a bug: answer, log, keep serving
+            self.crashes += 1
+            log.error("wcd serve: internal error\n%s", traceback.format_exc())
+            return _error("internal_error", f"{type(exc).__name__}: {exc}", wcd_dialect), 0.0
+
+    def _status(self, client: _Client, msg: dict[str, Any], task: str) -> dict[str, Any]:
+        """On a control thread: a task's status, never in the middle of a change to it."""
+        with self._task_lock(task):
+            return client.session.handle(msg)
+
+    def _plan(self, client: _Client, msg: dict[str, Any]) -> dict[str, Any]:
+        """On the planner worker: one planner request, and the save it calls for."""
+        session = client.session
+        lock = self._task_lock(session.task if _writes_task_state(msg) else None)
+        with lock:
+            reply = session.handle(msg)
+        if "record" in reply and session.task is not None:
+            client.feedbacks += 1
+            every = self.config.save_every
+            if self.config.state_dir is not None and every and client.feedbacks % every == 0:
+                # saved before the reply leaves: an acknowledged feedback is on disk
+                self.store.save(session.task)
+        return reply
+
+
+class _Client:
+    """What the server keeps per connection: its session and its feedback count."""
+
+    def __init__(self, session: Session) -> None:
+        self.session = session
+        self.feedbacks = 0
 
 
 class BackgroundServer:
@@ -292,7 +687,8 @@ class BackgroundServer:
         return self
 
     def stop(self) -> None:
-        asyncio.run_coroutine_threadsafe(self.server.stop(), self._loop).result(timeout=60)
+        timeout = self.server.config.shutdown_timeout + 60
+        asyncio.run_coroutine_threadsafe(self.server.stop(), self._loop).result(timeout=timeout)
         self._loop.call_soon_threadsafe(self._loop.stop)
         self._thread.join(timeout=30)
         self.server.close()

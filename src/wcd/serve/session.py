@@ -29,7 +29,7 @@ from wcd.serve.core import SessionCore
 from wcd.serve.dialect_lingbot import FramePadding, LingBotDialect
 from wcd.serve.dialect_openpi import OpenPiDialect
 from wcd.serve.dialect_wcd import WcdDialect
-from wcd.serve.errors import ERROR_CODES, ProtocolError
+from wcd.serve.errors import ERROR_CODES, ProtocolError, brief
 from wcd.serve.inputs import InputReader
 from wcd.wam.protocol import WorldActionModel
 
@@ -81,9 +81,10 @@ class Session:
         """What the server announces on connect: the backbone, the observation it reads, the
         planner's settings and the messages it answers."""
         spec, cfg, inputs = self.spec, self.planner.config, self.inputs
+        # each image key's own shape: with several keys, the frame's width split among them
         obs: dict[str, Any] = {
-            key: {"shape": list(spec.frame_shape), "dtype": inputs.frame_dtype.str}
-            for key in self.config.image_keys
+            key: {"shape": list(shape), "dtype": inputs.frame_dtype.str}
+            for key, shape in inputs.image_shapes.items()
         }
         if inputs.cameras:  # any size: the backbone resizes each camera itself
             obs = {key: {"shape": [-1, -1, 3], "dtype": "|u1"} for key in inputs.cameras}
@@ -120,5 +121,5 @@ class Session:
         raise ProtocolError(
             "unknown_message",
             "unknown message: expected 'type' (wcd), 'reset', 'compute_kv_cache' or an "
-            f"observation ('obs'); got keys {sorted(msg)[:8]}",
+            f"observation ('obs'); got keys [{', '.join(brief(k, 40) for k in sorted(msg)[:8])}]",
         )
