@@ -465,7 +465,10 @@ class Planner:
 
     # -- audit and learn ------------------------------------------------------------------------
     def observe(
-        self, observation: Observation, executed_actions: np.ndarray | Tensor | None = None
+        self,
+        observation: Observation,
+        executed_actions: np.ndarray | Tensor | None = None,
+        trailing: bool = False,
     ) -> StepRecord:
         """Audit the last decision against the real key frames it produced, and learn from it.
 
@@ -474,6 +477,9 @@ class Planner:
                 episode ended early), with their proprioception if the backbone takes it.
             executed_actions: [L', A] the actions actually executed (default: the whole chosen
                 chunk).
+            trailing: the frames are the chunk's last key frames, not its first (a client that
+                reports only the observation after the whole chunk, as openpi's do); the key
+                frames before them are masked in the audit, as those after an early end are.
 
         Returns:
             The decision's record, completed with the backward errors and training loss.
@@ -498,7 +504,8 @@ class Planner:
                 )
         t0 = time.perf_counter()
         latents, cache = self._encode(observation)
-        errors = frame_errors(pending.candidates.video.detach(), latents.detach())  # [N, K]
+        video = pending.candidates.video.detach()
+        errors = frame_errors(video, latents.detach(), trailing)  # [N, K]
         mine = errors[record.chosen]
         b = float(torch.nanmean(mine))
         next_lam = self._fusion.update(b)

@@ -359,23 +359,25 @@ def test_a_corrupt_state_file_is_moved_aside_and_the_server_serves(
 
 
 def test_openpi_style_flat_observation_keys_without_a_reset(wam, env) -> None:
-    """openpi clients send flat keys and never a reset: a default task starts the episode, and the
-    reply is openpi's `actions` [L, A]."""
+    """openpi clients send flat keys and never a reset: the prompt (else a default task) starts
+    the episode, the reply is openpi's `actions` [L, A], and the next observation is the
+    chunk's feedback."""
     from wcd.serve.session import SessionConfig
 
     cfg = ServerConfig(port=0, session=SessionConfig(default_task=TASK))
     obs, _ = env.reset(seed=0)
+    flat = {"observation/image": obs["image"], "observation/state": obs["state"]}
     with BackgroundServer(wam, cfg, planner_config(2)) as srv:  # noqa: SIM117
         with PolicyClient(port=srv.port) as client:
-            reply = client.request(
-                {
-                    "observation/image": obs["image"],
-                    "observation/state": obs["state"],
-                    "prompt": "x",
-                }
-            )
+            reply = client.request(flat)  # no prompt: the default task
             assert reply["actions"].shape == (8, 4) and reply["actions"].dtype == np.float32
             assert client.status()["task"] == TASK and client.status()["pending"]
+            reply = client.request({**flat, "prompt": TASK})  # the same task: the feedback
+            assert reply["step"] == 1 and reply["record"]["step"] == 0
+            with pytest.raises(ServerError) as info:  # a new prompt is a new task
+                client.request({**flat, "prompt": "x"})
+            assert info.value.code == "bad_request" and "'x'" in str(info.value)
+            assert client.status()["step"] == 1 and client.status()["pending"]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

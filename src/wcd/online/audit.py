@@ -17,13 +17,16 @@ import torch
 from torch import Tensor
 
 
-def frame_errors(imagined: Tensor, real: Tensor) -> Tensor:
+def frame_errors(imagined: Tensor, real: Tensor, trailing: bool = False) -> Tensor:
     """Per-frame MSE between imagined and real latent frames.
 
     Args:
         imagined: [K, C, H, W] (one candidate) or [N, K, C, H, W] (several).
         real: [K', C, H, W] with K' <= K real frames (an episode may end mid-chunk); frames
             beyond K' are compared with nothing and come back as NaN.
+        trailing: the real frames are the chunk's last K' frames instead of its first (a
+            client that reports only the observation after the whole chunk); the frames before
+            them come back as NaN.
 
     Returns:
         [K] or [N, K] float64 errors, NaN where no real frame exists.
@@ -41,8 +44,9 @@ def frame_errors(imagined: Tensor, real: Tensor) -> Tensor:
         raise ValueError("real latents contain non-finite values")
     errors = torch.full((z.shape[0], k), float("nan"), dtype=torch.float64)
     kr = real.shape[0]
-    diff = z[:, :kr].to(torch.float64) - real.to(torch.float64).unsqueeze(0)
-    errors[:, :kr] = diff.pow(2).flatten(2).mean(-1)
+    part = slice(k - kr, k) if trailing else slice(0, kr)
+    diff = z[:, part].to(torch.float64) - real.to(torch.float64).unsqueeze(0)
+    errors[:, part] = diff.pow(2).flatten(2).mean(-1)
     return errors[0] if single else errors
 
 

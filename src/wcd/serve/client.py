@@ -73,14 +73,19 @@ class PolicyClient:
 
     # -- raw ------------------------------------------------------------------------------------
     def send_raw(self, data: bytes | str) -> Any:
-        """Send one frame as is and return the decoded reply (for tests and fuzzing)."""
+        """Send one frame as is and return the decoded reply (for tests and fuzzing); a text
+        reply (the server's refusal of an openpi message) is returned as the text."""
         self._ws.send(data)
-        return unpackb(self._ws.recv())
+        reply = self._ws.recv()
+        return reply if isinstance(reply, str) else unpackb(reply)
 
     def request(self, message: dict[str, Any]) -> dict[str, Any]:
         """Send a message map; return the reply, raising ServerError on an error reply."""
         reply = self.send_raw(packb(message))
         self.last_timing = reply.pop("server_timing", {}) if isinstance(reply, dict) else {}
+        if isinstance(reply, str):  # "wcd serve refused the request (<code>): <message>"
+            code, _, text = reply.partition("): ")
+            raise ServerError(code.rpartition("(")[2] or "error", text or reply)
         if isinstance(reply, dict) and "error" in reply:
             err = reply["error"]
             raise ServerError(str(err.get("code")), str(err.get("message")))

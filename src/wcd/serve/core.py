@@ -170,10 +170,15 @@ class SessionCore:
         self.pending = True
         return actions, summary
 
-    def observe(self, observation: Observation, executed: np.ndarray | None) -> dict[str, Any]:
-        """Audit the pending chunk against its real key frames; the step's record as a map."""
+    def observe(
+        self, observation: Observation, executed: np.ndarray | None, trailing: bool = False
+    ) -> dict[str, Any]:
+        """Audit the pending chunk against its real key frames; the step's record as a map.
+
+        `trailing`: the frames are the chunk's last key frames (openpi's next observation), and
+        the ones before them are masked (`Planner.observe`)."""
         try:
-            record = self.planner.observe(observation, executed_actions=executed)
+            record = self.planner.observe(observation, executed_actions=executed, trailing=trailing)
         except (ValueError, RuntimeError) as exc:
             raise ProtocolError("bad_request", str(exc)) from None
         self.pending = False

@@ -1,12 +1,34 @@
-"""openpi's flat observation keys: an infer without ``type`` or ``obs``, answered as openpi does.
+"""openpi's messages (its `WebsocketClientPolicy`): flat observation maps, one per infer.
 
-    {"observation/image": [H, W, 3], "observation/state": [S]?, ...}
-        -> {"actions": [L, A], summary}
+    {"observation/image": [H, W, 3], "observation/state": [S]?, "prompt": str?,
+     "reset": bool?, "seed": int?}                            -> {"actions": [L, A], summary,
+                                                                  "record"?}
+    {"reset": True}                                           -> {}
 
-openpi's clients never reset, so the episode is the session's default task
-(`SessionConfig.default_task`); every key that starts with ``observation`` belongs to the
-observation map (the image and state aliases of `wcd.serve.inputs` name them). Other fields, openpi's
-``prompt`` among them, are ignored.
+openpi's clients send nothing but observations: no reset (their ``reset()`` sends nothing) and
+no feedback. The dialect therefore reads the episode and the audit from the observations:
+
+- **The prompt is the task.** An observation whose ``prompt`` differs from the running
+  episode's task starts a new episode of it, with this observation as its first. Without a
+  prompt the running episode goes on, or the session's default task
+  (`SessionConfig.default_task`) starts one.
+- **A new episode of the same prompt** needs a signal: ``"reset": True`` in the observation
+  (this observation is the new episode's first), or the message ``{"reset": True}`` alone (the
+  next observation is). openpi's runtime can send either through ``policy.infer``.
+- **The next observation is the feedback of the chunk just returned.** openpi's loop executes
+  the chunk and then asks again with the frame it sees, so that frame is the chunk's last key
+  frame and the executed actions are the whole chunk. The key frames before it were never
+  delivered and are masked in the audit (`Planner.observe(trailing=True)`), as the frames
+  after an early end are: with one frame per infer the audit compares only the imagined last
+  key frame with the real one. An observation of T frames ([T, H, W, 3]) holds the chunk's last
+  T key frames. The reply then carries the audited step's ``record``.
+
+Every map with a key that starts with ``observation`` is openpi's, and so is a map with one
+of the image keys the metadata announces (``image``) and neither ``obs`` nor ``type``: the
+image and state are read as `wcd.serve.inputs` reads them (its aliases included). Other fields
+are ignored, as openpi's own server ignores them. A refused openpi message is answered the way
+openpi's server answers a failure, with a text frame, which openpi's client raises as a
+`RuntimeError` (`Session.text_errors`); the connection stays open.
 """
 
 from __future__ import annotations
@@ -14,8 +36,13 @@ from __future__ import annotations
 from typing import Any
 
 from wcd.serve.core import SessionCore
-from wcd.serve.dialect_lingbot import FramePadding
-from wcd.serve.inputs import InputReader
+from wcd.serve.dialect_lingbot import FramePadding, is_true
+from wcd.serve.errors import ProtocolError
+from wcd.serve.inputs import InputReader, parse_seed
+from wcd.wam.protocol import Observation
+
+# the fields of an openpi message that are not observation keys and not ignored
+CONTROL_FIELDS = ("prompt", "reset", "seed")
 
 
 def observation_keys(msg: dict[str, Any]) -> list[str]:
@@ -24,7 +51,7 @@ def observation_keys(msg: dict[str, Any]) -> list[str]:
 
 
 class OpenPiDialect:
-    """Translates openpi-style infers into calls of the session core.
+    """Translates openpi's observations into calls of the session core.
 
     Args:
         core: the session's episode and planner.
@@ -37,21 +64,67 @@ class OpenPiDialect:
         self.core = core
         self.inputs = inputs
         self.padding = padding
+        self.restart = False
+        """A ``{"reset": True}`` came: the next observation starts a new episode."""
+        # the image keys a client may send flat: the configured ones or the backbone's cameras
+        self.image_keys: tuple[str, ...] = inputs.cameras or tuple(inputs.image_shapes)
+
+    def accepts(self, msg: dict[str, Any]) -> bool:
+        """Whether `msg` is one of openpi's observations (not LingBot-VA's ``obs`` message)."""
+        if "obs" in msg or is_true(msg.get("compute_kv_cache")):
+            return False
+        return bool(observation_keys(msg)) or any(k in msg for k in self.image_keys)
 
     @staticmethod
-    def accepts(msg: dict[str, Any]) -> bool:
-        """Whether `msg` holds openpi's flat observation keys."""
-        return bool(observation_keys(msg))
+    def accepts_reset(msg: dict[str, Any]) -> bool:
+        """Whether `msg` is the bare ``{"reset": True}`` (no prompt: LingBot-VA's reset has one)."""
+        return is_true(msg.get("reset")) and not any(
+            k in msg for k in ("prompt", "task", "obs", "compute_kv_cache")
+        )
+
+    def reset(self, msg: dict[str, Any]) -> dict[str, Any]:
+        """Mark the next observation as a new episode's first (nothing else changes yet)."""
+        self.restart = True
+        return {}
 
     def handle(self, msg: dict[str, Any]) -> dict[str, Any]:
-        """Answer an infer with flat observation keys: the chunk as actions [L, A]."""
+        """Answer an observation: the chunk as ``actions`` [L, A], and the audit of the chunk
+        before it where this observation was its feedback."""
         core = self.core
-        core.check_infer()
+        prompt = msg.get("prompt")
+        if prompt is not None and (not isinstance(prompt, str) or not prompt.strip()):
+            raise ProtocolError("bad_request", "'prompt' must be a non-empty string")
+        seed = parse_seed(msg.get("seed"))
+        task = prompt if prompt is not None else core.task or core.config.default_task
+        if task is None:
+            raise ProtocolError(
+                "out_of_order",
+                "the first observation needs a 'prompt' (the task), or the server a default "
+                "task (--server.session.default_task)",
+            )
         options = core.reply_options(msg)
-        observation = None
-        if core.first_step:
-            source = {k: msg[k] for k in observation_keys(msg)}
+        source = {k: v for k, v in msg.items() if k not in CONTROL_FIELDS}
+        new_episode = (
+            self.restart or is_true(msg.get("reset")) or core.task is None or task != core.task
+        )
+        if new_episode:
+            # the whole message is checked before the running episode is given up
             observation = self.inputs.observation(source, first=True)
-        actions, summary = core.decide(observation, options)
+            core.start(task, seed)
+            self.restart = False
+            return self._decide(observation, options)
+        if core.pending:  # this observation is the feedback of the chunk just returned
+            seen = self.inputs.observation(source, first=False)
+            record = core.observe(seen, None, trailing=True)
+            return {**self._decide(None, options), "record": record}
+        # the first infer after another dialect's reset reads the observation; a later one
+        # without a pending chunk (its feedback came another way) has nothing to audit
+        first = self.inputs.observation(source, first=True) if core.first_step else None
+        return self._decide(first, options)
+
+    def _decide(
+        self, observation: Observation | None, options: tuple[bool, bool]
+    ) -> dict[str, Any]:
+        actions, summary = self.core.decide(observation, options)
         self.padding.pending = False
         return {"actions": actions, **summary}

@@ -6,7 +6,8 @@
 Transport (openpi's): asyncio `websockets`, no compression, binary msgpack frames (`wcd.serve.wire`).
 On connect the server sends its metadata map; then every request gets exactly one reply, with
 ``server_timing`` (``infer_ms``, and ``prev_total_ms`` from the second request on). A refused
-request gets ``{"type": "error", "error": {"code", "message"}}`` and the connection stays open.
+request gets ``{"type": "error", "error": {"code", "message"}}`` (a text frame for an openpi
+message, as openpi's server sends its failures) and the connection stays open.
 HTTP ``GET /healthz`` answers ``OK``.
 
 Concurrency: the event loop only moves bytes. Planner requests (reset, infer, feedback) of all
@@ -572,6 +573,14 @@ class PolicyServer:
                 ws.request_received()
                 t0 = time.monotonic()
                 reply, infer_ms = await self._answer(client, data)
+                if isinstance(reply, str):  # an openpi refusal: text, as openpi's server sends
+                    self.errors += 1
+                    try:
+                        await ws.send(reply)
+                    except ConnectionClosed:
+                        break
+                    prev_total = time.monotonic() - t0
+                    continue
                 if "error" in reply:
                     self.errors += 1
                 timing = {"infer_ms": infer_ms}
@@ -603,12 +612,15 @@ class PolicyServer:
                 except Exception as exc:  # e.g. a full disk; `stop` tries every task again
                     log.error("wcd serve: could not save the task state at session end: %s", exc)
 
-    async def _answer(self, client: _Client, data: Any) -> tuple[dict[str, Any], float]:
-        """The reply to one frame and the milliseconds spent computing it."""
+    async def _answer(self, client: _Client, data: Any) -> tuple[dict[str, Any] | str, float]:
+        """The reply to one frame and the milliseconds spent computing it; a refusal of an
+        openpi message is its text (`Session.text_errors`)."""
         wcd_dialect = True
+        text = False
         try:
             msg = await self._decode(data)
             wcd_dialect = isinstance(msg, dict) and "type" in msg
+            text = client.session.text_errors(msg)
             kind = msg.get("type") if isinstance(msg, dict) else None
             t1 = time.monotonic()
             if not isinstance(msg, dict) or kind == "metadata":
@@ -626,10 +638,14 @@ class PolicyServer:
         except WireError as exc:
             return _error(exc.code, str(exc)), 0.0
         except ProtocolError as exc:
+            if text:
+                return f"wcd serve refused the request ({exc.code}): {exc.message}", 0.0
             return _error(exc.code, exc.message, wcd_dialect), 0.0
         except Exception as exc:  # a bug: answer, log, keep serving
             self.crashes += 1
             log.error("wcd serve: internal error\n%s", traceback.format_exc())
+            if text:
+                return f"wcd serve failed (internal_error): {type(exc).__name__}: {exc}", 0.0
             return _error("internal_error", f"{type(exc).__name__}: {exc}", wcd_dialect), 0.0
 
     def _status(self, client: _Client, msg: dict[str, Any], task: str) -> dict[str, Any]:

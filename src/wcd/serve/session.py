@@ -9,8 +9,12 @@ Three message formats share one session, told apart per message:
   (the key-frame observation maps) and ``state`` (the executed action array) is the feedback; a
   map with ``obs`` is an infer whose reply is ``{"action": [A, F, N]}`` (action channels, latent
   frames, actions per latent frame).
-- **openpi** (`wcd.serve.dialect_openpi`): an infer with openpi's flat keys
-  (``observation/image``, ``observation/state``) gets openpi's reply, ``{"actions": [L, A]}``.
+- **openpi** (`wcd.serve.dialect_openpi`; openpi's `WebsocketClientPolicy`): a flat
+  observation map (``observation/image``, ``observation/state``, or the announced ``image`` and
+  ``state``) with an optional ``prompt`` (the task) gets openpi's reply, ``{"actions": [L, A]}``;
+  the next observation is the feedback of that chunk, and ``{"reset": True}`` alone starts a new
+  episode at the next one. Its refusals are text frames (`Session.text_errors`), which openpi's
+  client raises.
 
 Each dialect translates its messages into the calls of one `SessionCore` (reset, infer,
 feedback over the planner); `InputReader` checks and converts the arrays they carry. Every
@@ -66,6 +70,8 @@ class Session:
         self.wcd = WcdDialect(self.core, self.inputs, self.metadata)
         self.lingbot = LingBotDialect(self.core, self.inputs, padding)
         self.openpi = OpenPiDialect(self.core, self.inputs, padding)
+        self.first_dialect: str | None = None
+        """"openpi" or "other": the dialect of the connection's first message (`text_errors`)."""
         # the backbone's declared capabilities as the session applies them (robot action units,
         # composed cameras), for checks against the backbone's own methods
         self._to_robot = self.core.to_robot
@@ -102,8 +108,18 @@ class Session:
             "n_candidates": cfg.n_candidates,
             "selector": cfg.selector,
             "messages": ["reset", "infer", "feedback", "metadata", "status"],
-            "dialects": ["wcd", "lingbot"],
+            "dialects": ["wcd", "lingbot", "openpi"],
             "frames_per_latent": inputs.frames_per_latent,
+            # what openpi's client sends: the observation's keys flat in the map, the task as
+            # its prompt; the next observation is the chunk's feedback, so a loop must execute
+            # the whole chunk (action_horizon = chunk_length) before it asks again
+            "openpi": {
+                "observation": sorted(obs),
+                "prompt": "the task; a new prompt starts a new episode",
+                "reset": "{'reset': True} alone, or in an observation: a new episode",
+                "action_horizon": spec.chunk_length,
+                "default_task": self.config.default_task,
+            },
         }
 
     def handle(self, msg: Any) -> dict[str, Any]:
@@ -114,12 +130,36 @@ class Session:
             raise ProtocolError("bad_request", "message keys must be strings")
         if "type" in msg:
             return self.wcd.handle(msg)
-        if self.lingbot.accepts(msg):
-            return self.lingbot.handle(msg)
+        # openpi's before LingBot-VA's: an openpi observation may carry "reset", and a bare
+        # reset (no prompt) is openpi's; LingBot-VA's messages hold "obs" or a prompt instead
+        if self.openpi.accepts_reset(msg):
+            return self.openpi.reset(msg)
         if self.openpi.accepts(msg):
             return self.openpi.handle(msg)
+        if self.lingbot.accepts(msg):
+            return self.lingbot.handle(msg)
         raise ProtocolError(
             "unknown_message",
-            "unknown message: expected 'type' (wcd), 'reset', 'compute_kv_cache' or an "
-            f"observation ('obs'); got keys [{', '.join(brief(k, 40) for k in sorted(msg)[:8])}]",
+            "unknown message: expected 'type' (wcd), 'reset', 'compute_kv_cache', an observation "
+            f"('obs') or openpi's flat observation keys ({', '.join(self.openpi.image_keys)}, "
+            "'observation/image'); got keys "
+            f"[{', '.join(brief(k, 40) for k in sorted(msg)[:8])}]",
         )
+
+    def text_errors(self, msg: Any) -> bool:
+        """Whether a refusal of `msg` is sent as a text frame, as openpi's server sends its
+        failures: openpi's client raises on a text reply, where a map would reach its caller as
+        a result without ``actions``.
+
+        Text for openpi's messages on a connection whose first message was openpi's: a client
+        that began in another dialect (wcd, LingBot-VA) reads maps only, whatever it sends.
+        The server asks this of every decoded message, so the first one fixes the dialect."""
+        openpi = (
+            isinstance(msg, dict)
+            and "type" not in msg
+            and all(isinstance(k, str) for k in msg)
+            and (self.openpi.accepts_reset(msg) or self.openpi.accepts(msg))
+        )
+        if self.first_dialect is None and isinstance(msg, dict):
+            self.first_dialect = "openpi" if openpi else "other"
+        return openpi and self.first_dialect == "openpi"
