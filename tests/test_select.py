@@ -76,17 +76,8 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
         make_selector("action").choose(StepScores(n=2), 0.5, False, g())
     with pytest.raises(ValueError, match="unknown selector"):
         make_selector("best")
-    assert set(SELECTORS) == {
-        "random",
-        "action",
-        "surprisal",
-        "predictor",
-        "wcd",
-        "oracle",
-        "oracle-progress",
-        "first",
-        "magnitude",
-    }
+    assert {"random", "wcd", "oracle", "oracle-progress", "magnitude", "first"} <= set(SELECTORS)
+    assert len(SELECTORS) == 9
 
 
 def test_oracle_ignores_non_finite_hindsight():

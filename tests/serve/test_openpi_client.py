@@ -18,13 +18,9 @@ import base64
 import contextlib
 import json
 import os
-import queue
-import re
 import subprocess
 import sys
 import tempfile
-import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -32,7 +28,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.serve.conftest import TASK, planner_config
+from tests.serve.conftest import TASK, ServeProcess, planner_config
 from wcd.envs import MetaWorldEnv
 from wcd.planner import Planner
 from wcd.wam.protocol import Observation
@@ -127,40 +123,19 @@ def openpi_python() -> Path:
 @contextlib.contextmanager
 def wcd_serve(wam: Any, tmp_path: Path) -> Iterator[int]:
     """`wcd serve` as a robot would run it, with the planner of `planner_config(N)`; its port."""
-    from wcd.wam.tiny import save_model
-
     cfg = planner_config(N)
-    cmd = [sys.executable, "-m", "wcd.cli", "serve", "--server.port", "0", "--threads", "1"]
-    cmd += ["--planner.n_candidates", str(N), "--planner.selector", cfg.selector]
-    cmd += ["--planner.seed", str(cfg.seed)]
     pred = cfg.predictor
-    cmd += ["--planner.predictor.warmup", str(pred.warmup)]
-    cmd += ["--planner.predictor.train_steps", str(pred.train_steps)]
-    cmd += ["--planner.predictor.hidden", str(pred.hidden)]
-    if wam.spec.name != "tiny-wam:reference":  # the test backbone, whatever it is, as a folder
-        save_model(wam.net, tmp_path / "ckpt")
-        cmd += ["--checkpoint", str(tmp_path / "ckpt")]
-    env = {k: v for k, v in os.environ.items() if k != "WCD_API_KEY"}
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
-    )
-    lines: queue.Queue[str] = queue.Queue()
-    reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout or []], daemon=True)
-    reader.start()
-    output: list[str] = []
-    try:
-        port = None
-        deadline = time.monotonic() + 120
-        while port is None and time.monotonic() < deadline and proc.poll() is None:
-            with contextlib.suppress(queue.Empty):
-                output.append(lines.get(timeout=0.5))
-                found = re.search(r"listening on ws://127\.0\.0\.1:(\d+)", output[-1])
-                port = int(found.group(1)) if found else None
-        assert port is not None, "".join(output)
-        yield port
-    finally:
-        proc.terminate()
-        proc.wait(timeout=60)
+    args = ["--planner.n_candidates", str(N), "--planner.selector", cfg.selector]
+    args += ["--planner.seed", str(cfg.seed)]
+    args += ["--planner.predictor.warmup", str(pred.warmup)]
+    args += ["--planner.predictor.train_steps", str(pred.train_steps)]
+    args += ["--planner.predictor.hidden", str(pred.hidden)]
+    with ServeProcess(wam, tmp_path, args) as srv:
+        try:
+            yield srv.port
+        finally:
+            srv.proc.terminate()
+            srv.proc.wait(timeout=60)
 
 
 class OpenPiDriver:

@@ -3,15 +3,8 @@ planner (our messages and LingBot-VA's), error replies, concurrent sessions, res
 
 from __future__ import annotations
 
-import contextlib
-import os
-import queue
-import re
 import signal
-import subprocess
-import sys
 import threading
-import time
 import urllib.request
 
 import msgpack
@@ -19,7 +12,7 @@ import numpy as np
 import pytest
 from websockets.exceptions import ConnectionClosedError, InvalidStatus
 
-from tests.serve.conftest import TASK, planner_config
+from tests.serve.conftest import TASK, ServeProcess, planner_config
 from wcd.envs import MetaWorldEnv
 from wcd.planner import Planner
 from wcd.rollout.agents import PlannerAgent
@@ -387,49 +380,21 @@ def test_wcd_serve_saves_every_acknowledged_feedback_on_a_stop_signal(
     """`wcd serve` as systemd or a container runtime runs it: with ``save_every 0`` nothing is
     saved along the way, so every acknowledged row on disk was written by the graceful stop."""
     from wcd.online.state import TaskState
-    from wcd.wam.tiny import save_model
 
     state_dir = tmp_path / "state"
-    cmd = [sys.executable, "-m", "wcd.cli", "serve", "--server.port", "0", "--threads", "1"]
-    cmd += ["--server.state_dir", str(state_dir), "--server.save_every", "0"]
-    cmd += ["--planner.n_candidates", "2"]
-    if wam.spec.name != "tiny-wam:reference":  # the test backbone, whatever it is, as a folder
-        save_model(wam.net, tmp_path / "ckpt")
-        cmd += ["--checkpoint", str(tmp_path / "ckpt")]
-    env_vars = {k: v for k, v in os.environ.items() if k != "WCD_API_KEY"}
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env_vars
-    )
-    lines: queue.Queue[str] = queue.Queue()
-    reader = threading.Thread(target=lambda: [lines.put(x) for x in proc.stdout or []], daemon=True)
-    reader.start()
-    output: list[str] = []
-    try:
-        port = None
-        deadline = time.monotonic() + 120
-        while port is None and time.monotonic() < deadline and proc.poll() is None:
-            with contextlib.suppress(queue.Empty):
-                output.append(lines.get(timeout=0.5))
-                found = re.search(r"listening on ws://127\.0\.0\.1:(\d+)", output[-1])
-                port = int(found.group(1)) if found else None
-        assert port is not None, "".join(output)
-        client = PolicyClient(port=port)
+    args = ["--server.state_dir", str(state_dir), "--server.save_every", "0"]
+    with ServeProcess(wam, tmp_path, [*args, "--planner.n_candidates", "2"]) as srv:
+        client = PolicyClient(port=srv.port)
         remote = run_remote_episode(client, env, seed=4, max_steps=STEPS)
         acknowledged = client.status()["buffer"]
         assert acknowledged == len(remote.records) == STEPS // 8
         assert not list(state_dir.glob("*.safetensors"))  # save_every 0: nothing saved yet
-        proc.send_signal(sig)  # the client is still connected, as a robot would be
-        assert proc.wait(timeout=60) == 0
+        srv.proc.send_signal(sig)  # the client is still connected, as a robot would be
+        assert srv.proc.wait(timeout=60) == 0
         client.close()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait(timeout=30)
-        reader.join(timeout=10)
-    while not lines.empty():
-        output.append(lines.get())
+    output = srv.output()
     (saved,) = state_dir.glob("*.safetensors")
     state = TaskState.load(saved)
-    assert state.task == TASK and len(state.buffer) == acknowledged, "".join(output)
+    assert state.task == TASK and len(state.buffer) == acknowledged, output
     assert state.episodes == 1
-    assert "Traceback" not in "".join(output)
+    assert "Traceback" not in output
