@@ -82,3 +82,16 @@ def test_planner_config_round_trips_and_literals_are_choices(capsys):
         parser.parse_args(["--planner.selector", "best"])
     with pytest.raises(ValueError, match="unknown PlannerConfig fields"):
         from_dict(PlannerConfig, {"n": 3})
+
+
+def test_version_and_python_dash_m(capsys) -> None:
+    import wcd
+    from wcd.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["--version"])
+    assert exc.value.code == 0 and capsys.readouterr().out.strip() == f"wcd {wcd.__version__}"
+    done = subprocess.run(
+        [sys.executable, "-m", "wcd", "--version"], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0 and done.stdout.strip() == f"wcd {wcd.__version__}"

@@ -13,6 +13,8 @@ import importlib
 import sys
 from typing import Any, TypeVar
 
+from wcd import __version__
+
 T = TypeVar("T", bound=Any)
 
 # verb -> (module, one-line help)
@@ -56,6 +58,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="wcd",
         description="World-Coherent Decoding: self-verifying test-time planning for WAMs.",
     )
+    parser.add_argument("--version", action="version", version=f"wcd {__version__}")
     sub = parser.add_subparsers(dest="verb", metavar="VERB")
     sub.required = True
     for verb, (_, help_text) in VERBS.items():
@@ -66,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    if not argv or argv[0] not in VERBS:
+    if not argv or argv[0] not in VERBS:  # help, --version, or an unknown verb
         parser.parse_args(argv)  # prints help or the unknown-verb error, then exits
         return 2
     verb, rest = argv[0], argv[1:]

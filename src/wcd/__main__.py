@@ -1,0 +1,7 @@
+"""``python -m wcd``: the `wcd` command."""
+
+import sys
+
+from wcd.cli import main
+
+sys.exit(main())
