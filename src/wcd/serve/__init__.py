@@ -16,9 +16,10 @@ import importlib
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
+    from wcd.serve.background import BackgroundServer
     from wcd.serve.client import PolicyClient, ServerError
     from wcd.serve.runtime import RemoteEpisode, run_lingbot_episode, run_remote_episode
-    from wcd.serve.server import BackgroundServer, PolicyServer, ServerConfig
+    from wcd.serve.server import PolicyServer, ServerConfig
     from wcd.serve.session import (
         ERROR_CODES,
         PROTOCOL_VERSION,
@@ -34,9 +35,9 @@ _WHERE = {
     "RemoteEpisode": "wcd.serve.runtime",
     "run_lingbot_episode": "wcd.serve.runtime",
     "run_remote_episode": "wcd.serve.runtime",
-    "BackgroundServer": "wcd.serve.server",
+    "BackgroundServer": "wcd.serve.background",
     "PolicyServer": "wcd.serve.server",
-    "ServerConfig": "wcd.serve.server",
+    "ServerConfig": "wcd.serve.server_config",
     "ERROR_CODES": "wcd.serve.session",
     "PROTOCOL_VERSION": "wcd.serve.session",
     "ProtocolError": "wcd.serve.session",

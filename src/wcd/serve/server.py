@@ -38,26 +38,24 @@ import functools
 import hmac
 import http
 import logging
-import os
 import threading
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
-from websockets.frames import DATA_OPCODES, CloseCode, Frame
+from websockets.frames import CloseCode
 from websockets.http11 import Request, Response
-from websockets.protocol import State
 
 from wcd.online.state import CorruptStateError, TaskStateStore, read_header
 from wcd.planner import PlannerConfig
 from wcd.scores.features import feature_dims
-from wcd.serve.config import SessionConfig
+from wcd.serve.connection import TimedConnection, peer
 from wcd.serve.errors import ProtocolError
+from wcd.serve.server_config import ServerConfig, read_api_key_file
 from wcd.serve.session import Session
 from wcd.serve.wire import WireError, packb, unpackb
 from wcd.wam.protocol import WorldActionModel
@@ -78,93 +76,6 @@ MAX_QUEUED_FRAMES = 2
 protocol is request/reply, so a client never has more than one request in flight."""
 
 
-@dataclass(frozen=True)
-class ServerConfig:
-    """Where the server listens, what it accepts and how long it waits."""
-
-    host: str = "127.0.0.1"
-    """Interface to bind; 127.0.0.1 keeps the server local (use 0.0.0.0 only behind a firewall)."""
-    port: int = 8000
-    """TCP port (0: any free port, see `PolicyServer.port`)."""
-    api_key: str | None = None
-    """Required in every handshake as `Authorization: Api-Key <key>` when set. On the command line
-    it is visible to every user of the machine (ps); prefer $WCD_API_KEY or api_key_file there."""
-    api_key_file: str | None = None
-    """A file holding the API key (surrounding whitespace is stripped); instead of api_key."""
-    max_message_bytes: int = 64 * 2**20
-    """Largest request accepted; websockets closes a connection that sends a larger one with
-    code 1009 before buffering more than this."""
-    max_connections: int = 32
-    """Most websocket connections open at once; a handshake beyond them gets HTTP 503."""
-    ping_interval: float = 20.0
-    """Seconds between keepalive pings (0: no pings). Clients' websocket libraries answer pings
-    on their own, also while the robot executes a chunk."""
-    ping_timeout: float = 20.0
-    """Seconds to wait for a ping's pong before closing the connection with code 1011 (0: wait
-    forever)."""
-    handshake_timeout: float = 10.0
-    """Seconds a client has to complete the opening handshake (0: no limit)."""
-    idle_timeout: float = 600.0
-    """Seconds a connection may wait between a reply and the first byte of its next request
-    before it is closed with code 1000 (0: no limit)."""
-    read_timeout: float = 60.0
-    """Seconds a request may take to arrive once its first byte has (0: no limit); a slower one
-    closes the connection with code 1008."""
-    shutdown_timeout: float = 30.0
-    """Seconds a graceful stop waits for requests under way before dropping their connections
-    (their task states are still saved)."""
-    state_dir: str | None = None
-    """Folder of the per-task online state (saved after every feedback, restored on restart)."""
-    save_every: int = 1
-    """Save a task's state every this many feedbacks (0: only when a session ends or the server
-    stops)."""
-    session: SessionConfig = field(default_factory=SessionConfig)
-    """Observation keys and reply options of every session."""
-
-    def __post_init__(self) -> None:
-        if not 0 <= self.port < 65536:
-            raise ValueError(f"port must be in [0, 65535], got {self.port}")
-        if self.max_message_bytes < 1024:
-            raise ValueError("max_message_bytes must be at least 1024")
-        if self.max_connections < 1:
-            raise ValueError(f"max_connections must be >= 1, got {self.max_connections}")
-        if self.save_every < 0:
-            raise ValueError("save_every must be >= 0")
-        if self.api_key is not None and not self.api_key:
-            raise ValueError("api_key must be non-empty when set")
-        if self.api_key is not None and self.api_key_file is not None:
-            raise ValueError("set api_key or api_key_file, not both")
-        for name in (
-            "ping_interval",
-            "ping_timeout",
-            "handshake_timeout",
-            "idle_timeout",
-            "read_timeout",
-            "shutdown_timeout",
-        ):
-            value = getattr(self, name)
-            if not value >= 0:  # NaN too
-                raise ValueError(f"{name} must be >= 0 seconds (0: no limit), got {value}")
-
-
-def read_api_key_file(path: str | os.PathLike[str]) -> str:
-    """The API key stored in `path`; a ValueError when it cannot be read or is empty.
-
-    A file that other users can read is accepted with a warning: it is the operator's choice,
-    but it defeats the point of keeping the key off the command line.
-    """
-    try:
-        key = Path(path).read_text(encoding="utf-8").strip()
-        mode = Path(path).stat().st_mode
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"cannot read the API key file {path}: {exc}") from None
-    if not key:
-        raise ValueError(f"the API key file {path} is empty")
-    if mode & 0o077:
-        log.warning("wcd serve: the API key file %s is readable by other users (chmod 600)", path)
-    return key
-
-
 def _error(code: str, message: str, dialect_wcd: bool = True) -> dict[str, Any]:
     reply: dict[str, Any] = {"error": {"code": code, "message": message}}
     if dialect_wcd:
@@ -179,132 +90,6 @@ def _writes_task_state(msg: dict[str, Any]) -> bool:
     if kind is not None:
         return kind != "infer"
     return bool(msg.get("reset") or msg.get("compute_kv_cache"))
-
-
-class _Connection(ServerConnection):
-    """A server connection that times its client's requests and says when it is gone.
-
-    Between a reply and the next request two clocks run: the idle clock until the first byte of
-    the next request arrives, then the read clock until its last byte has. Keepalive traffic
-    (pings, pongs) moves neither. `PolicyServer` sets the timeouts when it admits the connection.
-    """
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.idle_timeout: float | None = None
-        self.read_timeout: float | None = None
-        self.on_lost: Callable[[_Connection], None] | None = None
-        """Called once when the TCP connection is gone (frees its slot under the cap)."""
-        self.busy = False
-        """A request was received and its reply is not sent yet."""
-        self.timed_out: str | None = None
-        """Why the server closed this connection on a timeout ("idle" or "read")."""
-        self._waiting = False
-        self._idle_deadline: float | None = None
-        self._timer: asyncio.TimerHandle | None = None
-        self._timer_kind: str | None = None
-        self._closing: asyncio.Task[None] | None = None
-
-    # -- the two clocks -------------------------------------------------------------------------
-    def expect_request(self) -> None:
-        """Start the idle clock: the previous reply is sent, the next request may come."""
-        self.busy = False
-        self._waiting = True
-        self._idle_deadline = None
-        if self.idle_timeout is not None:
-            self._idle_deadline = self.loop.time() + self.idle_timeout
-        self._rearm()
-
-    def request_received(self) -> None:
-        """Stop both clocks: a whole request is here and is being answered."""
-        self.busy = True
-        self._waiting = False
-        self._cancel_timer()
-
-    def _request_started(self) -> bool:
-        # Bytes of a frame that is not complete yet, or the first fragments of a message. Control
-        # frames are small and complete within one read, so keepalive leaves both unset.
-        proto = self.protocol
-        return bool(proto.reader.buffer) or proto.current_size is not None
-
-    def _rearm(self) -> None:
-        if not self._waiting or self.protocol.state is not State.OPEN:
-            self._cancel_timer()
-            return
-        if self._request_started():
-            if self._timer_kind != "read":
-                self._cancel_timer()
-                if self.read_timeout is not None:
-                    self._timer = self.loop.call_later(self.read_timeout, self._read_expired)
-                    self._timer_kind = "read"
-        elif self._timer_kind != "idle":
-            self._cancel_timer()
-            if self._idle_deadline is not None:
-                self._timer = self.loop.call_at(self._idle_deadline, self._idle_expired)
-                self._timer_kind = "idle"
-
-    def _cancel_timer(self) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-        self._timer, self._timer_kind = None, None
-
-    def _read_expired(self) -> None:
-        self._timer, self._timer_kind = None, None
-        if self.protocol.state is not State.OPEN:
-            return
-        self.timed_out = "read"
-        log.info(
-            "wcd serve: %s: a request took more than %g s to arrive; closing",
-            _peer(self),
-            self.read_timeout,
-        )
-        # fail, not close: a client that trickles a frame would not answer a closing handshake,
-        # and what it still sends is dropped at once instead of being buffered
-        self.protocol.fail(CloseCode.POLICY_VIOLATION, "request not received in time")
-        self.send_data()
-        self.transport.close()
-
-    def _idle_expired(self) -> None:
-        self._timer, self._timer_kind = None, None
-        if self.protocol.state is not State.OPEN:
-            return
-        self.timed_out = "idle"
-        log.info("wcd serve: %s: idle for %g s; closing", _peer(self), self.idle_timeout)
-        self.close_soon(CloseCode.NORMAL_CLOSURE, f"idle for more than {self.idle_timeout:g} s")
-
-    def close_soon(self, code: int, reason: str) -> None:
-        """Start the closing handshake without waiting for it."""
-        if self._closing is None and self.protocol.state is State.OPEN:
-            self._closing = self.loop.create_task(self.close(code, reason))
-
-    # -- websockets' hooks ----------------------------------------------------------------------
-    def data_received(self, data: bytes) -> None:
-        super().data_received(data)
-        self._rearm()
-
-    def process_event(self, event: Any) -> None:
-        super().process_event(event)
-        # the last frame of a message: the request is complete, even before recv() returns it
-        if isinstance(event, Frame) and event.opcode in DATA_OPCODES and event.fin:
-            self._waiting = False
-            self._cancel_timer()
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        super().connection_lost(exc)
-        self._cancel_timer()
-        if self.on_lost is not None:
-            on_lost, self.on_lost = self.on_lost, None
-            on_lost(self)
-
-
-def _peer(ws: ServerConnection) -> str:
-    try:
-        addr = ws.remote_address
-    except Exception:  # the transport is already gone
-        return "client"
-    if isinstance(addr, tuple) and len(addr) >= 2:
-        return f"{addr[0]}:{addr[1]}"
-    return str(addr)
 
 
 class PolicyServer:
@@ -354,7 +139,7 @@ class PolicyServer:
         self._task_locks: dict[str, threading.Lock] = {}
         self._task_locks_guard = threading.Lock()
         self._server: Server | None = None
-        self._admitted: set[_Connection] = set()
+        self._admitted: set[TimedConnection] = set()
         self._stopping = False
         self.connections = 0
         """Websocket connections served so far."""
@@ -403,7 +188,7 @@ class PolicyServer:
             open_timeout=cfg.handshake_timeout or None,
             ping_interval=cfg.ping_interval or None,
             ping_timeout=cfg.ping_timeout or None,
-            create_connection=_Connection,
+            create_connection=TimedConnection,
         )
         log.info("wcd serve: listening on ws://%s:%d", cfg.host, self.port)
 
@@ -484,7 +269,7 @@ class PolicyServer:
         api_key = request.headers.get_all("Api-Key")
         if len(authorization) > 1 or len(api_key) > 1:
             log.info(
-                "wcd serve: %s: refused a handshake with repeated key headers", _peer(connection)
+                "wcd serve: %s: refused a handshake with repeated key headers", peer(connection)
             )
             return connection.respond(
                 http.HTTPStatus.BAD_REQUEST, "send the Authorization or Api-Key header once\n"
@@ -505,13 +290,13 @@ class PolicyServer:
     ) -> Response | None:
         if response.status_code != http.HTTPStatus.SWITCHING_PROTOCOLS:
             return None  # /healthz, a refused key, a request that is no websocket handshake
-        assert isinstance(connection, _Connection)
+        assert isinstance(connection, TimedConnection)
         cap = self.config.max_connections
         if len(self._admitted) >= cap:
             self.refused += 1
             log.info(
                 "wcd serve: %s: refused, %d connections open (max_connections)",
-                _peer(connection),
+                peer(connection),
                 cap,
             )
             refusal = connection.respond(
@@ -545,7 +330,7 @@ class PolicyServer:
         return await self._on(self._codec, functools.partial(unpackb, max_bytes=limit), data)
 
     async def _handler(self, ws: ServerConnection) -> None:
-        assert isinstance(ws, _Connection)
+        assert isinstance(ws, TimedConnection)
         self.connections += 1
         client = _Client(
             await self._on(
@@ -561,7 +346,7 @@ class PolicyServer:
             try:
                 await ws.send(packb(client.session.metadata()))
             except ConnectionClosed:
-                log.info("wcd serve: %s closed before the metadata was sent", _peer(ws))
+                log.info("wcd serve: %s closed before the metadata was sent", peer(ws))
                 return
             prev_total: float | None = None
             while not self._stopping:
@@ -674,44 +459,3 @@ class _Client:
     def __init__(self, session: Session) -> None:
         self.session = session
         self.feedbacks = 0
-
-
-class BackgroundServer:
-    """A `PolicyServer` on its own event loop in a daemon thread (tests, notebooks, benchmarks).
-
-    with BackgroundServer(model, ServerConfig(port=0)) as srv:
-        client = PolicyClient(port=srv.port)
-    """
-
-    def __init__(
-        self,
-        model: WorldActionModel,
-        config: ServerConfig | None = None,
-        planner: PlannerConfig | None = None,
-    ) -> None:
-        self.server = PolicyServer(model, config, planner)
-        self._loop = asyncio.new_event_loop()
-        self._thread = threading.Thread(target=self._loop.run_forever, daemon=True)
-
-    @property
-    def port(self) -> int:
-        return self.server.port
-
-    def start(self) -> BackgroundServer:
-        self._thread.start()
-        asyncio.run_coroutine_threadsafe(self.server.start(), self._loop).result(timeout=30)
-        return self
-
-    def stop(self) -> None:
-        timeout = self.server.config.shutdown_timeout + 60
-        asyncio.run_coroutine_threadsafe(self.server.stop(), self._loop).result(timeout=timeout)
-        self._loop.call_soon_threadsafe(self._loop.stop)
-        self._thread.join(timeout=30)
-        self.server.close()
-        self._loop.close()
-
-    def __enter__(self) -> BackgroundServer:
-        return self.start()
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
