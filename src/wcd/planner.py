@@ -22,8 +22,7 @@ N = 1 run are candidate 0 of every N > 1 run with the same episode seed.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,8 +30,14 @@ import torch
 from torch import Tensor
 
 from wcd.base.seeds import derive_seed
+from wcd.decisions import (
+    Decision,
+    HindsightFn,
+    PlannerConfig,
+    PlannerPosition,
+    PrivilegedScores,
+)
 from wcd.online.audit import FusionWeight, frame_errors
-from wcd.online.predictor import PredictorConfig
 from wcd.online.state import TaskState, TaskStateStore
 from wcd.record import StepRecord
 from wcd.scores.effort import path_effort
@@ -41,7 +46,6 @@ from wcd.scores.magnitude import action_magnitude
 from wcd.scores.surprisal import (
     Surprisal,
     SurprisalAccumulator,
-    SurprisalConfig,
     draw_probes,
     replay_surprisal,
 )
@@ -49,66 +53,11 @@ from wcd.select import (
     PRIVILEGED_SCORES,
     Choice,
     Score,
-    SelectorName,
     StepScores,
     make_selector,
 )
 from wcd.wam.protocol import Candidates, Observation, WorldActionModel, encode_observation
 from wcd.wam.sampling import candidate_noise, propose
-
-
-@dataclass
-class PrivilegedScores:
-    """What a simulator that executed every candidate knows about them."""
-
-    hindsight: Tensor | None = None
-    """[N] each candidate's imagined chunk against the real frames it produced (lower: truer)."""
-    progress: Tensor | None = None
-    """[N] the task progress each candidate's chunk made (higher: more)."""
-
-
-HindsightFn = Callable[[Candidates], "Tensor | PrivilegedScores"]
-"""Privileged hook, e.g. by branching a simulator: every candidate's hindsight error ([N]), or
-`PrivilegedScores` with the progress too."""
-
-
-@dataclass(frozen=True)
-class PlannerConfig:
-    """Everything that decides how the planner chooses."""
-
-    n_candidates: int = 8
-    """N, candidates sampled per decision step."""
-    selector: SelectorName = "wcd"
-    """random, action, surprisal, predictor, wcd, magnitude, oracle or oracle-progress (and
-    first: Base's own sample with every score computed)."""
-    lambda_base: float = 0.5
-    """lambda_base, the fusion weight of the video score at the start of each episode."""
-    z_eps: float = 1e-6
-    """eps_s in the per-step z-score normalization."""
-    backward_eps: float = 1e-8
-    """eps_b in the fusion-weight update."""
-    effort_eps: float = 1e-8
-    """eps in the path-effort denominator."""
-    exploration: float = 0.0
-    """Probability of executing a uniformly random candidate instead of the selector's choice
-    (so the buffer is not fed only the predictor's favourites). Off by default."""
-    score_all: bool = False
-    """Compute every score at every step (for analysis), not only those the selector uses."""
-    seed: int = 0
-    """Seeds episodes whose seed is not given to `reset`, and the predictor's initial weights."""
-    surprisal: SurprisalConfig = field(default_factory=SurprisalConfig)
-    """Video flow surprisal."""
-    predictor: PredictorConfig = field(default_factory=PredictorConfig)
-    """Online predictor and replay buffer."""
-
-    def __post_init__(self) -> None:
-        if self.n_candidates < 1:
-            raise ValueError(f"n_candidates must be >= 1, got {self.n_candidates}")
-        if not 0.0 <= self.exploration <= 1.0:
-            raise ValueError(f"exploration must be in [0, 1], got {self.exploration}")
-        if not 0.0 <= self.lambda_base <= 1.0:
-            raise ValueError(f"lambda_base must be in [0, 1], got {self.lambda_base}")
-        make_selector(self.selector)  # validates the name
 
 
 def _per_candidate(x: Tensor | None, n: int, what: str) -> Tensor | None:
@@ -123,28 +72,6 @@ def _per_candidate(x: Tensor | None, n: int, what: str) -> Tensor | None:
 
 def _list(x: Tensor | None) -> list[float] | None:
     return None if x is None else [float(v) for v in x.detach().to(torch.float64).flatten()]
-
-
-@dataclass(frozen=True)
-class PlannerPosition:
-    """A planner's episode position between decisions (see `Planner.position`)."""
-
-    cache: Any
-    last_real: Tensor | None
-    generator: Tensor
-    """The selection stream's generator state."""
-    step: int
-
-
-@dataclass
-class Decision:
-    """The chosen action chunk and how it was chosen."""
-
-    actions: np.ndarray
-    """[L, A] the action chunk to execute."""
-    record: StepRecord
-    candidates: Candidates
-    """All N candidates (imagined latents, actions, traces) for inspection or logging."""
 
 
 @dataclass
