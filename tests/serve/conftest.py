@@ -121,3 +121,25 @@ class ServeProcess:
             self.proc.kill()
             self.proc.wait(timeout=30)
         self._reader.join(timeout=10)
+
+
+def session(model: Any, config: Any = None, n: int = 3) -> Any:
+    """A `wcd.serve.session.Session` over `model` with a fresh task-state store."""
+    from wcd.online.state import TaskStateStore
+    from wcd.scores.features import feature_dims
+    from wcd.serve.session import Session
+
+    cfg = planner_config(n)
+    return Session(model, cfg, TaskStateStore(cfg.predictor, feature_dims(model.spec)), config)
+
+
+def observation(seed: int = 0, frames: int | None = None) -> dict[str, Any]:
+    """A random observation map (image uint8 [*, 64, 64, 3], state [*, 4])."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    lead = () if frames is None else (frames,)
+    return {
+        "image": rng.integers(0, 256, (*lead, 64, 64, 3), dtype=np.uint8),
+        "state": rng.uniform(-1, 1, (*lead, 4)).astype(np.float32),
+    }

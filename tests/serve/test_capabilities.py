@@ -11,9 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from tests.serve.conftest import TASK, planner_config
-from wcd.online.state import TaskStateStore
-from wcd.scores.features import feature_dims
+from tests.serve.conftest import TASK, observation, planner_config, session
 from wcd.serve import BackgroundServer, PolicyClient, ServerConfig
 from wcd.serve.session import ProtocolError, Session
 from wcd.testing import GaussianFlowWAM
@@ -98,20 +96,6 @@ class TwoCameras(Delegate, ObservationComposer):
         if any(p.shape[:2] != (64, 32) for p in parts):
             raise ValueError("each camera needs at least 64 x 32 pixels")
         return np.concatenate(parts, axis=1)
-
-
-def session(model: WorldActionModel, n: int = 3) -> Session:
-    cfg = planner_config(n)
-    return Session(model, cfg, TaskStateStore(cfg.predictor, feature_dims(model.spec)))
-
-
-def observation(seed: int = 0, frames: int | None = None) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    lead = () if frames is None else (frames,)
-    return {
-        "image": rng.integers(0, 256, (*lead, 64, 64, 3), dtype=np.uint8),
-        "state": rng.uniform(-1, 1, (*lead, 4)).astype(np.float32),
-    }
 
 
 def first_infer(s: Session, **extra: Any) -> dict[str, Any]:

@@ -17,30 +17,14 @@ import numpy as np
 import pytest
 import torch
 
-from tests.serve.conftest import TASK, planner_config
+from tests.serve.conftest import TASK, observation, planner_config, session
 from tests.serve.test_capabilities import Delegate
-from wcd.online.state import TaskStateStore
-from wcd.scores.features import feature_dims
 from wcd.serve import BackgroundServer, PolicyClient, ServerConfig
 from wcd.serve.config import SessionConfig
 from wcd.serve.errors import ERROR_CODES, MAX_MESSAGE_CHARS
 from wcd.serve.session import ProtocolError, Session
 from wcd.serve.wire import DecodeLimits, WireError, packb, unpackb
 from wcd.wam.protocol import WorldActionModel
-
-
-def session(model: WorldActionModel, config: SessionConfig | None = None, n: int = 3) -> Session:
-    cfg = planner_config(n)
-    return Session(model, cfg, TaskStateStore(cfg.predictor, feature_dims(model.spec)), config)
-
-
-def observation(seed: int = 0, frames: int | None = None) -> dict[str, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    lead = () if frames is None else (frames,)
-    return {
-        "image": rng.integers(0, 256, (*lead, 64, 64, 3), dtype=np.uint8),
-        "state": rng.uniform(-1, 1, (*lead, 4)).astype(np.float32),
-    }
 
 
 def refused(s: Session, msg: dict[str, Any], code: str) -> ProtocolError:
