@@ -1,6 +1,7 @@
 """The planner in closed loop with the closed-form backbone and its linear world."""
 
 import json
+import time
 import warnings
 
 import numpy as np
@@ -275,3 +276,54 @@ def test_a_withdrawn_act_leaves_the_episode_as_if_it_never_ran():
     planner.observe(Observation(frames=world.execute(torch.as_tensor(d.actions))))
     with pytest.raises(RuntimeError, match="withdraw"):
         planner.withdraw(before)
+
+
+def test_background_training_gives_the_records_of_training_inside_observe(monkeypatch):
+    """The predictor trains in a thread after observe; the next decision waits for it only where
+    it scores with the predictor. Trainings are slowed down here so that a decision which did
+    not wait would read a stale predictor and choose differently."""
+    from wcd.online.predictor import OnlinePredictor
+
+    train = OnlinePredictor.train
+
+    def slow_train(self, buffer, steps=None):
+        time.sleep(0.02)
+        return train(self, buffer, steps)
+
+    monkeypatch.setattr(OnlinePredictor, "train", slow_train)
+    runs = {}
+    for background in (False, True):
+        model, cfg = make(background_training=background)
+        planner = Planner(model, cfg)
+        world = LinearWorld(model, noise=0.05, seed=1)
+        episodes = [run_episode(planner, world, seed=s) for s in (0, 1, 2)]
+        planner.settle()
+        runs[background] = (
+            json.dumps([[r.to_dict() | {"timings": None} for r in ep] for ep in episodes]),
+            planner.state.predictor.model.state_dict(),
+        )
+    (sync_records, sync_weights), (bg_records, bg_weights) = runs[False], runs[True]
+    assert sync_records == bg_records
+    records = [r for ep in json.loads(bg_records) for r in ep]
+    assert any(r["phase"] == "post-warm" for r in records)
+    assert all(isinstance(r["train_loss"], float) for r in records)
+    for k, v in sync_weights.items():
+        assert torch.equal(v, bg_weights[k]), k
+
+
+def test_an_error_in_background_training_is_raised_by_the_next_reader(monkeypatch):
+    from wcd.online.predictor import OnlinePredictor
+
+    def broken(self, buffer, steps=None):
+        raise RuntimeError("training failed")
+
+    monkeypatch.setattr(OnlinePredictor, "train", broken)
+    model, cfg = make(background_training=True)
+    planner = Planner(model, cfg)
+    world = LinearWorld(model, seed=0)
+    planner.reset("t", seed=0)
+    decision = planner.act(Observation(frames=world.initial_frames()))
+    planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
+    with pytest.raises(RuntimeError, match="training failed"):
+        planner.settle()
+    planner.settle()  # raised once; the planner goes on

@@ -58,6 +58,13 @@ class PlannerConfig:
     (so the buffer is not fed only the predictor's favourites). Off by default."""
     score_all: bool = False
     """Compute every score at every step (for analysis), not only those the selector uses."""
+    train_predictor: bool = True
+    """Train the online predictor on every audited step. Off: the predictor is neither trained
+    nor read (plain best-of-N keeps only the audit); selectors that read it refuse this."""
+    background_training: bool = True
+    """Train the online predictor in a background thread after each `observe`, overlapped with
+    the next decision's sampling; the next decision waits for it only where it reads the
+    predictor. The results are those of training inside `observe` (False), bit for bit."""
     seed: int = 0
     """Seeds episodes whose seed is not given to `reset`, and the predictor's initial weights."""
     surprisal: SurprisalConfig = field(default_factory=SurprisalConfig)
@@ -72,7 +79,12 @@ class PlannerConfig:
             raise ValueError(f"exploration must be in [0, 1], got {self.exploration}")
         if not 0.0 <= self.lambda_base <= 1.0:
             raise ValueError(f"lambda_base must be in [0, 1], got {self.lambda_base}")
-        make_selector(self.selector)  # validates the name
+        selector = make_selector(self.selector)  # validates the name
+        if not self.train_predictor and ("predictor" in selector.needs(True) or self.score_all):
+            raise ValueError(
+                f"selector {self.selector!r} (or score_all) reads the online predictor: "
+                "it needs train_predictor"
+            )
 
 
 @dataclass(frozen=True)

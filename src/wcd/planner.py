@@ -38,7 +38,8 @@ from wcd.decisions import (
     PrivilegedScores,
 )
 from wcd.online.audit import FusionWeight, frame_errors
-from wcd.online.state import TaskState, TaskStateStore
+from wcd.online.state import TaskState
+from wcd.online.store import TaskStateStore
 from wcd.record import StepRecord
 from wcd.scores.effort import path_effort
 from wcd.scores.features import Features, candidate_features, feature_dims
@@ -128,6 +129,7 @@ class Planner:
         planner seed and the episode count)."""
         if not isinstance(task, str) or not task:
             raise ValueError("task must be a non-empty string")
+        self.settle()  # the last episode's records are complete once a new one starts
         state = self.store.get(task)  # may refuse the task: then nothing here changes
         self.task, self.state = task, state
         self.state.episodes += 1
@@ -374,6 +376,8 @@ class Planner:
         features = candidate_features(candidates, self._last_real)
         timings["features"] = time.perf_counter() - t0
         if "predictor" in needs:
+            # the previous step's training, overlapped with this step's sampling, ends here
+            timings["predictor_wait"] = self.state.settle()
             t0 = time.perf_counter()
             scores.predictor = self.state.predictor.score(features)
             timings["predictor_score"] = time.perf_counter() - t0
@@ -440,12 +444,23 @@ class Planner:
         timings["audit"] = time.perf_counter() - t0
 
         assert self.state is not None
-        t0 = time.perf_counter()
         if self.config.predictor.label_all_candidates:
-            loss = self.state.learn(pending.features, errors)
+            labelled, labels = pending.features, errors
         else:
-            loss = self.state.learn(pending.features.select(record.chosen), mine.unsqueeze(0))
-        timings["predictor_train"] = time.perf_counter() - t0
+            labelled, labels = pending.features.select(record.chosen), mine.unsqueeze(0)
+        if not self.config.train_predictor:
+            pass
+        elif self.config.background_training:
+
+            def trained(loss: float, seconds: float) -> None:
+                record.train_loss = loss
+                timings["predictor_train"] = seconds
+
+            self.state.learn_in_background(labelled, labels, trained)
+        else:
+            t0 = time.perf_counter()
+            record.train_loss = self.state.learn(labelled, labels)
+            timings["predictor_train"] = time.perf_counter() - t0
 
         self._commit_latents(latents, cache, observation, executed)
         self._pending = None
@@ -453,9 +468,14 @@ class Planner:
         record.frame_errors = _list(mine)
         record.all_frame_errors = [_list(row) for row in errors]  # type: ignore[misc]
         record.backward_error = b
-        record.train_loss = loss
         record.next_lam = next_lam
         return record
+
+    def settle(self) -> None:
+        """Wait for the predictor's background training (`PlannerConfig.background_training`),
+        so that the records `observe` returned hold their training loss and time."""
+        if self.state is not None:
+            self.state.settle()
 
     def save_state(self) -> None:
         """Persist the online state of every task this planner's store holds (if it has a directory)."""

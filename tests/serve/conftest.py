@@ -125,7 +125,7 @@ class ServeProcess:
 
 def session(model: Any, config: Any = None, n: int = 3) -> Any:
     """A `wcd.serve.session.Session` over `model` with a fresh task-state store."""
-    from wcd.online.state import TaskStateStore
+    from wcd.online.store import TaskStateStore
     from wcd.scores.features import feature_dims
     from wcd.serve.session import Session
 

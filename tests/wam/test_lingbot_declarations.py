@@ -10,7 +10,7 @@ import pytest
 import torch
 from torch import nn
 
-from wcd.online.state import TaskStateStore
+from wcd.online.store import TaskStateStore
 from wcd.planner import PlannerConfig
 from wcd.scores.features import feature_dims
 from wcd.serve.session import Session

@@ -58,7 +58,7 @@ class GroupRunner:
     def __init__(
         self, sweep: SweepConfig, group: Group, state_dir: str | Path | None = None, done: int = 0
     ) -> None:
-        from wcd.online.state import TaskStateStore
+        from wcd.online.store import TaskStateStore
         from wcd.planner import Planner
         from wcd.rollout.agents import PlannerAgent, make_env
         from wcd.rollout.branching import BranchHindsight

@@ -3,7 +3,8 @@
 from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.buffer import ReplayBuffer
 from wcd.online.predictor import ErrorPredictor, OnlinePredictor, PredictorConfig
-from wcd.online.state import TaskState, TaskStateStore, atomic_save_safetensors, task_filename
+from wcd.online.state import TaskState, atomic_save_safetensors, task_filename
+from wcd.online.store import TaskStateStore
 
 __all__ = [
     "ErrorPredictor",

@@ -118,8 +118,9 @@ class OnlinePredictor:
         torch.manual_seed(seed)  # deterministic initial weights for a seed
         self.model = ErrorPredictor(dynamics_dim, motion_dim, frames, config.hidden)
         torch.random.set_rng_state(torch_state)
+        # foreach: the same numbers as the per-tensor loop, with fewer kernel launches
         self.optimizer = torch.optim.Adam(
-            self.model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+            self.model.parameters(), lr=config.lr, weight_decay=config.weight_decay, foreach=True
         )
         self.generator = torch.Generator().manual_seed(seed)
         self.updates = 0

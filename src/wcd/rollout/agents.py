@@ -79,13 +79,19 @@ class PlannerAgent(Agent):
     ) -> None:
         super().__init__(*chunk_geometry(planner.model))
         self.planner, self.keep, self.hindsight = planner, keep, hindsight
-        self.decisions: list[DecisionLog] = []
-        """The episode's decision steps, in order (cleared by `start`)."""
+        self._decisions: list[DecisionLog] = []
         self._decision: Decision | None = None
         self._before: np.ndarray = np.zeros((0, 0, 3), np.uint8)
 
+    @property
+    def decisions(self) -> list[DecisionLog]:
+        """The episode's decision steps, in order (cleared by `start`), their records complete
+        (the predictor's background training waited for)."""
+        self.planner.settle()
+        return self._decisions
+
     def start(self, task: str, seed: int, image: np.ndarray, state: np.ndarray) -> np.ndarray:
-        self.decisions = []
+        self._decisions = []
         self.planner.reset(task, seed=seed)
         self._before = image
         first = Observation(frames=image[None], state=state[None])
@@ -99,7 +105,7 @@ class PlannerAgent(Agent):
             executed_actions=outcome.executed,
         )
         keep = self.keep
-        self.decisions.append(
+        self._decisions.append(
             DecisionLog(
                 record=record,
                 imagined=self._decision.candidates.video.detach().clone() if keep else None,

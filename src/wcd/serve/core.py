@@ -183,6 +183,7 @@ class SessionCore:
             raise ProtocolError("bad_request", str(exc)) from None
         self.pending = False
         self.step += 1
+        self.planner.settle()  # the reply carries the step's training loss
         return jsonable(record.to_dict())
 
     def summary(self, decision: Decision, options: tuple[bool, bool]) -> dict[str, Any]:

@@ -50,7 +50,8 @@ from websockets.exceptions import ConnectionClosed
 from websockets.frames import CloseCode
 from websockets.http11 import Request, Response
 
-from wcd.online.state import CorruptStateError, TaskStateStore, read_header
+from wcd.online.state import CorruptStateError, read_header
+from wcd.online.store import TaskStateStore
 from wcd.planner import PlannerConfig
 from wcd.scores.features import feature_dims
 from wcd.serve.connection import TimedConnection, peer
