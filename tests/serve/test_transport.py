@@ -494,3 +494,26 @@ def test_the_api_key_comes_from_a_file_or_the_environment(wam, tmp_path, caplog)
     (tmp_path / "empty").write_text("\n")
     with pytest.raises(ValueError, match="empty"):
         server_module.PolicyServer(wam, ServerConfig(api_key_file=str(tmp_path / "empty")))
+
+
+def test_a_request_running_past_the_shutdown_timeout_loses_its_connection(
+    wam, monkeypatch, caplog
+) -> None:
+    """Stopping waits `shutdown_timeout` for a running request, then drops its connection; the
+    save still waits for the planner (the request finishes on the worker)."""
+    with slow_session(monkeypatch, {"infer"}) as started:
+        srv = BackgroundServer(wam, ServerConfig(port=0, shutdown_timeout=0.5), planner_config(2))
+        srv.start()
+        busy = PolicyClient(port=srv.port)
+        busy.reset(TASK, seed=0)
+        thread, out = in_thread(lambda: busy.infer(FRAME, STATE))
+        assert started.wait(30)
+        t0 = time.monotonic()
+        with caplog.at_level(logging.WARNING, logger="wcd.serve.server"):
+            srv.stop()
+        stopped = time.monotonic() - t0
+        thread.join(30)
+    assert "still running after 0.5 s" in caplog.text
+    # the worker finished the slow request before the save; the client never got its reply
+    assert SLOW - 0.5 <= stopped < SLOW + 10
+    assert isinstance(out.get("error"), ConnectionClosed | OSError)

@@ -221,9 +221,10 @@ class PolicyServer:
                 if not conn.busy:  # a busy one closes itself once its reply is sent
                     conn.close_soon(CloseCode.GOING_AWAY, "server shutting down")
             try:
-                async with asyncio.timeout(self.config.shutdown_timeout):
-                    await server.wait_closed()
-            except TimeoutError:
+                # shielded: on a timeout the wait goes on below, after the connections are dropped
+                closed = asyncio.shield(server.wait_closed())
+                await asyncio.wait_for(closed, self.config.shutdown_timeout)
+            except asyncio.TimeoutError:  # TimeoutError from 3.11 on; its own class on 3.10
                 busy = [conn for conn in self._admitted if conn.busy]
                 log.warning(
                     "wcd serve: %d request(s) still running after %g s; dropping their connections",
