@@ -15,6 +15,7 @@ from dataclasses import replace
 import pytest
 import torch
 
+from wcd.testing.lingbot import CHANNELS, text_encoder, tiny_random_lingbot
 from wcd.wam.lingbot import ENV_VAR, lingbot_source
 
 pytestmark = pytest.mark.skipif(
@@ -25,77 +26,14 @@ pytestmark = pytest.mark.skipif(
     ),
 )
 
-C = 8  # latent channels
-TEXT_DIM = 16
+C = CHANNELS  # latent channels
 
 
-def text_encoder(prompt: str) -> torch.Tensor:
-    """A deterministic stand-in for UMT5: [6, TEXT_DIM] per prompt."""
-    from wcd.base.seeds import derive_seed
-
-    g = torch.Generator().manual_seed(derive_seed("text", prompt))
-    return torch.randn(6, TEXT_DIM, generator=g)
-
-
-def build(
-    guidance: float = 3.0,
-    dtype: torch.dtype = torch.float32,
-    seed: int = 0,
-    channels: int = C,
-    **config,
-):
+def build(**kwargs):
+    """`wcd.testing.lingbot.tiny_random_lingbot`, skipping where the lingbot extra is absent."""
     pytest.importorskip("diffusers")
     pytest.importorskip("einops")
-    from diffusers import AutoencoderKLWan
-
-    from wcd.wam.lingbot import LingBotConfig, LingBotWAM, import_lingbot
-
-    lb = import_lingbot()
-    torch.manual_seed(seed)
-    transformer = lb.model.WanTransformer3DModel(
-        patch_size=[1, 2, 2],
-        num_attention_heads=2,
-        attention_head_dim=12,
-        in_channels=channels,
-        out_channels=channels,
-        action_dim=6,
-        text_dim=TEXT_DIM,
-        freq_dim=32,
-        ffn_dim=48,
-        num_layers=2,
-        cross_attn_norm=True,
-        rope_max_seq_len=64,
-        attn_mode="torch",
-    ).to(dtype)
-    # a tiny Wan2.2-style VAE: residual, 2x2 patchified input, 16x spatial, 4x temporal
-    vae = AutoencoderKLWan(
-        base_dim=8,
-        z_dim=channels,
-        dim_mult=[1, 2, 2, 2],
-        num_res_blocks=1,
-        temperal_downsample=[False, True, True],
-        is_residual=True,
-        in_channels=12,
-        out_channels=12,
-        patch_size=2,
-        scale_factor_spatial=16,
-        latents_mean=[0.1] * channels,
-        latents_std=[2.0] * channels,
-    )
-    cfg = LingBotConfig(
-        height=32,
-        width=64,
-        frames=2,
-        action_per_frame=4,
-        frames_per_latent=4,
-        action_channels=(0, 1, 2, 5),
-        video_steps=3,
-        action_steps=3,
-        guidance_scale=guidance,
-        attn_window=8,
-    )
-    cfg = replace(cfg, **config)
-    return LingBotWAM(transformer, vae, text_encoder, cfg, modules=lb)
+    return tiny_random_lingbot(**kwargs)
 
 
 @pytest.fixture(scope="module")
@@ -315,7 +253,6 @@ def test_served_adapter_answers_lingbot_vas_messages_like_the_in_process_planner
     quantile scaling). The adapter's first chunk is LingBot-VA's (its frame 0 the initial
     observation), so the session sends it as it is and the client skips its frame 0."""
     pytest.importorskip("websockets")
-    from dataclasses import replace
 
     import numpy as np
 
