@@ -4,6 +4,10 @@ A benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> int``.
 """
 
 BENCHMARKS: dict[str, tuple[str, str]] = {
+    "latency": (
+        "wcd.bench.latency",
+        "the decision cycle of every configuration, its parts, and the cost over N",
+    ),
     "surprisal": (
         "wcd.bench.surprisal",
         "surprisal accuracy, probe variance and fused-vs-replay cost",

@@ -1,0 +1,302 @@
+"""`wcd bench latency`: what each part of a decision costs, side by side, in one run.
+
+A decision cycle is what a robot waits for between handing in the real key frames of the chunk
+it just executed and receiving the next chunk: `Planner.observe` (encode and audit the frames,
+label the step, start or run the predictor's training) then `Planner.act` (sample N candidates,
+score them, choose). Every configuration cycles on the same observations: the first frame of a
+seeded episode and the key frames of one real chunk executed from it. Configurations take turns
+cycle by cycle, so a change of machine load hits them alike; medians and 90th percentiles are
+over `--repeats` cycles after one warm-up cycle each.
+
+    base        N = 1, no predictor (Base)
+    bestof8     Random-N, N = 8, no predictor (plain best-of-N)
+    wcd-prewarm WCD, N = 8, before warm-up: fused surprisal and path effort
+    wcd-postwarm WCD, N = 8, after warm-up: the predictor's score, and whatever of its last
+                training the decision still waits for
+    oracle      Oracle-N, N = 8: every candidate executed from the simulator's state
+
+The ratios are printed as ``ratio NAME VALUE`` lines; the cost curve over N and the split into
+parts follow. `wcd.bench.lingbot_latency` does the same on LingBot-VA's transformer when its
+source is present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields, replace
+from typing import Any
+
+import numpy as np
+import torch
+
+from wcd.online.predictor import PredictorConfig
+from wcd.planner import Planner, PlannerConfig
+from wcd.wam.protocol import Observation, WorldActionModel
+
+PARTS = (
+    "video sampling",
+    "divergence",
+    "action sampling",
+    "effort",
+    "features",
+    "predictor score",
+    "predictor wait",
+    "predictor update",
+    "audit",
+    "hindsight",
+)
+"""The parts of a cycle, in the order they run."""
+
+CURVE_NS = (1, 2, 4, 8, 16, 32)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--threads", type=int, default=1, help="torch threads [%(default)s]")
+    parser.add_argument("--repeats", type=int, default=20, help="timed cycles [%(default)s]")
+    parser.add_argument("--task", default="drawer-close", help="Meta-World task [%(default)s]")
+    parser.add_argument("--checkpoint", default=None, help="TinyWAM folder [the reference]")
+    parser.add_argument(
+        "--curve", default=",".join(map(str, CURVE_NS)), help="N of the cost curve [%(default)s]"
+    )
+    parser.add_argument(
+        "--no-lingbot", action="store_true", help="skip LingBot-VA even if its source is present"
+    )
+
+
+@dataclass
+class Observations:
+    """What every configuration cycles on."""
+
+    first: Observation
+    """The episode's first frame (and state)."""
+    chunk: Observation
+    """The real key frames (and states) of one chunk executed from it."""
+    executed: np.ndarray | None
+    """[L, A] the actions that chunk executed (None: the chosen chunk, whole)."""
+
+
+@dataclass
+class Config:
+    """One measured configuration: a planner and how a cycle calls it."""
+
+    name: str
+    planner: Planner
+    hindsight: Callable[[Any], Any] | None = None
+    cycles: list[float] = field(default_factory=list)
+    parts: dict[str, list[float]] = field(default_factory=dict)
+
+    def median(self) -> float:
+        return statistics.median(self.cycles)
+
+    def p90(self) -> float:
+        return float(np.quantile(self.cycles, 0.9))
+
+
+def planner_config(selector: str, n: int, **overrides: Any) -> PlannerConfig:
+    """A planner config, leaving out the options this version of the planner lacks (so that the
+    same benchmark measures earlier versions too)."""
+    known = {f.name for f in fields(PlannerConfig)}
+    kept = {k: v for k, v in overrides.items() if k in known}
+    return PlannerConfig(n_candidates=n, selector=selector, **kept)  # type: ignore[arg-type]
+
+
+def plain(n: int) -> PlannerConfig:
+    """Best-of-N with a uniform pick and no predictor (Base at N = 1)."""
+    return planner_config("random", n, train_predictor=False)
+
+
+def wcd(n: int, warm: bool) -> PlannerConfig:
+    cfg = planner_config("wcd", n)
+    if not warm:  # a warm-up the benchmark never reaches: every cycle is pre-warm
+        cfg = replace(cfg, predictor=replace(PredictorConfig(), warmup=10**9))
+    return cfg
+
+
+def cycle(config: Config, obs: Observations, task: str, seed: int) -> None:
+    """One timed decision cycle: observe the real chunk, then act."""
+    planner = config.planner
+    planner.reset(task, seed=seed)
+    planner.act(obs.first, config.hindsight)
+    t0 = time.perf_counter()
+    record = planner.observe(obs.chunk, executed_actions=obs.executed)
+    decision = planner.act(None, config.hindsight)
+    config.cycles.append(time.perf_counter() - t0)
+    planner.settle()  # the observed step's training time is known from here
+    timings = {**record.timings, **{f"next.{k}": v for k, v in decision.record.timings.items()}}
+    background = bool(getattr(planner.config, "background_training", False))
+    for part, seconds in split(timings, background).items():
+        config.parts.setdefault(part, []).append(seconds)
+
+
+def split(t: dict[str, float], background: bool) -> dict[str, float]:
+    """The parts of a cycle from the observed step's timings and the next decision's
+    (``next.``): the observed step's audit and training, the next decision's sampling and
+    scores. The report splits `sampling` into video and action by `video_share`."""
+    nxt = {k[5:]: v for k, v in t.items() if k.startswith("next.")}
+    out = {
+        "sampling": nxt.get("sampling", 0.0),
+        "divergence": nxt.get("surprisal", 0.0),
+        "effort": nxt.get("effort", 0.0),
+        "features": nxt.get("features", 0.0),
+        "predictor score": nxt.get("predictor_score", 0.0),
+        "predictor wait": nxt.get("predictor_wait", 0.0),
+        "audit": t.get("audit", 0.0),
+        "hindsight": nxt.get("hindsight", 0.0),
+    }
+    # trained inside observe it is part of the cycle; in the background, only the wait above is
+    key = "predictor update (background)" if background else "predictor update"
+    out[key] = t.get("predictor_train", 0.0)
+    return out
+
+
+def sampling_shares(model: WorldActionModel, cache: Any, n: int, repeats: int) -> float:
+    """The video flow's share of candidate sampling time at N = n, measured by running the two
+    flows of `propose` separately."""
+    from wcd.flow import sample
+    from wcd.wam.sampling import candidate_noise
+
+    spec = model.spec
+    video_s, action_s = [], []
+    for r in range(repeats):
+        vn = candidate_noise(r, 0, n, spec.latent_shape, "video")
+        an = candidate_noise(r, 0, n, spec.action_shape, "action")
+        t0 = time.perf_counter()
+        video, _ = sample(lambda x, s: model.video_velocity(cache, x, s), vn, spec.video_schedule)
+        t1 = time.perf_counter()
+        condition = model.prepare_actions(cache, video)
+        sample(lambda x, s: model.action_velocity(condition, x, s), an, spec.action_schedule)
+        t2 = time.perf_counter()
+        video_s.append(t1 - t0)
+        action_s.append(t2 - t1)
+    v, a = statistics.median(video_s), statistics.median(action_s)
+    return v / (v + a)
+
+
+def measure(
+    configs: Sequence[Config], obs: Observations, task: str, repeats: int, desc: str
+) -> None:
+    """Cycle every configuration `repeats` + 1 times, taking turns; drop each one's first."""
+    from tqdm import tqdm
+
+    for r in tqdm(range(repeats + 1), desc=desc, leave=False):
+        for config in configs:
+            cycle(config, obs, task, seed=r)
+    for config in configs:
+        config.cycles = config.cycles[1:]
+        config.parts = {k: v[1:] for k, v in config.parts.items()}
+
+
+def warm_up(planner: Planner, obs: Observations, task: str) -> None:
+    """Label steps until the planner's task state is warm."""
+    seed = 10_000
+    while not planner.warm:
+        planner.reset(task, seed=seed)
+        planner.act(obs.first)
+        planner.observe(obs.chunk, executed_actions=obs.executed)
+        seed += 1
+    planner.settle()
+
+
+def real_observations(model: WorldActionModel, env: Any) -> Observations:
+    """The first frame of episode seed 0 and the key frames of one Base chunk executed from it;
+    the environment is left at the first frame's state (where the oracle branches)."""
+    from wcd.rollout.agents import BaseAgent
+    from wcd.rollout.loop import execute
+
+    obs, _ = env.reset(seed=0)
+    snapshot = env.snapshot()
+    base = BaseAgent(model)
+    actions = base.start(env.task, 0, obs["image"], obs["state"])
+    outcome = execute(env, actions, base)
+    env.restore(snapshot)
+    return Observations(
+        first=Observation(frames=obs["image"][None], state=obs["state"][None]),
+        chunk=Observation(frames=outcome.key_frames, state=outcome.key_states),
+        executed=outcome.executed,
+    )
+
+
+def report(configs: Sequence[Config], video_share: float) -> dict[str, float]:
+    """Print the table of cycles and parts; returns the median cycle per configuration."""
+    print(f"{'config':<13} {'median s':>9} {'p90 s':>7}")
+    for c in configs:
+        print(f"{c.name:<13} {c.median():>9.4f} {c.p90():>7.4f}")
+    print()
+    print("parts, median ms per cycle (video/action sampling split by their measured shares):")
+    header = "".join(f"{c.name:>13}" for c in configs)
+    print(f"{'part':<30}{header}")
+    names = list(PARTS) + ["predictor update (background)"]
+    for part in names:
+        row = []
+        for c in configs:
+            if part in ("video sampling", "action sampling"):
+                s = c.parts.get("sampling", [0.0])
+                share = video_share if part == "video sampling" else 1 - video_share
+                row.append(statistics.median(s) * share)
+            else:
+                row.append(statistics.median(c.parts.get(part, [0.0])))
+        if any(v > 0 for v in row):
+            print(f"{part:<30}" + "".join(f"{1000 * v:>13.2f}" for v in row))
+    return {c.name: c.median() for c in configs}
+
+
+def run(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    from wcd.rollout.agents import make_env
+    from wcd.rollout.branching import BranchHindsight
+    from wcd.wam.tiny import load_model
+
+    wam = load_model(args.checkpoint)
+    env = make_env(wam, args.task)
+    obs = real_observations(wam, env)
+    print(f"{wam.spec.name} on {args.task}, {args.threads} torch thread(s), {args.repeats} cycles")
+
+    configs = [
+        Config("base", Planner(wam, plain(1))),
+        Config("bestof8", Planner(wam, plain(8))),
+        Config("wcd-prewarm", Planner(wam, wcd(8, warm=False))),
+        Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
+        Config("oracle", Planner(wam, planner_config("oracle", 8)), BranchHindsight(env, wam)),
+    ]
+    warm_up(configs[3].planner, obs, args.task)
+    measure(configs, obs, args.task, args.repeats, "cycles")
+    probe = configs[1].planner
+    probe.reset(args.task, seed=0)
+    probe.act(obs.first)
+    video_share = sampling_shares(wam, probe.cache, 8, max(3, args.repeats // 4))
+    medians = report(configs, video_share)
+    best = medians["bestof8"]
+    ratios = {
+        "bestof8_over_base": best / medians["base"],
+        "wcd_prewarm_over_bestof8": medians["wcd-prewarm"] / best,
+        "wcd_postwarm_over_bestof8": medians["wcd-postwarm"] / best,
+        "oracle_over_bestof8": medians["oracle"] / best,
+    }
+    print()
+    for name, value in ratios.items():
+        print(f"ratio {name} {value:.3f}")
+
+    ns = [int(x) for x in args.curve.split(",") if x]
+    curve = [Config(f"plain N={n}", Planner(wam, plain(n))) for n in ns]
+    curve += [Config(f"wcd-post N={n}", Planner(wam, wcd(n, warm=True))) for n in ns]
+    for c in curve[len(ns) :]:
+        warm_up(c.planner, obs, args.task)
+    measure(curve, obs, args.task, max(5, args.repeats // 2), "cost curve")
+    print()
+    print(f"cost curve, median s per cycle ({max(5, args.repeats // 2)} cycles)")
+    print(f"{'N':>4} {'plain':>8} {'wcd-post':>9} {'plain/N=1':>10}")
+    for i, n in enumerate(ns):
+        p, w = curve[i].median(), curve[len(ns) + i].median()
+        print(f"{n:>4} {p:>8.4f} {w:>9.4f} {p / curve[0].median():>10.2f}")
+    for i, n in enumerate(ns):
+        print(f"ratio plain_n{n}_over_n1 {curve[i].median() / curve[0].median():.3f}")
+    env.close()
+
+    if not args.no_lingbot:
+        from wcd.bench.lingbot_latency import run_lingbot
+
+        run_lingbot(args)
+    return 0
