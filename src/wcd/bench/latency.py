@@ -45,6 +45,7 @@ PARTS = (
     "predictor score",
     "predictor wait",
     "predictor update",
+    "predictor update (background)",
     "audit",
     "hindsight",
 )
@@ -167,7 +168,7 @@ def sampling_shares(model: WorldActionModel, cache: Any, n: int, repeats: int) -
         video, _ = sample(lambda x, s: model.video_velocity(cache, x, s), vn, spec.video_schedule)
         t1 = time.perf_counter()
         condition = model.prepare_actions(cache, video)
-        sample(lambda x, s: model.action_velocity(condition, x, s), an, spec.action_schedule)
+        sample(lambda x, s, c=condition: model.action_velocity(c, x, s), an, spec.action_schedule)
         t2 = time.perf_counter()
         video_s.append(t1 - t0)
         action_s.append(t2 - t1)
@@ -228,8 +229,7 @@ def report(configs: Sequence[Config], video_share: float) -> dict[str, float]:
     print("parts, median ms per cycle (video/action sampling split by their measured shares):")
     header = "".join(f"{c.name:>13}" for c in configs)
     print(f"{'part':<30}{header}")
-    names = list(PARTS) + ["predictor update (background)"]
-    for part in names:
+    for part in PARTS:
         row = []
         for c in configs:
             if part in ("video sampling", "action sampling"):
