@@ -104,6 +104,13 @@ def planner_config(selector: str, n: int, **overrides: Any) -> PlannerConfig:
     return PlannerConfig(n_candidates=n, selector=selector, **kept)  # type: ignore[arg-type]
 
 
+def settle(planner: Planner) -> None:
+    """Wait for the planner's background training (earlier versions trained inside observe)."""
+    wait = getattr(planner, "settle", None)
+    if wait is not None:
+        wait()
+
+
 def plain(n: int) -> PlannerConfig:
     """Best-of-N with a uniform pick and no predictor (Base at N = 1)."""
     return planner_config("random", n, train_predictor=False)
@@ -125,7 +132,7 @@ def cycle(config: Config, obs: Observations, task: str, seed: int) -> None:
     record = planner.observe(obs.chunk, executed_actions=obs.executed)
     decision = planner.act(None, config.hindsight)
     config.cycles.append(time.perf_counter() - t0)
-    planner.settle()  # the observed step's training time is known from here
+    settle(planner)  # the observed step's training time is known from here
     timings = {**record.timings, **{f"next.{k}": v for k, v in decision.record.timings.items()}}
     background = bool(getattr(planner.config, "background_training", False))
     for part, seconds in split(timings, background).items():
@@ -198,7 +205,7 @@ def warm_up(planner: Planner, obs: Observations, task: str) -> None:
         planner.act(obs.first)
         planner.observe(obs.chunk, executed_actions=obs.executed)
         seed += 1
-    planner.settle()
+    settle(planner)
 
 
 def real_observations(model: WorldActionModel, env: Any) -> Observations:
