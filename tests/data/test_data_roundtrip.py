@@ -82,7 +82,7 @@ def test_writer_reader_round_trip_is_exact(tmp_path: Path) -> None:
     summary = finalize(tmp_path, ["reach", "push"], 1, "corner3", 8, 6)
     assert (
         summary.episodes == 2
-        and summary.frames == 10
+        and summary.frames == 8
         and summary.failures == {"reach": 1, "push": 1}
     )
     ds = DemoDataset(tmp_path)

@@ -12,7 +12,8 @@ from wcd.data import DemoDataset, WindowDataset
 def test_windows_line_up_with_the_episode(tiny_dataset: Path) -> None:
     ds = DemoDataset(tiny_dataset)
     win = WindowDataset(ds, history=3, chunk=4, stride=2)
-    assert len(win) == sum((ds.meta(i)["length"] - 1 + 1) // 2 for i in range(len(ds)))
+    assert len(win) == sum((ds.n_actions(i) + 1) // 2 for i in range(len(ds)))
+    assert all(ds.n_actions(i) == ds.episode(i, frames=False).length for i in range(len(ds)))
     ep = ds.episode(0)
     first = win[0]
     assert first["t"] == 0 and first["history_is_pad"].tolist() == [True, True, False]

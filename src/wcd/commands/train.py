@@ -10,6 +10,11 @@ steps), ``log.jsonl`` (training and validation losses) and, at the end, the mode
 (``model.safetensors`` + ``config.json``). ``--resume`` continues an interrupted run from its
 last saved state and gives the same model as an uninterrupted run. Every ``--train.*`` option is
 a field of `wcd.wam.tiny.train.TrainConfig`, every ``--model.*`` one of `TinyWAMConfig`.
+
+``--data`` may also be any other LeRobot v3.0 dataset, its camera stored as images or as video:
+``--dataset.*`` (the fields of `wcd.data.DataConfig`) name its image, state and action features
+where they differ from LeRobot's defaults. The model takes its state and action sizes from the
+data, and frames of another size are resized to ``--model.image_size``. See docs/datasets.md.
 """
 
 from __future__ import annotations
@@ -26,10 +31,13 @@ from wcd.config import add_config_args, config_from_args
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``wcd train``."""
+    from wcd.data.config import DataConfig
     from wcd.wam.tiny.model import TinyWAMConfig
     from wcd.wam.tiny.train import TrainConfig
 
-    parser.add_argument("--data", required=True, help="dataset folder written by `wcd collect`")
+    parser.add_argument(
+        "--data", required=True, help="a LeRobot v3.0 dataset folder (e.g. from `wcd collect`)"
+    )
     parser.add_argument("--out", default="runs/tiny-wam", help="run folder [default: %(default)s]")
     parser.add_argument(
         "--resume", action="store_true", help="continue from the run folder's last saved state"
@@ -40,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="also copy the final model (weights and config only) into this folder",
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    add_config_args(parser, DataConfig, "dataset")
     add_config_args(parser, TrainConfig, "train")
     add_config_args(parser, TinyWAMConfig, "model")
 
@@ -48,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
     """Train; prints the final validation losses and where the model is."""
     import torch
 
+    from wcd.data.config import DataConfig
     from wcd.wam.tiny.batches import load_demos
     from wcd.wam.tiny.checkpoint import STATE_META
     from wcd.wam.tiny.model import CONFIG_FILE, WEIGHTS_FILE, TinyWAMConfig
@@ -56,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = config_from_args(TrainConfig, args, "train")
         model_cfg = config_from_args(TinyWAMConfig, args, "model")
+        data_cfg = config_from_args(DataConfig, args, "dataset")
     except (TypeError, ValueError) as exc:
         raise UserError(str(exc)) from None
     torch.set_num_threads(cfg.threads)
@@ -67,21 +78,32 @@ def run(args: argparse.Namespace) -> int:
     try:
         from wcd.data import DemoDataset
 
-        dataset = DemoDataset(args.data)
+        dataset = DemoDataset(args.data, config=data_cfg)
+        tasks = model_cfg.tasks if getattr(args, "model.tasks", None) is not None else None
+        t0 = time.perf_counter()
+        demos = load_demos(
+            dataset,
+            tasks,
+            cfg.action_target,
+            progress=not args.no_progress,
+            image_size=model_cfg.image_size,
+        )
     except Exception as exc:  # a missing or malformed folder: one line, not a traceback
         raise UserError(f"cannot read the dataset {args.data}: {exc}") from None
-    tasks = model_cfg.tasks if getattr(args, "model.tasks", None) is not None else None
-    t0 = time.perf_counter()
-    demos = load_demos(dataset, tasks, cfg.action_target, progress=not args.no_progress)
     print(
         f"loaded {demos.n_episodes} episodes ({int(demos.hard.sum())} hard), "
         f"{len(demos.frames)} frames, tasks: {', '.join(demos.tasks)} "
         f"in {time.perf_counter() - t0:.0f} s"
     )
-    model_cfg = dataclasses.replace(model_cfg, tasks=demos.tasks)
+    # the data fixes the tasks and the state and action sizes: anything else cannot train
+    model_cfg = dataclasses.replace(
+        model_cfg,
+        tasks=demos.tasks,
+        state_dim=int(demos.states.shape[1]),
+        action_dim=int(demos.actions[0].shape[1]),
+    )
     try:
-        info = getattr(dataset, "info", {})
-        meta = {"dataset": {"root": str(args.data), **info.get("wcd", {})}}
+        meta = {"dataset": {"root": str(args.data), **dataset.wcd}}
         train(
             demos,
             cfg,

@@ -3,16 +3,25 @@
 Layout under the dataset root::
 
     meta/info.json                               codebase_version "v3.0", fps, features, totals
-    meta/stats.json                              mean, std, min, max, count per feature
+    meta/stats.json                              min, max, mean, std, count, q01..q99 per feature
     meta/tasks.parquet                           task_index, task (instruction), wcd.task_name
-    meta/episodes/chunk-000/file-000.parquet     one row per episode
+    meta/episodes/chunk-000/file-000.parquet     one row per episode, with per-episode stats
     data/chunk-000/file-000.parquet              one row per frame, many episodes per file
+    meta/wcd.json                                wcd's own metadata (camera, tasks, collection)
     meta/wcd_collect.json                        the collection config (for resuming)
 
 Frames are stored as PNG images in an image column (LeRobot's ``image`` dtype: a struct of
-``bytes`` and ``path``), so frames round-trip exactly. An episode with T actions has T + 1 frame
-rows: row t holds the frame and state observed before action t, and the action taken; the last row
-holds the frame after the last action, a zero action and ``wcd.final_frame = True``.
+``bytes`` and ``path``), so frames round-trip exactly. An episode with T actions has T frame rows,
+as LeRobot expects (every row an observation and the action taken from it): row t holds the frame
+and state observed before action t, the action, and the reward and success after it (the last row
+has ``next.success`` True). The observation after the last action, which no action follows, is not
+a row: its frame (PNG) and state are kept in the episode's row of meta/episodes
+(``wcd.final_image``, ``wcd.final_state``), where `wcd.data.DemoDataset` finds it.
+
+wcd's metadata lives in meta/wcd.json and in the ``wcd.*`` columns of meta/episodes, not in
+info.json: LeRobot rebuilds info.json from the keys it knows whenever it edits a dataset. Datasets
+of the earlier layout (``info.json["wcd"]``, a terminal row flagged ``wcd.final_frame``) are read
+too.
 """
 
 from __future__ import annotations
@@ -34,6 +43,10 @@ DATA_FILES_SIZE_MB = 100  # data files roll over past this size
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 COLLECT_CONFIG = "meta/wcd_collect.json"
+WCD_META = "meta/wcd.json"  # wcd's dataset metadata, beside LeRobot's files
+FINAL_IMAGE = "wcd.final_image"  # meta/episodes: PNG of the observation after the last action
+FINAL_STATE = "wcd.final_state"  # meta/episodes: the state after the last action
+LEGACY_FINAL_FRAME = "wcd.final_frame"  # earlier layout: flags the terminal frame row
 STATE_NAMES = ["hand_x", "hand_y", "hand_z", "gripper"]
 ACTION_NAMES = ["dx", "dy", "dz", "gripper"]
 
@@ -62,7 +75,6 @@ def features(camera: str, height: int, width: int) -> dict[str, dict[str, Any]]:
         "expert_action": vec(ACTION_NAMES),
         "next.reward": scalar("float32"),
         "next.success": scalar("bool"),
-        "wcd.final_frame": scalar("bool"),
         "timestamp": scalar("float32"),
         "frame_index": scalar("int64"),
         "episode_index": scalar("int64"),
@@ -74,9 +86,15 @@ def features(camera: str, height: int, width: int) -> dict[str, dict[str, Any]]:
 _IMAGE_TYPE = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
 
 
-def frame_schema(camera: str) -> pa.Schema:
-    """The arrow schema of frame rows (data/*.parquet)."""
+def frame_schema(camera: str, staged: bool = False) -> pa.Schema:
+    """The arrow schema of frame rows (data/*.parquet).
+
+    ``staged``: the schema of a staged episode, which also holds the observation after the last
+    action as a last row flagged ``wcd.final_frame`` (`wcd.data.writer` moves it out on
+    finalizing).
+    """
     vec4 = pa.list_(pa.float32(), 4)
+    flag = [(LEGACY_FINAL_FRAME, pa.bool_())] if staged else []
     return pa.schema(
         [
             (image_key(camera), _IMAGE_TYPE),
@@ -85,7 +103,7 @@ def frame_schema(camera: str) -> pa.Schema:
             ("expert_action", vec4),
             ("next.reward", pa.float32()),
             ("next.success", pa.bool_()),
-            ("wcd.final_frame", pa.bool_()),
+            *flag,
             ("timestamp", pa.float32()),
             ("frame_index", pa.int64()),
             ("episode_index", pa.int64()),

@@ -4,8 +4,8 @@ A window at step t of an episode (T actions, frames o_0..o_T) holds
 
 - ``history``: frames o_{t-H+1} .. o_t, uint8 [H, h, w, 3] (the newest last),
 - ``future``: frames o_{t+1} .. o_{t+K}, uint8 [K, h, w, 3] (frame k observed after action k),
-- ``actions``: actions a_t .. a_{t+K-1}, float32 [K, 4],
-- ``state``: proprioception at t, float32 [4], and ``task`` / ``instruction``,
+- ``actions``: actions a_t .. a_{t+K-1}, float32 [K, A],
+- ``state``: proprioception at t, float32 [S], and ``task`` / ``instruction``,
 
 with boolean masks ``history_is_pad`` [H] and ``future_is_pad`` [K] (LeRobot's ``*_is_pad``
 convention): steps before the start repeat o_0, steps past the end repeat o_T with zero actions.
@@ -41,7 +41,7 @@ class WindowDataset:
         eps = list(range(len(dataset))) if episodes is None else list(episodes)
         self._index: list[tuple[int, int]] = []
         for e in eps:
-            t_max = dataset.meta(e)["length"] - 1  # actions in the episode
+            t_max = dataset.n_actions(e)
             self._index.extend((e, t) for t in range(0, t_max, stride))
         self._cache: OrderedDict[int, Episode] = OrderedDict()
         self._cache_size = max(1, cache_episodes)

@@ -1,7 +1,8 @@
 """Writing a demonstrations dataset: staged episodes, then the LeRobotDataset v3.0 files.
 
 Collection writes each finished episode to its own staging file, ``staging/<task>/<slot>.parquet``
-(frame rows with PNG frames, the episode's metadata in the parquet schema metadata), by writing a
+(T + 1 frame rows with PNG frames, the last one the observation after the last action; the
+episode's metadata and its image statistics in the parquet schema metadata), by writing a
 temporary file and renaming it: a staged episode is either complete or absent, which is what makes
 an interrupted collection resumable without duplicated or lost episodes. `finalize` then writes
 the v3.0 layout (see `wcd.data.format`) from the staged episodes in a fixed order (task order, then
@@ -14,7 +15,7 @@ import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import pyarrow as pa
@@ -28,6 +29,7 @@ from wcd.base.atomic import (
     remove_stale_temporaries,
 )
 from wcd.data import format as fmt
+from wcd.data import stats as dset_stats
 
 if TYPE_CHECKING:
     from wcd.data.rollout import EpisodeData
@@ -41,40 +43,30 @@ def staged_path(root: Path, task: str, slot: int) -> Path:
     return root / STAGING / task / f"{slot:06d}.parquet"
 
 
-def _moments(x: np.ndarray) -> dict[str, list[float]]:
-    """Sums for dataset statistics over the first axis: [N, D] -> per-feature partial sums."""
-    x = x.astype(np.float64)
-    return {
-        "sum": x.sum(0).tolist(),
-        "sumsq": (x**2).sum(0).tolist(),
-        "min": x.min(0).tolist(),
-        "max": x.max(0).tolist(),
-        "count": [float(len(x))],
-    }
-
-
 def episode_table(ep: EpisodeData, camera: str) -> pa.Table:
-    """Frame rows of one episode (global indices left at 0, set by `finalize`)."""
+    """The staged frame rows of one episode: T + 1, the last one the observation after the last
+    action (zero action, flagged); global indices are left at 0 and set by `finalize`."""
     n = ep.length + 1
     pad = np.zeros((1, 4), np.float32)
+    schema = fmt.frame_schema(camera, staged=True)
     images = [{"bytes": fmt.encode_png(f), "path": None} for f in ep.frames]
     final = np.zeros(n, bool)
     final[-1] = True
     cols = {
-        fmt.image_key(camera): pa.array(images, type=fmt.frame_schema(camera).field(0).type),
+        fmt.image_key(camera): pa.array(images, type=schema.field(0).type),
         "observation.state": fmt.vec_column(ep.states),
         "action": fmt.vec_column(np.concatenate([ep.actions, pad])),
         "expert_action": fmt.vec_column(np.concatenate([ep.expert_actions, pad])),
         "next.reward": pa.array(np.append(ep.rewards, 0.0).astype(np.float32)),
         "next.success": pa.array(np.append(ep.successes, False)),
-        "wcd.final_frame": pa.array(final),
+        fmt.LEGACY_FINAL_FRAME: pa.array(final),
         "timestamp": pa.array((np.arange(n) / fmt.FPS).astype(np.float32)),
         "frame_index": pa.array(np.arange(n, dtype=np.int64)),
         "episode_index": pa.array(np.zeros(n, np.int64)),
         "index": pa.array(np.zeros(n, np.int64)),
         "task_index": pa.array(np.zeros(n, np.int64)),
     }
-    return pa.Table.from_pydict(cols, schema=fmt.frame_schema(camera))
+    return pa.Table.from_pydict(cols, schema=schema)
 
 
 def write_staged(
@@ -82,7 +74,6 @@ def write_staged(
 ) -> Path:
     """Stage one successful episode atomically; returns its path."""
     table = episode_table(ep, camera)
-    pixels = ep.frames.reshape(-1, 3).astype(np.float64) / 255.0
     meta = {
         "task": ep.task,
         "instruction": ep.instruction,
@@ -93,12 +84,11 @@ def write_staged(
         "attempts": attempts,
         "failures": failures,
         "randomization": ep.randomization,
-        "stats": {
-            fmt.image_key(camera): _moments(pixels),
-            "observation.state": _moments(ep.states),
-            "action": _moments(ep.actions),
-            "expert_action": _moments(ep.expert_actions),
-        },
+        # over the T frames that become dataset rows (computed here, in the worker, so that
+        # finalizing does not decode every frame again)
+        "image_stats": dset_stats.to_json({"image": dset_stats.image_stats(ep.frames[:-1])})[
+            "image"
+        ],
     }
     table = table.replace_schema_metadata({_META_KEY: json.dumps(meta).encode()})
     path = staged_path(root, ep.task, slot)
@@ -124,20 +114,6 @@ def clean_partial(root: Path) -> int:
         return 0
     folders = [staging, *(p for p in staging.iterdir() if p.is_dir() and not p.is_symlink())]
     return sum(len(remove_stale_temporaries(folder)) for folder in folders)
-
-
-def _merge_stats(parts: list[dict[str, list[float]]]) -> dict[str, list[float]]:
-    total = {k: np.sum([np.asarray(p[k]) for p in parts], axis=0) for k in ("sum", "sumsq")}
-    count = float(sum(p["count"][0] for p in parts))
-    mean = total["sum"] / count
-    var = np.maximum(total["sumsq"] / count - mean**2, 0.0)
-    return {
-        "mean": mean.tolist(),
-        "std": np.sqrt(var).tolist(),
-        "min": np.min([p["min"] for p in parts], axis=0).tolist(),
-        "max": np.max([p["max"] for p in parts], axis=0).tolist(),
-        "count": [int(count)],
-    }
 
 
 def _tasks_table(instructions: list[str], names: list[str]) -> pa.Table:
@@ -187,6 +163,43 @@ class DatasetSummary:
     failures: dict[str, int]
 
 
+def _final_observation(table: pa.Table, camera: str) -> tuple[pa.Table, dict[str, Any]]:
+    """Split a staged episode into its T dataset rows and the observation after the last action
+    (episode-row columns: its PNG frame and its state)."""
+    n = table.num_rows - 1
+    last = table.slice(n, 1)
+    image = last.column(fmt.image_key(camera))[0].as_py()
+    state = fmt.vec_from_column(last.column("observation.state"))[0]
+    rows = table.slice(0, n)
+    rows = rows.drop_columns([fmt.LEGACY_FINAL_FRAME])
+    return rows, {fmt.FINAL_IMAGE: image["bytes"], fmt.FINAL_STATE: state.tolist()}
+
+
+def _row_stats(
+    rows: pa.Table, camera: str, image: dict[str, Any] | None
+) -> dict[str, dset_stats.Stats]:
+    """LeRobot's per-episode statistics of every numeric feature of the frame rows."""
+    out: dict[str, dset_stats.Stats] = {}
+    key = fmt.image_key(camera)
+    if image is None:  # staged by an earlier version: decode the frames
+        images = rows.column(key).combine_chunks()
+        assert isinstance(images, pa.StructArray)
+        pngs = cast("list[bytes]", images.field("bytes").to_pylist())  # never null in staging
+        out[key] = dset_stats.image_stats(np.stack([fmt.decode_png(b) for b in pngs]))
+    else:
+        out[key] = dset_stats.from_json({key: image})[key]
+    for name in rows.column_names:
+        if name == key:
+            continue
+        column = rows.column(name)
+        if pa.types.is_fixed_size_list(column.type):
+            values = fmt.vec_from_column(column)
+        else:
+            values = column.to_numpy(zero_copy_only=False).astype(np.float64)
+        out[name] = dset_stats.vector_stats(values)
+    return out
+
+
 def finalize(
     root: Path,
     tasks: list[str],
@@ -199,6 +212,7 @@ def finalize(
     """Write the LeRobot v3.0 files from the staged episodes and remove the staging folder.
 
     Expects exactly `slots` staged episodes per task; raises DatasetError otherwise.
+    `extra_info` goes into meta/wcd.json beside the camera.
     """
     from wcd.envs.tasks import instruction
 
@@ -214,7 +228,7 @@ def finalize(
     cap = fmt.DATA_FILES_SIZE_MB * 1024 * 1024
     chunk, file, file_bytes, writer = 0, 0, 0, None
     ep_rows: list[dict[str, Any]] = []
-    stats_parts: dict[str, list[dict[str, list[float]]]] = {}
+    ep_stats: list[dict[str, dset_stats.Stats]] = []
     attempts: dict[str, int] = {}
     failures: dict[str, int] = {}
     index = 0
@@ -224,7 +238,7 @@ def finalize(
         for task, row in zip(tasks, paths, strict=True):
             for path in row:
                 meta = read_staged_meta(path)
-                table = pq.read_table(path)
+                table, final = _final_observation(pq.read_table(path), camera)
                 n = table.num_rows
                 if writer is not None and file_bytes > cap:
                     writer.close()
@@ -246,8 +260,11 @@ def finalize(
                     table = table.set_column(
                         table.schema.get_field_index(name), name, pa.array(values)
                     )
+                table = table.cast(schema)
                 writer.write_table(table)
                 file_bytes += table.nbytes
+                stats = _row_stats(table, camera, meta.get("image_stats"))
+                ep_stats.append(stats)
                 ep_rows.append(
                     {
                         "episode_index": ep_index,
@@ -257,16 +274,19 @@ def finalize(
                         "data/file_index": file,
                         "dataset_from_index": index,
                         "dataset_to_index": index + n,
+                        # one episodes file; LeRobot reads these to find it (and to resume)
+                        "meta/episodes/chunk_index": 0,
+                        "meta/episodes/file_index": 0,
+                        **dset_stats.episode_columns(stats),
                         "wcd.task": task,
                         "wcd.scene": meta["scene"],
                         "wcd.seed": int(meta["seed"]),
                         "wcd.slot": int(meta["slot"]),
                         "wcd.attempts": int(meta["attempts"]),
                         "wcd.randomization": json.dumps(meta["randomization"]),
+                        **final,
                     }
                 )
-                for key, part in meta["stats"].items():
-                    stats_parts.setdefault(key, []).append(part)
                 attempts[task] = attempts.get(task, 0) + int(meta["attempts"])
                 failures[task] = failures.get(task, 0) + int(meta["failures"])
                 index += n
@@ -288,15 +308,8 @@ def finalize(
     )
     tasks_table = _tasks_table(unique_instr, [tasks[instructions.index(i)] for i in unique_instr])
     atomic_write_with(root / "meta" / "tasks.parquet", lambda tmp: pq.write_table(tasks_table, tmp))
-    stats: dict[str, dict[str, list[Any]]] = {
-        key: _merge_stats(parts) for key, parts in stats_parts.items()
-    }
-    img = fmt.image_key(camera)
-    # LeRobot keeps image statistics per channel with shape (3, 1, 1)
-    stats[img] = {
-        k: [[[v]] for v in vals] if k != "count" else vals for k, vals in stats[img].items()
-    }
-    fmt.write_json(root / "meta" / "stats.json", stats)
+    fmt.write_json(root / "meta" / "stats.json", dset_stats.to_json(dset_stats.merge_all(ep_stats)))
+    fmt.write_json(root / fmt.WCD_META, {"camera": camera, **(extra_info or {})})
     info = {
         "codebase_version": fmt.CODEBASE_VERSION,
         "robot_type": "sawyer",
@@ -311,7 +324,6 @@ def finalize(
         "video_path": None,
         "features": fmt.features(camera, height, width),
         "splits": {"train": f"0:{ep_index}"},
-        "wcd": {"camera": camera, **(extra_info or {})},
     }
     fmt.write_json(root / "meta" / "info.json", info)  # written last: marks the dataset complete
     shutil.rmtree(root / STAGING, ignore_errors=True)

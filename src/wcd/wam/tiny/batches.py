@@ -75,11 +75,14 @@ def load_demos(
     tasks: Sequence[str] | None = None,
     action_target: Literal["expert", "executed"] = "executed",
     progress: bool = False,
+    image_size: int | None = None,
 ) -> DemoArrays:
     """Read every episode of `dataset` (or those of `tasks`) into memory.
 
     `action_target` picks the labels of `DemoArrays.targets`: ``expert`` uses an episode's
     `expert_actions` when it has them (else its executed actions), ``executed`` the executed ones.
+    `image_size`: frames of another size are resized to image_size x image_size (another
+    dataset's camera; the model's frames are square).
     """
     eps = [
         dataset.episode(i)
@@ -93,6 +96,8 @@ def load_demos(
     row = 0
     for e in eps:
         f = np.asarray(e.frames, dtype=np.uint8)
+        if image_size is not None and f.shape[1:3] != (image_size, image_size):
+            f = resize_frames(f, image_size)
         a = np.asarray(e.actions, dtype=np.float32)
         if len(f) != len(a) + 1:
             raise ValueError(
@@ -118,6 +123,18 @@ def load_demos(
         hard=np.asarray([e.scene == "hard" for e in eps], dtype=bool),
         tasks=names,
     )
+
+
+def resize_frames(frames: np.ndarray, size: int, batch: int = 256) -> np.ndarray:
+    """uint8 [N, H, W, 3] -> uint8 [N, size, size, 3], area-weighted (antialiased) bilinear."""
+    out = np.empty((len(frames), size, size, frames.shape[-1]), np.uint8)
+    for i in range(0, len(frames), batch):
+        x = torch.from_numpy(frames[i : i + batch]).permute(0, 3, 1, 2).float()
+        y = torch.nn.functional.interpolate(
+            x, size=(size, size), mode="bilinear", antialias=True, align_corners=False
+        )
+        out[i : i + batch] = y.round().clamp(0, 255).byte().permute(0, 2, 3, 1).numpy()
+    return out
 
 
 @dataclass
