@@ -453,8 +453,8 @@ class Planner:
         elif self.config.background_training:
 
             def trained(loss: float, seconds: float) -> None:
-                record.train_loss = loss
                 timings["predictor_train"] = seconds
+                record.train_loss = loss  # last: a set loss tells readers the time is there
 
             self.state.learn_in_background(labelled, labels, trained)
         else:

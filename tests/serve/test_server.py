@@ -3,8 +3,10 @@ planner (our messages and LingBot-VA's), error replies, concurrent sessions, res
 
 from __future__ import annotations
 
+import copy
 import signal
 import threading
+import time
 import urllib.request
 
 import msgpack
@@ -398,3 +400,43 @@ def test_wcd_serve_saves_every_acknowledged_feedback_on_a_stop_signal(
     assert state.task == TASK and len(state.buffer) == acknowledged, output
     assert state.episodes == 1
     assert "Traceback" not in output
+
+
+@pytest.mark.parametrize("dialect", ["wcd", "lingbot"])
+def test_the_server_trains_in_the_background_and_reports_every_loss(
+    wam, env, dialect, monkeypatch
+) -> None:
+    """A feedback is answered before the predictor's training ends (the training is slowed
+    down here, so that it cannot finish first); its loss arrives later, and the episode's
+    records end up with the losses of a planner that trains inside observe."""
+    from dataclasses import replace
+
+    from wcd.online.predictor import OnlinePredictor
+
+    sync = PlannerAgent(Planner(wam, replace(planner_config(4), background_training=False)))
+    run_episode(sync, env, seed=3, max_steps=STEPS)
+    want = [d.record.train_loss for d in sync.decisions]
+
+    train = OnlinePredictor.train
+    monkeypatch.setattr(
+        OnlinePredictor, "train", lambda self, *a, **k: (time.sleep(0.3), train(self, *a, **k))[1]
+    )
+    replies: list[dict] = []
+    request = PolicyClient.request
+
+    def spy(self, message):
+        reply = request(self, message)
+        replies.append(copy.deepcopy(reply))  # as sent: the runtime completes its records
+        return reply
+
+    monkeypatch.setattr(PolicyClient, "request", spy)
+    with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:  # noqa: SIM117
+        with PolicyClient(port=srv.port) as client:
+            remote = run_remote_episode(client, env, seed=3, max_steps=STEPS, dialect=dialect)
+    fed_back = [r["record"] for r in replies if "record" in r]
+    assert len(fed_back) == len(want) >= 3
+    assert all(r["training"] == "background" and r["train_loss"] is None for r in fed_back)
+    assert [r["train_loss"] for r in remote.records] == pytest.approx(want, rel=1e-6)
+    assert all("training" not in r for r in remote.records)
+    # post-warm infers wait for the training, so their replies carry the last step's loss
+    assert any("trained" in r for r in replies)

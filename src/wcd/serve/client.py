@@ -137,6 +137,12 @@ class PolicyClient:
             msg["executed_actions"] = np.asarray(executed, dtype=np.float32)
         return self.request(msg)["record"]
 
+    def trained(self) -> list[dict[str, Any]]:
+        """The training results of this episode's audited steps not reported yet (the
+        predictor trains in the background after each feedback; the server waits for it):
+        ``{"step", "train_loss", "predictor_train"}`` per step."""
+        return list(self.request({"type": "trained"})["trained"])
+
     def status(self, task: str | None = None) -> dict[str, Any]:
         """The task's online state: buffer size, predictor updates, a weight checksum."""
         msg: dict[str, Any] = {"type": "status"}

@@ -18,6 +18,7 @@ import torch
 
 from wcd.base.jsonable import jsonable
 from wcd.planner import Decision, Planner, PlannerConfig
+from wcd.record import StepRecord
 from wcd.serve.config import SessionConfig
 from wcd.serve.errors import ProtocolError, brief
 from wcd.serve.inputs import parse_flag
@@ -78,6 +79,8 @@ class SessionCore:
         self.step = 0
         self.pending = False
         """An infer was answered and waits for its feedback."""
+        self._training: list[StepRecord] = []
+        """Audited steps whose training result has not been reported (`trained`)."""
         self.episodes = 0
         self._on_start: list[Callable[[], None]] = []
 
@@ -99,6 +102,7 @@ class SessionCore:
         except ValueError as exc:  # e.g. an unreadable saved state of this task
             raise ProtocolError("bad_request", str(exc)) from None
         self.task, self.step, self.pending = task, 0, False
+        self._training = []
         self.seed = self.planner.episode_seed
         self.episodes += 1
         for callback in self._on_start:
@@ -183,8 +187,33 @@ class SessionCore:
             raise ProtocolError("bad_request", str(exc)) from None
         self.pending = False
         self.step += 1
-        self.planner.settle()  # the reply carries the step's training loss
-        return jsonable(record.to_dict())
+        out = jsonable(record.to_dict())
+        cfg = self.planner.config
+        if cfg.train_predictor and cfg.background_training:
+            # the reply goes out while the predictor trains; its loss follows in a later reply
+            self._training.append(record)
+            out["training"] = "background"
+        return out
+
+    def trained(self, wait: bool) -> list[dict[str, Any]]:
+        """The training results of audited steps not reported yet, for the steps whose
+        background training has finished (all of them with `wait`): step, train_loss and
+        predictor_train seconds. Each is reported once; an episode's start drops the rest."""
+        if wait:
+            self.planner.settle()
+        # the training thread sets train_loss last, after the time
+        done = [r for r in self._training if r.train_loss is not None]
+        self._training = [r for r in self._training if r.train_loss is None]
+        return [
+            jsonable(
+                {
+                    "step": r.step,
+                    "train_loss": r.train_loss,
+                    "predictor_train": r.timings.get("predictor_train"),
+                }
+            )
+            for r in done
+        ]
 
     def summary(self, decision: Decision, options: tuple[bool, bool]) -> dict[str, Any]:
         """How the chunk was chosen, and the candidates' actions and scores or their latents

@@ -114,7 +114,12 @@ class LingBotDialect:
         if self.padding.next:
             action = np.concatenate([np.zeros_like(action[:, :1]), action], axis=1)
             self.padding.next = False
-        return {"action": np.ascontiguousarray(action, dtype=np.float32), **summary}
+        trained = self.core.trained(wait=False)
+        return {
+            "action": np.ascontiguousarray(action, dtype=np.float32),
+            **summary,
+            **({"trained": trained} if trained else {}),
+        }
 
     def feedback(self, msg: dict[str, Any]) -> dict[str, Any]:
         if not self.core.pending:

@@ -6,6 +6,13 @@
      "executed_actions": [L', A]?}                           -> "record" of the audited step
     {"type": "metadata"}                                     -> the server's metadata
     {"type": "status", "task": str?}                         -> the task's stored online state
+    {"type": "trained"}                                      -> "trained": the training results
+                                                                not reported yet, waited for
+
+The predictor trains in the background after a feedback (`PlannerConfig.background_training`):
+the feedback's record then has ``"training": "background"`` and no ``train_loss`` yet, and the
+results arrive as ``"trained": [{"step", "train_loss", "predictor_train"}]`` in later infer
+replies, or all at once from ``trained`` (at the end of an episode).
 
 Only the first infer of an episode reads its observation; later frames arrive through feedback.
 """
@@ -49,6 +56,7 @@ class WcdDialect:
                 "feedback": self.feedback,
                 "metadata": lambda m: {"type": "metadata", **self.metadata()},
                 "status": self.status,
+                "trained": lambda m: {"type": "trained", "trained": self.core.trained(wait=True)},
             }.get(kind)
             if isinstance(kind, str)
             else None
@@ -56,8 +64,8 @@ class WcdDialect:
         if handler is None:
             raise ProtocolError(
                 "unknown_message",
-                f"unknown message type {brief(kind)}; expected reset, infer, feedback, metadata "
-                "or status",
+                f"unknown message type {brief(kind)}; expected reset, infer, feedback, metadata, "
+                "status or trained",
             )
         return handler(msg)
 
@@ -85,7 +93,7 @@ class WcdDialect:
             self.inputs.observation(msg.get("observation"), first=True) if core.first_step else None
         )
         actions, summary = core.decide(observation, options)
-        return {"type": "infer", "actions": actions, **summary}
+        return {"type": "infer", "actions": actions, **summary, **_trained(core)}
 
     def feedback(self, msg: dict[str, Any]) -> dict[str, Any]:
         if not self.core.pending:
@@ -102,3 +110,9 @@ class WcdDialect:
         if not isinstance(task, str):
             raise ProtocolError("bad_request", "status needs a 'task' (or a reset first)")
         return {"type": "status", **self.core.status(task)}
+
+
+def _trained(core: SessionCore) -> dict[str, Any]:
+    """The ``trained`` field of a reply: training results finished since the last report."""
+    done = core.trained(wait=False)
+    return {"trained": done} if done else {}

@@ -60,9 +60,21 @@ class _ClientAgent(Agent):
     def _begin(self) -> None:
         self.chosen, self.records, self.round_trip_ms = [], [], []
 
+    def _complete(self, trained: list[dict[str, Any]]) -> None:
+        """Put training results (a reply's ``trained``) into the records of their steps."""
+        by_step = {int(r["step"]): r for r in self.records}
+        for item in trained:
+            record = by_step.get(int(item["step"]))
+            if record is not None:
+                record["train_loss"] = item["train_loss"]
+                record.setdefault("timings", {})["predictor_train"] = item["predictor_train"]
+                record.pop("training", None)
+
     def result(
         self, task: str, seed: int, success: bool, steps: int, seconds: float
     ) -> RemoteEpisode:
+        if any(r.get("training") == "background" for r in self.records):
+            self._complete(self.client.trained())  # the trainings still running, waited for
         return RemoteEpisode(
             task=task,
             seed=seed,
@@ -102,6 +114,7 @@ class RemoteAgent(_ClientAgent):
         return self._actions(self._timed(self.client.infer))
 
     def _actions(self, reply: dict[str, Any]) -> np.ndarray:
+        self._complete(reply.get("trained", []))
         self.chosen.append(int(reply["chosen"]))
         return reply["actions"]
 
@@ -146,6 +159,7 @@ class LingBotAgent(_ClientAgent):
     def _infer(self, obs: dict[str, np.ndarray]) -> np.ndarray:
         self._first_obs = obs
         reply = self._timed(self.client.request, {"obs": obs, "prompt": self._task})
+        self._complete(reply.get("trained", []))
         self.chosen.append(int(reply["chosen"]))
         self._action = reply["action"]  # [A, F, N]
         frames = self._action[:, 1:] if self._first else self._action
