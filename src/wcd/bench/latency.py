@@ -27,6 +27,7 @@ import statistics
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -175,7 +176,7 @@ def sampling_shares(model: WorldActionModel, cache: Any, n: int, repeats: int) -
         video, _ = sample(lambda x, s: model.video_velocity(cache, x, s), vn, spec.video_schedule)
         t1 = time.perf_counter()
         condition = model.prepare_actions(cache, video)
-        sample(lambda x, s, c=condition: model.action_velocity(c, x, s), an, spec.action_schedule)
+        sample(partial(model.action_velocity, condition), an, spec.action_schedule)
         t2 = time.perf_counter()
         video_s.append(t1 - t0)
         action_s.append(t2 - t1)
