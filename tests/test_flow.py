@@ -60,3 +60,37 @@ def test_sample_hook_sees_differentiable_inputs_when_grad():
 def test_sample_rejects_bad_noise(bad):
     with pytest.raises(ValueError):
         sample(lambda x, s: x, bad, FlowSchedule(steps=2))
+
+
+def test_an_evaluator_replaces_the_velocity_call_and_the_hook_sees_its_result():
+    calls, seen = [], []
+
+    def evaluate(velocity, r, x, s):
+        calls.append(r)
+        return velocity(x, s)
+
+    velocity = lambda x, s: x * (1.0 + s)
+    noise = torch.randn(3, 2, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    plain, plain_trace = sample(velocity, noise, FlowSchedule(steps=4))
+    x, trace = sample(
+        velocity,
+        noise,
+        FlowSchedule(steps=4),
+        evaluate=evaluate,
+        hook=lambda r, x, s, v: seen.append((r, v.requires_grad)),
+    )
+    assert calls == [0, 1, 2, 3]
+    assert seen == [(0, False), (1, False), (2, False), (3, False)]
+    assert torch.equal(x, plain) and torch.equal(trace.states, plain_trace.states)
+    assert torch.equal(trace.velocity_norms, plain_trace.velocity_norms)
+
+
+def test_an_evaluator_and_grad_are_exclusive():
+    with pytest.raises(ValueError, match="not both"):
+        sample(
+            lambda x, s: x,
+            torch.ones(2, 3),
+            FlowSchedule(steps=2),
+            evaluate=lambda velocity, r, x, s: velocity(x, s),
+            grad=True,
+        )

@@ -27,6 +27,11 @@ StepHook = Callable[[int, Tensor, float, Tensor], None]
 """hook(r, x_r, sigma_r, v_r) called at each Euler step, x_r and v_r still attached to autograd
 when the sampler was asked for gradients (fused surprisal)."""
 
+StepEvaluator = Callable[[VelocityFn, int, Tensor, float], Tensor]
+"""evaluate(velocity, r, x_r, sigma_r) -> v_r [N, *D]: evaluates the velocity at step r in its
+own way instead of the sampler (with forward-mode tangents, on a widened batch, with gradients
+at some steps only), so that a surprisal estimator rides on the evaluation sampling needs."""
+
 
 @dataclass(frozen=True)
 class FlowSchedule:
@@ -104,6 +109,7 @@ def sample(
     keep_states: bool = True,
     hook: StepHook | None = None,
     grad: bool = False,
+    evaluate: StepEvaluator | None = None,
 ) -> tuple[Tensor, FlowTrace]:
     """Integrate dx/dsigma = v(x, sigma) from sigma = 1 (noise) to 0 (data) with Euler.
 
@@ -115,6 +121,8 @@ def sample(
         hook: called at each step with (r, x_r, sigma_r, v_r) before the update.
         grad: evaluate v with autograd enabled and x_r requiring grad, so that `hook` can take
             vector-Jacobian products (fused surprisal). The returned states are detached.
+        evaluate: evaluates v at each step in place of the sampler (`StepEvaluator`); the hook,
+            if any, then sees the detached v. Not combined with `grad`.
 
     Returns:
         x_R [N, *D], the samples, and the trace.
@@ -123,13 +131,19 @@ def sample(
         raise ValueError(f"noise must be [N, *D] with N >= 1, got shape {tuple(noise.shape)}")
     if not torch.isfinite(noise).all():
         raise ValueError("noise contains non-finite values")
+    if evaluate is not None and grad:
+        raise ValueError("give the sampler an evaluate or grad=True, not both")
     sigmas = schedule.sigmas()
     x = noise.detach()
     states = [x] if keep_states else None
     norms = []
     for r in range(schedule.steps):
         s, s_next = float(sigmas[r]), float(sigmas[r + 1])
-        if grad:
+        if evaluate is not None:
+            v = evaluate(velocity, r, x, s).detach()
+            if hook is not None:
+                hook(r, x, s, v)
+        elif grad:
             with torch.enable_grad():
                 x_in = x.detach().requires_grad_(True)
                 v = velocity(x_in, s)

@@ -325,7 +325,11 @@ class Planner:
             g = torch.Generator().manual_seed(derive_seed(seed, step, "probes"))
             probes = draw_probes(n, spec.latent_shape, cfg.surprisal, g)
         fused = want_surprisal and cfg.surprisal.mode != "replay"
-        accumulator = SurprisalAccumulator(cfg.surprisal, probes) if fused else None
+        accumulator = (
+            SurprisalAccumulator(cfg.surprisal, probes, spec.video_schedule.steps)
+            if fused
+            else None
+        )
 
         t0 = time.perf_counter()
         candidates = propose(
@@ -334,8 +338,9 @@ class Planner:
             video_noise,
             action_noise,
             keep_video_states=want_surprisal and not fused,
-            video_hook=accumulator,
-            video_grad=fused,
+            # the estimator evaluates the video velocity itself (with gradients, forward-mode
+            # tangents or a widened batch at the probed steps, plainly at the others)
+            video_evaluate=None if accumulator is None else accumulator.evaluate,
         )
         timings["sampling"] = time.perf_counter() - t0
         if not want_surprisal:

@@ -77,3 +77,20 @@ def test_propose_rejects_non_finite_noise(mixture):
 def test_candidate_noise_rejects_n_below_one():
     with pytest.raises(ValueError, match=">= 1"):
         candidate_noise(0, 0, 0, (2,), "v")
+
+
+def test_propose_hands_the_video_evaluator_to_the_video_flow_only(mixture):
+    spec = mixture.spec
+    cache = mixture.reset("t")
+    vn = candidate_noise(2, 0, 3, spec.latent_shape, "v")
+    an = candidate_noise(2, 0, 3, spec.action_shape, "a")
+    steps = []
+
+    def evaluate(velocity, r, x, s):
+        steps.append(r)
+        return velocity(x, s)
+
+    got = propose(mixture, cache, vn, an, video_evaluate=evaluate)
+    want = propose(mixture, cache, vn, an)
+    assert steps == list(range(spec.video_schedule.steps))  # not the action flow's steps
+    assert torch.equal(got.video, want.video) and torch.equal(got.actions, want.actions)

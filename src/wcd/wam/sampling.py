@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 
 from wcd.base.seeds import derive_seed
-from wcd.flow import StepHook, sample
+from wcd.flow import StepEvaluator, StepHook, sample
 from wcd.wam.protocol import Cache, Candidates, WorldActionModel, check_latents
 
 
@@ -36,6 +36,7 @@ def propose(
     keep_video_states: bool = True,
     video_hook: StepHook | None = None,
     video_grad: bool = False,
+    video_evaluate: StepEvaluator | None = None,
 ) -> Candidates:
     """Sample the candidates of one decision step.
 
@@ -45,7 +46,8 @@ def propose(
         video_noise: [N, K, C, H, W] initial video noise.
         action_noise: [N, L, A] initial action noise.
         keep_video_states: keep x_r of the video flow (needed by replayed surprisal).
-        video_hook, video_grad: passed to `wcd.flow.sample` for the video flow (fused surprisal).
+        video_hook, video_grad, video_evaluate: passed to `wcd.flow.sample` for the video flow
+            (fused surprisal: a hook with gradients, or an estimator that evaluates the velocity).
     """
     spec = model.spec
     check_latents("video_noise", video_noise, spec.latent_shape)
@@ -61,6 +63,7 @@ def propose(
         keep_states=keep_video_states,
         hook=video_hook,
         grad=video_grad,
+        evaluate=video_evaluate,
     )
     condition = model.prepare_actions(cache, video)
     actions, action_trace = sample(
