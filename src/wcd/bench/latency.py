@@ -13,7 +13,9 @@ over `--repeats` cycles after one warm-up cycle each.
     wcd-prewarm WCD, N = 8, before warm-up: fused surprisal and path effort
     wcd-postwarm WCD, N = 8, after warm-up: the predictor's score, and whatever of its last
                 training the decision still waits for
-    oracle      Oracle-N, N = 8: every candidate executed from the simulator's state
+    oracle      Oracle-N, N = 8, no predictor: every candidate executed from the simulator's
+                state
+    wcd-pre-fd2 WCD before warm-up with the cheap surprisal (`CHEAP_SURPRISAL`)
 
 The ratios are printed as ``ratio NAME VALUE`` lines; the cost curve over N and the split into
 parts follow. `wcd.bench.lingbot_latency` does the same on LingBot-VA's transformer when its
@@ -35,6 +37,7 @@ import torch
 
 from wcd.online.predictor import PredictorConfig
 from wcd.planner import Planner, PlannerConfig
+from wcd.scores.surprisal import SurprisalConfig
 from wcd.wam.protocol import Observation, WorldActionModel
 
 PARTS = (
@@ -117,10 +120,22 @@ def plain(n: int) -> PlannerConfig:
     return planner_config("random", n, train_predictor=False)
 
 
-def wcd(n: int, warm: bool) -> PlannerConfig:
+def oracle(n: int) -> PlannerConfig:
+    """Oracle-N with no predictor: its cost over best-of-N is the branching alone."""
+    return planner_config("oracle", n, train_predictor=False)
+
+
+CHEAP_SURPRISAL = SurprisalConfig(mode="finite-difference", probe_steps=(-2, -1))
+"""The cheapest estimator whose within-step ranking agrees with the full one (Spearman >= 0.95,
+benchmarks/surprisal_estimators.py): a finite difference at the last two solver steps."""
+
+
+def wcd(n: int, warm: bool, surprisal: SurprisalConfig | None = None) -> PlannerConfig:
     cfg = planner_config("wcd", n)
     if not warm:  # a warm-up the benchmark never reaches: every cycle is pre-warm
         cfg = replace(cfg, predictor=replace(PredictorConfig(), warmup=10**9))
+    if surprisal is not None:
+        cfg = replace(cfg, surprisal=surprisal)
     return cfg
 
 
@@ -267,7 +282,8 @@ def run(args: argparse.Namespace) -> int:
         Config("bestof8", Planner(wam, plain(8))),
         Config("wcd-prewarm", Planner(wam, wcd(8, warm=False))),
         Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
-        Config("oracle", Planner(wam, planner_config("oracle", 8)), BranchHindsight(env, wam)),
+        Config("oracle", Planner(wam, oracle(8)), BranchHindsight(env, wam)),
+        Config("wcd-pre-fd2", Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL))),
     ]
     warm_up(configs[3].planner, obs, args.task)
     measure(configs, obs, args.task, args.repeats, "cycles")
@@ -282,6 +298,7 @@ def run(args: argparse.Namespace) -> int:
         "wcd_prewarm_over_bestof8": medians["wcd-prewarm"] / best,
         "wcd_postwarm_over_bestof8": medians["wcd-postwarm"] / best,
         "oracle_over_bestof8": medians["oracle"] / best,
+        "wcd_prewarm_fd2_over_bestof8": medians["wcd-pre-fd2"] / best,
     }
     print()
     for name, value in ratios.items():

@@ -14,6 +14,7 @@ import argparse
 import torch
 
 from wcd.bench.latency import (
+    CHEAP_SURPRISAL,
     Config,
     Observations,
     measure,
@@ -59,6 +60,7 @@ def run_lingbot(args: argparse.Namespace) -> None:
         Config("bestof8", Planner(wam, plain(8))),
         Config("wcd-prewarm", Planner(wam, wcd(8, warm=False))),
         Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
+        Config("wcd-pre-fd2", Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL))),
     ]
     warm_up(configs[3].planner, obs, TASK)
     repeats = max(5, args.repeats // 2)
@@ -73,3 +75,4 @@ def run_lingbot(args: argparse.Namespace) -> None:
     print(f"ratio lingbot_bestof8_over_base {best / medians['base']:.3f}")
     print(f"ratio lingbot_wcd_prewarm_over_bestof8 {medians['wcd-prewarm'] / best:.3f}")
     print(f"ratio lingbot_wcd_postwarm_over_bestof8 {medians['wcd-postwarm'] / best:.3f}")
+    print(f"ratio lingbot_wcd_prewarm_fd2_over_bestof8 {medians['wcd-pre-fd2'] / best:.3f}")
