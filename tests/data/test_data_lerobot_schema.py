@@ -18,7 +18,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-import wcd.envs as E
+from tests.data.conftest import random_episode
 from wcd.data import DemoDataset
 from wcd.data import format as fmt
 from wcd.data import stats as S
@@ -35,22 +35,6 @@ CAMERA = "corner3"
 IMAGE = fmt.image_key(CAMERA)
 
 
-def _episode(task: str, length: int, rng: np.random.Generator) -> EpisodeData:
-    return EpisodeData(
-        task=task,
-        instruction=E.instruction(task),
-        scene="hard" if task == "push" else "easy",
-        seed=int(rng.integers(1000)),
-        frames=rng.integers(0, 256, size=(length + 1, 8, 8, 3), dtype=np.uint8),
-        states=rng.normal(size=(length + 1, 4)).astype(np.float32),
-        actions=rng.uniform(-1, 1, size=(length, 4)).astype(np.float32),
-        expert_actions=rng.uniform(-1, 1, size=(length, 4)).astype(np.float32),
-        rewards=rng.normal(size=length).astype(np.float32),
-        successes=np.arange(length) == length - 1,
-        randomization={"scene": "x"},
-    )
-
-
 @pytest.fixture(scope="module")
 def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[EpisodeData]]:
     root = tmp_path_factory.mktemp("schema") / "ds"
@@ -58,7 +42,7 @@ def written(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[Episod
     eps = []
     for task, lengths in (("reach", (6, 4)), ("push", (5, 7))):
         for slot, n in enumerate(lengths):
-            eps.append(_episode(task, n, rng))
+            eps.append(random_episode(task, n, rng))
             write_staged(root, slot, eps[-1], CAMERA, attempts=1, failures=0)
     finalize(root, ["reach", "push"], 2, CAMERA, 8, 8, extra_info={"noise_scale": 0.2})
     return root, eps

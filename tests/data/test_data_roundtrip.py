@@ -9,9 +9,9 @@ import numpy as np
 import pyarrow.parquet as pq
 
 import wcd.envs as E
+from tests.data.conftest import random_episode
 from wcd.data import DemoDataset
 from wcd.data.collection import CollectConfig, is_hard
-from wcd.data.rollout import EpisodeData
 from wcd.data.writer import finalize, write_staged
 
 
@@ -63,21 +63,7 @@ def test_writer_reader_round_trip_is_exact(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     eps = []
     for task, T in (("reach", 5), ("push", 3)):
-        eps.append(
-            EpisodeData(
-                task=task,
-                instruction=E.instruction(task),
-                scene="hard" if task == "push" else "easy",
-                seed=int(rng.integers(1000)),
-                frames=rng.integers(0, 256, size=(T + 1, 8, 6, 3), dtype=np.uint8),
-                states=rng.normal(size=(T + 1, 4)).astype(np.float32),
-                actions=rng.uniform(-1, 1, size=(T, 4)).astype(np.float32),
-                expert_actions=rng.uniform(-1, 1, size=(T, 4)).astype(np.float32),
-                rewards=rng.normal(size=T).astype(np.float32),
-                successes=np.arange(T) == T - 1,
-                randomization={"scene": "x", "values": [1.5, 2]},
-            )
-        )
+        eps.append(random_episode(task, T, rng, (8, 6), {"scene": "x", "values": [1.5, 2]}))
         write_staged(tmp_path, 0, eps[-1], "corner3", attempts=2, failures=1)
     summary = finalize(tmp_path, ["reach", "push"], 1, "corner3", 8, 6)
     assert (
