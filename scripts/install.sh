@@ -1,12 +1,15 @@
 #!/usr/bin/env bash
-# Install WCD and everything it needs on a fresh Debian machine with Python 3.11.
+# Install WCD and everything it needs on a fresh Debian machine (CI uses Python 3.11; wcd
+# supports 3.10 and newer, see docs/install.md).
 #   bash scripts/install.sh          the library, the simulator and the server
-#   bash scripts/install.sh --dev    the same plus the test and lint tools
+#   bash scripts/install.sh --dev    the same plus the test and lint tools and Ray
+# The exact versions come from constraints/ci.txt; pyproject.toml itself only states ranges.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 extras="sim,serve,report"
 [ "${1:-}" = "--dev" ] && extras="dev"
+constraints=constraints/ci.txt
 
 # Headless MuJoCo rendering: EGL (Mesa) first, OSMesa as the fallback.
 debs="libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6"
@@ -20,6 +23,11 @@ if [ -n "$missing" ]; then
   fi
 fi
 
-# torch first and exactly: a looser requirement would pull a multi-GB CUDA build.
-python3 -m pip install -q torch==2.13.0
-python3 -m pip install -q -e ".[${extras}]"
+# torch first, the CPU build the constraints pin: wcd's range alone would let pip take PyPI's
+# multi-GB CUDA build. With it installed, the second command installs no other torch.
+if ! python3 -m pip install -q -c "$constraints" torch; then
+  echo "install.sh: no CPU build of torch found; add PyTorch's CPU index and run again:" >&2
+  echo "  PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu bash scripts/install.sh" >&2
+  exit 1
+fi
+python3 -m pip install -q -c "$constraints" -e ".[${extras}]"

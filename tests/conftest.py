@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
-import pytest
-import torch
+import importlib.util
 
-from wcd.flow import FlowSchedule
-from wcd.testing import GaussianFlowWAM
+import pytest
+
+# Robot-side installs have no torch (scripts/check_pythons.sh runs the `torch_free` tests in such
+# venvs); every pytest run loads this file, so it may import torch only where torch is installed.
+if importlib.util.find_spec("torch") is not None:
+    import torch
+
+    from wcd.flow import FlowSchedule
+    from wcd.testing import GaussianFlowWAM
 
 
 def mixture_backbone(steps: int = 50, **kwargs) -> GaussianFlowWAM:

@@ -8,6 +8,7 @@ backbone only has to be deterministic; a random TinyWAM is as good for that as a
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
 import queue
 import re
@@ -20,10 +21,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import torch
 
-from wcd.planner import PlannerConfig
-from wcd.wam.tiny import REFERENCE_DIR, TinyWAM, TinyWAMConfig, TinyWAMNet, load_model
+# the `torch_free` tests of this folder run in venvs without torch (see tests/conftest.py)
+if importlib.util.find_spec("torch") is not None:
+    import torch
+
+    from wcd.planner import PlannerConfig
+    from wcd.wam.tiny import REFERENCE_DIR, TinyWAM, TinyWAMConfig, TinyWAMNet, load_model
 
 TASK = "drawer-close"
 

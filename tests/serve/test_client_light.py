@@ -7,8 +7,17 @@ import re
 import subprocess
 import sys
 import textwrap
-import tomllib
 from pathlib import Path
+
+import pytest
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # the dev extra installs tomli there
+    import tomli as tomllib
+
+# the robot side's install: these tests also run where torch is not installed
+pytestmark = pytest.mark.torch_free
 
 ROOT = Path(__file__).resolve().parents[2]
 

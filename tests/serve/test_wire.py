@@ -3,14 +3,32 @@
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import random
+from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
 
+import wcd
 from wcd.serve.wire import WireError, packb, unpackb
-from wcd.testing.fuzz import mutate
+
+# the wire format is the robot side's: these tests also run where torch is not installed
+pytestmark = pytest.mark.torch_free
+
+
+def _load_fuzz():
+    """`wcd.testing.fuzz` (numpy only) without `wcd.testing`'s __init__, which imports torch."""
+    path = Path(wcd.__file__).parent / "testing" / "fuzz.py"
+    spec = importlib.util.spec_from_file_location("_wcd_testing_fuzz", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+mutate = _load_fuzz().mutate
 
 
 def test_arrays_round_trip_with_dtype_and_shape() -> None:
