@@ -92,3 +92,82 @@ def test_goal_marker_is_visible_and_sized() -> None:
     changed = np.abs(img_on - img_off).sum(-1) > 60
     # a 4 cm sphere covers several pixels at 64x64; the bare 2 cm site about one
     assert changed.sum() >= 6
+
+
+# ------------------------------------------------------------- registration by the book
+
+
+def _wrappers(env: gymnasium.Env) -> list[type]:
+    out = []
+    while isinstance(env, gymnasium.Wrapper):
+        out.append(type(env))
+        env = env.env
+    return out
+
+
+def test_registered_ids_have_the_step_budget_and_the_passive_checker() -> None:
+    spec = gymnasium.spec("wcd/MetaWorld-reach-v0")
+    assert spec.max_episode_steps == E.EnvConfig().max_steps == 300
+    assert not spec.disable_env_checker
+    env = gymnasium.make("wcd/MetaWorld-reach-v0", image=False)
+    wrappers = _wrappers(env)
+    assert gymnasium.wrappers.PassiveEnvChecker in wrappers
+    assert gymnasium.wrappers.TimeLimit in wrappers
+    # the TimeLimit wrapper and the environment's own budget end the episode at the same step
+    env.reset(seed=0)
+    truncated = [env.step(np.zeros(4, np.float32))[3] for _ in range(300)]
+    assert truncated == [False] * 299 + [True]
+    assert env.unwrapped.steps == 300
+    env.close()
+
+
+def test_made_environments_render_only_when_asked() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a complaint of the passive checker fails the test
+        plain = gymnasium.make("wcd/MetaWorld-reach-v0", width=16, height=16)
+        assert plain.render_mode is None
+        obs, _ = plain.reset(seed=1)
+        assert obs["image"].shape == (16, 16, 3)  # the observation keeps its image
+        rgb = gymnasium.make("wcd/MetaWorld-reach-v0", width=16, height=16, render_mode="rgb_array")
+        assert rgb.render_mode == "rgb_array"
+        obs_rgb, _ = rgb.reset(seed=1)
+        frame = rgb.render()
+        assert isinstance(frame, np.ndarray) and np.array_equal(frame, obs_rgb["image"])
+        assert plain.render() is None
+    # a directly built environment renders, as wcd's own episode loop expects
+    assert E.MetaWorldEnv("reach").render_mode == "rgb_array"
+    with pytest.raises(ValueError, match="render_mode"):
+        E.MetaWorldEnv("reach", render_mode="human")
+
+
+def test_lerobot_observation_names() -> None:
+    lerobot = gymnasium.make(
+        "wcd/MetaWorld-push-v0", width=32, height=24, observation_names="lerobot"
+    )
+    wcd_env = gymnasium.make("wcd/MetaWorld-push-v0", width=32, height=24)
+    assert set(lerobot.observation_space.spaces) == {"pixels", "agent_pos"}
+    obs, _ = lerobot.reset(seed=4)
+    ref, _ = wcd_env.reset(seed=4)
+    assert set(obs) == {"pixels", "agent_pos"} and lerobot.observation_space.contains(obs)
+    assert np.array_equal(obs["pixels"], ref["image"])
+    assert np.array_equal(obs["agent_pos"], ref["state"])
+    action = np.full(4, 0.5, np.float32)
+    obs, *_ = lerobot.step(action)
+    ref, *_ = wcd_env.step(action)
+    assert np.array_equal(obs["pixels"], ref["image"])
+    # the chunk executor reads the same names
+    env = E.MetaWorldEnv("push", observation_names="lerobot", width=32, height=24)
+    env.reset(seed=4)
+    chunk = env.step_chunk(np.zeros((3, 4), np.float32), render_at=[0])
+    assert chunk.frames.shape == (2, 24, 32, 3) and chunk.states.shape == (3, 4)
+    with pytest.raises(ValueError, match="observation_names"):
+        E.MetaWorldEnv("push", observation_names="gym")
+
+
+def test_gymnasium_env_checker_passes_on_made_and_lerobot_named_environments() -> None:
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warnings.filterwarnings("ignore", message=".*alternative render modes.*")
+        check_env(gymnasium.make("wcd/MetaWorld-reach-v0", render_mode="rgb_array").unwrapped)
+        check_env(E.MetaWorldEnv("reach", observation_names="lerobot"))
+        check_env(gymnasium.make("wcd/MetaWorld-reach-v0").unwrapped, skip_render_check=True)

@@ -6,6 +6,12 @@ Importing this package chooses a headless OpenGL backend for MuJoCo (EGL, else O
     import gymnasium, wcd.envs
     env = gymnasium.make("wcd/MetaWorld-pick-place-v0", camera="corner2", scene="hard")
 
+The registered environments are made by the book: Gymnasium's passive environment checker is
+on, ``max_episode_steps`` is the step budget (300, `EnvConfig.max_steps`; for another budget
+pass both, ``max_episode_steps=N, max_steps=N``: the TimeLimit wrapper cannot tell the
+environment), ``render_mode`` is None unless ``render_mode="rgb_array"`` is asked for, and
+``observation_names="lerobot"`` names the observation ``pixels``/``agent_pos`` as LeRobot does.
+
 Public API: `MetaWorldEnv`, `EnvConfig`, `HardSceneConfig`, `Snapshot`, `ChunkResult`,
 `execute_chunk`, the task sets `MT10` and `MT50`, `resolve_tasks`,
 `instruction`, `make_expert`.
@@ -22,7 +28,7 @@ import gymnasium  # noqa: E402
 from wcd.envs.branching import Snapshot  # noqa: E402
 from wcd.envs.chunk import ChunkResult, execute_chunk  # noqa: E402
 from wcd.envs.experts import make_expert  # noqa: E402
-from wcd.envs.metaworld import CAMERAS, EnvConfig, MetaWorldEnv  # noqa: E402
+from wcd.envs.metaworld import CAMERAS, OBSERVATION_NAMES, EnvConfig, MetaWorldEnv  # noqa: E402
 from wcd.envs.randomize import HardSceneConfig  # noqa: E402
 from wcd.envs.tasks import (  # noqa: E402
     GOAL_MARKER_TASKS,
@@ -42,6 +48,7 @@ __all__ = [
     "INSTRUCTIONS",
     "MT10",
     "MT50",
+    "OBSERVATION_NAMES",
     "TASK_SETS",
     "ChunkResult",
     "EnvConfig",
@@ -69,6 +76,7 @@ for _task in MT50:
         gymnasium.register(
             id=env_id(_task),
             entry_point="wcd.envs.metaworld:MetaWorldEnv",
-            kwargs={"task": _task},
-            disable_env_checker=True,
+            # render_mode=None: Gymnasium's default (a directly built MetaWorldEnv renders)
+            kwargs={"task": _task, "render_mode": None},
+            max_episode_steps=EnvConfig().max_steps,
         )

@@ -10,11 +10,16 @@ import numpy as np
 
 
 class _Env(Protocol):
+    image_key: str
+    """The observation's key of the camera image."""
+    state_key: str
+    """The observation's key of the proprioception."""
+
     def step(
         self, action: np.ndarray, *, render: bool = True
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]: ...
 
-    def render(self) -> np.ndarray | None: ...
+    def camera_image(self) -> np.ndarray | None: ...
 
 
 @dataclass
@@ -86,10 +91,10 @@ def execute_chunk(
     for i, action in enumerate(actions):
         render = render_at is None or i in render_at
         obs, reward, terminated, truncated, info = env.step(action, render=render)
-        if "image" in obs:
-            frames.append(obs["image"])
+        if env.image_key in obs:
+            frames.append(obs[env.image_key])
             frame_steps.append(i)
-        states.append(obs["state"])
+        states.append(obs[env.state_key])
         rewards.append(reward)
         successes.append(bool(info.get("is_success", False)))
         infos.append(info)
@@ -97,7 +102,8 @@ def execute_chunk(
             break
     if render_at is not None and (not frame_steps or frame_steps[-1] != len(states) - 1):
         # the last executed step's frame is the next observation: draw it if it was skipped
-        image = env.render()
+        # (whatever the render mode: the frames are observations here, not a rendering)
+        image = env.camera_image()
         if image is not None:
             frames.append(image)
             frame_steps.append(len(states) - 1)

@@ -5,6 +5,9 @@ Observation (``gymnasium.spaces.Dict``):
 - ``image``: uint8 [H, W, 3], the camera's view after the step (world up at the top),
 - ``state``: float32 [4], proprioception: hand position xyz (metres) and gripper opening in [0, 1].
 
+With ``observation_names="lerobot"`` the same two entries are named as in LeRobot's Meta-World
+environment: ``pixels`` and ``agent_pos``.
+
 Action: float32 [4] in [-1, 1]: hand displacement xyz (1 = 1 cm per step) and gripper effort.
 
 ``info`` carries ``is_success``, ``task``, ``instruction``, ``scene``, ``seed``, ``step`` and
@@ -16,6 +19,11 @@ hard scene, a seeded randomized scene; ``reset()`` without a seed draws the epis
 environment's own generator. ``reset(options={"scene": "hard"})`` overrides the configured scene
 for one episode. An episode ends with ``terminated`` on success (if `terminate_on_success`) and
 ``truncated`` at the step budget.
+
+Rendering follows Gymnasium: ``render()`` returns the camera image of the current state with
+``render_mode="rgb_array"`` and None with ``render_mode=None`` (the default of
+``gymnasium.make``; a directly built `MetaWorldEnv` renders, as wcd's episode loop expects).
+The image in the observation does not depend on the render mode (`EnvConfig.image` decides).
 
 Where the task's goal is only a site (`GOAL_MARKER_TASKS`), the goal is drawn as a sphere of
 radius `goal_marker_size`. Snapshot/restore (`snapshot`, `restore`) and `step_chunk` make the
@@ -50,6 +58,13 @@ from wcd.envs.tasks import GOAL_MARKER_TASKS, canonical_task, instruction, metaw
 
 CAMERAS: tuple[str, ...] = ("corner", "corner2", "corner3", "corner4", "topview")
 
+OBSERVATION_NAMES: dict[str, tuple[str, str]] = {
+    "wcd": ("image", "state"),
+    # as LeRobot's Meta-World environment names them (its obs_type "pixels_agent_pos")
+    "lerobot": ("pixels", "agent_pos"),
+}
+"""The keys of the observation's camera image and proprioception, per naming convention."""
+
 
 @dataclass(frozen=True)
 class EnvConfig:
@@ -79,6 +94,8 @@ class EnvConfig:
     """Scene of every episode unless reset(options={'scene': ...}) says otherwise."""
     hard: HardSceneConfig = field(default_factory=HardSceneConfig)
     """Factors and ranges of hard scenes."""
+    observation_names: Literal["wcd", "lerobot"] = "wcd"
+    """Keys of the observation: wcd (image, state) or lerobot (pixels, agent_pos)."""
 
     def __post_init__(self) -> None:
         if self.camera not in CAMERAS:
@@ -87,6 +104,11 @@ class EnvConfig:
             raise ValueError(f"scene must be 'easy' or 'hard', got {self.scene!r}")
         if self.width < 1 or self.height < 1 or self.max_steps < 1:
             raise ValueError("width, height and max_steps must be positive")
+        if self.observation_names not in OBSERVATION_NAMES:
+            raise ValueError(
+                f"observation_names must be one of {', '.join(OBSERVATION_NAMES)}, "
+                f"got {self.observation_names!r}"
+            )
 
 
 @functools.cache
@@ -133,8 +155,11 @@ class MetaWorldEnv(gym.Env):
         """Args:
         task: a Meta-World task name (``reach`` or ``reach-v3``).
         config: the environment's config; keyword `overrides` replace its fields.
-        render_mode: only ``rgb_array`` (``render()`` returns the last image).
+        render_mode: ``rgb_array`` (``render()`` returns the camera image) or None
+            (``render()`` returns None).
         """
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.task = canonical_task(task)
         base = config if config is not None else EnvConfig()
         if "hard" in overrides and isinstance(overrides["hard"], dict):
@@ -143,6 +168,7 @@ class MetaWorldEnv(gym.Env):
         self.instruction = instruction(self.task)
         self.render_mode = render_mode
         cfg = self.config
+        self.image_key, self.state_key = OBSERVATION_NAMES[cfg.observation_names]
 
         self._raw = _make_raw(self.task, cfg.hard.max_distractors)
         # Meta-World refuses to step past its own horizon; ours is the budget
@@ -164,14 +190,14 @@ class MetaWorldEnv(gym.Env):
         # Meta-World clips its observation to these bounds; hand xyz and gripper come first
         mw_space = self._raw.sawyer_observation_space
         obs_spaces: dict[str, spaces.Space] = {
-            "state": spaces.Box(
+            self.state_key: spaces.Box(
                 mw_space.low[:4].astype(np.float32),
                 mw_space.high[:4].astype(np.float32),
                 dtype=np.float32,
             )
         }
         if cfg.image:
-            obs_spaces["image"] = spaces.Box(
+            obs_spaces[self.image_key] = spaces.Box(
                 0, 255, shape=(cfg.height, cfg.width, 3), dtype=np.uint8
             )
         self.observation_space = spaces.Dict(obs_spaces)
@@ -221,8 +247,8 @@ class MetaWorldEnv(gym.Env):
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         """Apply one action [4] in [-1, 1]; returns (obs, reward, terminated, truncated, info).
 
-        With ``render=False`` the camera is skipped (obs has no "image"); `render()` draws the
-        frame of this state later if it is wanted after all.
+        With ``render=False`` the camera is skipped (obs has no image); `camera_image()` draws
+        the frame of this state later if it is wanted after all.
         """
         if self._done:
             raise RuntimeError("the episode is over: call reset() first")
@@ -239,7 +265,14 @@ class MetaWorldEnv(gym.Env):
         return self._obs(), float(reward), terminated, truncated, self._info(success)
 
     def render(self) -> np.ndarray | None:
-        """The camera image of the current state, uint8 [H, W, 3] (None when images are off)."""
+        """Gymnasium's render: `camera_image()` with ``render_mode="rgb_array"``, else None."""
+        if self.render_mode is None:
+            return None
+        return self.camera_image()
+
+    def camera_image(self) -> np.ndarray | None:
+        """The camera image of the current state, uint8 [H, W, 3] (None when images are off),
+        whatever the render mode."""
         if self._image is None:
             self._image = self._render()
         return None if self._image is None else self._image.copy()
@@ -349,9 +382,9 @@ class MetaWorldEnv(gym.Env):
         return self._privileged[:4].astype(np.float32)
 
     def _obs(self) -> dict[str, np.ndarray]:
-        out = {"state": self._state()}
+        out = {self.state_key: self._state()}
         if self._image is not None:
-            out["image"] = self._image.copy()
+            out[self.image_key] = self._image.copy()
         return out
 
     def _info(self, success: bool) -> dict[str, Any]:
