@@ -1,8 +1,8 @@
 """Sweeps on the real simulator with the built-in WAM: files, consistency, backends, restarts.
 
 The quick configuration (2 tasks, 4 variants, N = 2, 2 episodes per group, 16-step episodes) is
-run once in this process; a process-pool run, a Ray run and a killed-and-restarted run of the
-same command must give the same episode lines.
+run once in this process; a process-pool run, a Ray run (on a local Ray, and on a two-node Ray
+cluster) and a killed-and-restarted run of the same command must give the same episode lines.
 """
 
 from __future__ import annotations
@@ -144,15 +144,48 @@ def test_killed_sweep_restarts_without_loss_or_duplicates(
         assert final[key] == line
 
 
-@pytest.mark.slow  # starting a local Ray cluster takes half a minute or more on 2 cores
 def test_ray_backend_gives_the_serial_results(
     serial: Path, checkpoint: str | None, tmp_path: Path
 ) -> None:
-    pytest.importorskip("ray", reason="Ray is not installed (pip install 'wcd[ray]')")
+    import ray  # the dev extra installs Ray: a missing Ray fails here instead of skipping
+
     from wcd.eval import run_sweep
 
-    run_sweep(quick_config(checkpoint), tmp_path, backend="ray", workers=2, progress=False)
-    import ray
+    try:
+        run_sweep(quick_config(checkpoint), tmp_path, backend="ray", workers=2, progress=False)
+    finally:
+        ray.shutdown()
+    assert _lines(tmp_path) == _lines(serial)
 
-    ray.shutdown()
+
+def test_ray_backend_on_a_two_node_cluster_gives_the_serial_results(
+    serial: Path, checkpoint: str | None, tmp_path: Path
+) -> None:
+    """A head node and a worker node (the recipe of docs/install.md, both on this machine)."""
+    import ray
+    from ray.cluster_utils import Cluster
+    from ray.util.state import list_actors
+
+    from wcd.eval import run_sweep
+
+    # one CPU per node and two actors at a time: whenever two groups run, one runs on each node
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    try:
+        worker = cluster.add_node(num_cpus=1)
+        cluster.wait_for_nodes()
+        run_sweep(
+            quick_config(checkpoint),
+            tmp_path,
+            backend="ray",
+            workers=2,
+            progress=False,
+            ray_address=cluster.address,
+        )
+        nodes = {n["NodeID"] for n in ray.nodes() if n["Alive"]}
+        used = {a.node_id for a in list_actors(filters=[("class_name", "=", "_GroupActor")])}
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    assert len(nodes) == 2 and worker.node_id in nodes
+    assert used == nodes  # the worker node ran groups too
     assert _lines(tmp_path) == _lines(serial)

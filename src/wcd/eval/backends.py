@@ -161,10 +161,14 @@ def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None
     d = sweep.to_dict()
     if not ray.is_initialized():
         if address:
-            ray.init(address=address)
+            ray.init(address=address)  # "auto", or the head node's host:port (docs/install.md)
         else:
-            ray.init(num_cpus=workers * sweep.threads, include_dashboard=False)
-    actor_cls = ray.remote(num_cpus=sweep.threads)(_GroupActor)
+            # "local": a Ray of this sweep's own, even where another cluster runs on this machine
+            # (plain ray.init() would join the one last started here)
+            ray.init(address="local", num_cpus=workers * sweep.threads, include_dashboard=False)
+    # Any: Ray's annotations type an actor handle's methods as the plain methods, without the
+    # `.remote` that Ray adds to them at run time
+    actor_cls: Any = ray.remote(num_cpus=sweep.threads)(_GroupActor)
     pilot_fn = ray.remote(num_cpus=sweep.threads)(run_pilot)
 
     todo = list(groups)
