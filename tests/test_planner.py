@@ -293,7 +293,7 @@ def test_background_training_gives_the_records_of_training_inside_observe(monkey
     monkeypatch.setattr(OnlinePredictor, "train", slow_train)
     runs = {}
     for background in (False, True):
-        model, cfg = make(background_training=background)
+        model, cfg = make(predictor_update="overlapped" if background else "inline")
         planner = Planner(model, cfg)
         world = LinearWorld(model, noise=0.05, seed=1)
         episodes = [run_episode(planner, world, seed=s) for s in (0, 1, 2)]
@@ -318,7 +318,7 @@ def test_an_error_in_background_training_is_raised_by_the_next_reader(monkeypatc
         raise RuntimeError("training failed")
 
     monkeypatch.setattr(OnlinePredictor, "train", broken)
-    model, cfg = make(background_training=True)
+    model, cfg = make(predictor_update="overlapped")
     planner = Planner(model, cfg)
     world = LinearWorld(model, seed=0)
     planner.reset("t", seed=0)
@@ -327,3 +327,78 @@ def test_an_error_in_background_training_is_raised_by_the_next_reader(monkeypatc
     with pytest.raises(RuntimeError, match="training failed"):
         planner.settle()
     planner.settle()  # raised once; the planner goes on
+
+
+def test_a_deferred_update_trains_after_the_next_decision_has_scored():
+    model, cfg = make(predictor_update="deferred")
+    steps = cfg.predictor.train_steps
+    planner = Planner(model, cfg)
+    world = LinearWorld(model, noise=0.05, seed=1)
+    planner.reset("t", seed=0)
+    decision = planner.act(Observation(frames=world.initial_frames()))
+    for t in range(4):
+        record = planner.observe(
+            Observation(frames=world.execute(torch.as_tensor(decision.actions)))
+        )
+        # the label is in the buffer, its training owed: the predictor is t labels in
+        assert planner.state.owed == 1 and len(planner.state.buffer) == t + 1
+        assert planner.state.predictor.updates == t * steps and record.train_loss is None
+        decision = planner.act()
+        planner.settle()
+        assert planner.state.owed == 0 and planner.state.predictor.updates == (t + 1) * steps
+        assert isinstance(record.train_loss, float)
+    planner._pending = None
+    planner.finish_episode()
+
+
+def test_deferred_updates_in_a_thread_give_the_records_of_running_them_in_place(monkeypatch):
+    """Slowed-down trainings in a thread against the same trainings run in place (the order of
+    a deferred update, done synchronously): the same choices, scores and losses."""
+    from concurrent.futures import Future
+
+    import wcd.online.state as st
+    from wcd.online.predictor import OnlinePredictor
+
+    train = OnlinePredictor.train
+
+    def slow_train(self, buffer, steps=None):
+        time.sleep(0.02)
+        return train(self, buffer, steps)
+
+    def in_place(fn):
+        done: Future[float] = Future()
+        done.set_result(fn())
+        return done
+
+    monkeypatch.setattr(OnlinePredictor, "train", slow_train)
+    runs = []
+    for threaded in (True, False):
+        if not threaded:
+            monkeypatch.setattr(st, "in_background", in_place)
+        model, cfg = make(predictor_update="deferred")
+        planner = Planner(model, cfg)
+        world = LinearWorld(model, noise=0.05, seed=1)
+        episodes = []
+        for s in (0, 1, 2):
+            episodes.append(run_episode(planner, world, seed=s))
+            planner.finish_episode()
+        runs.append(json.dumps([[r.to_dict() | {"timings": None} for r in ep] for ep in episodes]))
+    assert runs[0] == runs[1]
+    records = [r for ep in json.loads(runs[0]) for r in ep]
+    assert any(r["phase"] == "post-warm" for r in records)
+    assert all(isinstance(r["train_loss"], float) for r in records)
+
+
+def test_an_owed_training_survives_a_save_and_runs_after_loading(tmp_path):
+    model, cfg = make(predictor_update="deferred")
+    dims = Planner(model, cfg).dims
+    planner = Planner(model, cfg, store=TaskStateStore(cfg.predictor, dims, tmp_path))
+    world = LinearWorld(model, seed=0)
+    planner.reset("t", seed=0)
+    decision = planner.act(Observation(frames=world.initial_frames()))
+    planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
+    planner.save_state()
+    fresh = Planner(model, cfg, store=TaskStateStore(cfg.predictor, dims, tmp_path))
+    fresh.reset("t", seed=1)  # the saved owed training starts with the episode
+    fresh.settle()
+    assert fresh.state.owed == 0 and fresh.state.predictor.updates == cfg.predictor.train_steps

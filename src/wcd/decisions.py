@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 from torch import Tensor
@@ -30,6 +30,8 @@ class PrivilegedScores:
     progress: Tensor | None = None
     """[N] the task progress each candidate's chunk made (higher: more)."""
 
+
+PredictorUpdate = Literal["inline", "overlapped", "deferred"]
 
 HindsightFn = Callable[[Candidates], "Tensor | PrivilegedScores"]
 """Privileged hook, e.g. by branching a simulator: every candidate's hindsight error ([N]), or
@@ -61,10 +63,12 @@ class PlannerConfig:
     train_predictor: bool = True
     """Train the online predictor on every audited step. Off: the predictor is neither trained
     nor read (plain best-of-N keeps only the audit); selectors that read it refuse this."""
-    background_training: bool = True
-    """Train the online predictor in a background thread after each `observe`, overlapped with
-    the next decision's sampling; the next decision waits for it only where it reads the
-    predictor. The results are those of training inside `observe` (False), bit for bit."""
+    predictor_update: PredictorUpdate = "overlapped"
+    """When the predictor trains on a step's label: inline (inside `observe`, the paper's
+    order), overlapped (the same trainings in a background thread, overlapped with the next
+    decision's sampling: the same results as inline), or deferred (after the next decision has
+    scored its candidates, in a background thread, overlapped with that chunk's execution: each
+    decision then uses a predictor one label behind inline's, and waits for nothing)."""
     seed: int = 0
     """Seeds episodes whose seed is not given to `reset`, and the predictor's initial weights."""
     surprisal: SurprisalConfig = field(default_factory=SurprisalConfig)
@@ -79,6 +83,11 @@ class PlannerConfig:
             raise ValueError(f"exploration must be in [0, 1], got {self.exploration}")
         if not 0.0 <= self.lambda_base <= 1.0:
             raise ValueError(f"lambda_base must be in [0, 1], got {self.lambda_base}")
+        if self.predictor_update not in get_args(PredictorUpdate):
+            raise ValueError(
+                f"predictor_update must be one of {', '.join(get_args(PredictorUpdate))}, "
+                f"got {self.predictor_update!r}"
+            )
         selector = make_selector(self.selector)  # validates the name
         if not self.train_predictor and ("predictor" in selector.needs(True) or self.score_all):
             raise ValueError(

@@ -129,8 +129,11 @@ class Planner:
         planner seed and the episode count)."""
         if not isinstance(task, str) or not task:
             raise ValueError("task must be a non-empty string")
+        if self.state is not None:  # a deferred update's last training starts now
+            self.state.pay(background=True)
         self.settle()  # the last episode's records are complete once a new one starts
         state = self.store.get(task)  # may refuse the task: then nothing here changes
+        state.pay(background=True)  # owed by a saved state, or by another session
         self.task, self.state = task, state
         self.state.episodes += 1
         self.episodes += 1
@@ -309,6 +312,9 @@ class Planner:
             timings=timings,
         )
         self._pending = _Pending(record=record, candidates=candidates, features=features)
+        # a deferred update trains on the last label now that this step has scored: while the
+        # chunk executes
+        self.state.pay(background=True)
         actions = candidates.actions[choice.index].detach().to(torch.float32).numpy()
         return Decision(actions=actions, record=record, candidates=candidates)
 
@@ -453,15 +459,18 @@ class Planner:
             labelled, labels = pending.features, errors
         else:
             labelled, labels = pending.features.select(record.chosen), mine.unsqueeze(0)
+
+        def trained(loss: float, seconds: float) -> None:
+            timings["predictor_train"] = seconds
+            record.train_loss = loss  # last: a set loss tells readers the time is there
+
+        update = self.config.predictor_update
         if not self.config.train_predictor:
             pass
-        elif self.config.background_training:
-
-            def trained(loss: float, seconds: float) -> None:
-                timings["predictor_train"] = seconds
-                record.train_loss = loss  # last: a set loss tells readers the time is there
-
+        elif update == "overlapped":
             self.state.learn_in_background(labelled, labels, trained)
+        elif update == "deferred":
+            self.state.learn_later(labelled, labels, trained)
         else:
             t0 = time.perf_counter()
             record.train_loss = self.state.learn(labelled, labels)
@@ -477,9 +486,18 @@ class Planner:
         return record
 
     def settle(self) -> None:
-        """Wait for the predictor's background training (`PlannerConfig.background_training`),
-        so that the records `observe` returned hold their training loss and time."""
+        """Wait for the predictor's training in the background (`PlannerConfig.
+        predictor_update`), so that the records `observe` returned hold their training loss and
+        time (with a deferred update, all but the last step's: see `finish_episode`)."""
         if self.state is not None:
+            self.state.settle()
+
+    def finish_episode(self) -> None:
+        """The episode is over: run the training a deferred update still owes, and wait for
+        every training, so that all its records are complete. (The next `reset` does the same;
+        nothing is decided in between, so the choices do not depend on whether this is called.)"""
+        if self.state is not None:
+            self.state.pay(background=False)
             self.state.settle()
 
     def save_state(self) -> None:

@@ -413,7 +413,7 @@ def test_the_server_trains_in_the_background_and_reports_every_loss(
 
     from wcd.online.predictor import OnlinePredictor
 
-    sync = PlannerAgent(Planner(wam, replace(planner_config(4), background_training=False)))
+    sync = PlannerAgent(Planner(wam, replace(planner_config(4), predictor_update="inline")))
     run_episode(sync, env, seed=3, max_steps=STEPS)
     want = [d.record.train_loss for d in sync.decisions]
 

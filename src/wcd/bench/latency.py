@@ -16,6 +16,8 @@ over `--repeats` cycles after one warm-up cycle each.
     oracle      Oracle-N, N = 8, no predictor: every candidate executed from the simulator's
                 state
     wcd-pre-fd2 WCD before warm-up with the cheap surprisal (`CHEAP_SURPRISAL`)
+    wcd-post-dfr WCD after warm-up with a deferred predictor update: it trains after the
+                decision, while the chunk would execute (here: the next cycle's set-up)
 
 The ratios are printed as ``ratio NAME VALUE`` lines; the cost curve over N and the split into
 parts follow. `wcd.bench.lingbot_latency` does the same on LingBot-VA's transformer when its
@@ -130,8 +132,14 @@ CHEAP_SURPRISAL = SurprisalConfig(mode="finite-difference", probe_steps=(-2, -1)
 benchmarks/surprisal_estimators.py): a finite difference at the last two solver steps."""
 
 
-def wcd(n: int, warm: bool, surprisal: SurprisalConfig | None = None) -> PlannerConfig:
-    cfg = planner_config("wcd", n)
+def wcd(
+    n: int, warm: bool, surprisal: SurprisalConfig | None = None, update: str | None = None
+) -> PlannerConfig:
+    cfg = (
+        planner_config("wcd", n)
+        if update is None
+        else planner_config("wcd", n, predictor_update=update)
+    )
     if not warm:  # a warm-up the benchmark never reaches: every cycle is pre-warm
         cfg = replace(cfg, predictor=replace(PredictorConfig(), warmup=10**9))
     if surprisal is not None:
@@ -150,7 +158,7 @@ def cycle(config: Config, obs: Observations, task: str, seed: int) -> None:
     config.cycles.append(time.perf_counter() - t0)
     settle(planner)  # the observed step's training time is known from here
     timings = {**record.timings, **{f"next.{k}": v for k, v in decision.record.timings.items()}}
-    background = bool(getattr(planner.config, "background_training", False))
+    background = getattr(planner.config, "predictor_update", "inline") != "inline"
     for part, seconds in split(timings, background).items():
         config.parts.setdefault(part, []).append(seconds)
 
@@ -284,8 +292,10 @@ def run(args: argparse.Namespace) -> int:
         Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
         Config("oracle", Planner(wam, oracle(8)), BranchHindsight(env, wam)),
         Config("wcd-pre-fd2", Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL))),
+        Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
     ]
-    warm_up(configs[3].planner, obs, args.task)
+    for config in (configs[3], configs[6]):
+        warm_up(config.planner, obs, args.task)
     measure(configs, obs, args.task, args.repeats, "cycles")
     probe = configs[1].planner
     probe.reset(args.task, seed=0)
@@ -299,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
         "wcd_postwarm_over_bestof8": medians["wcd-postwarm"] / best,
         "oracle_over_bestof8": medians["oracle"] / best,
         "wcd_prewarm_fd2_over_bestof8": medians["wcd-pre-fd2"] / best,
+        "wcd_postwarm_deferred_over_bestof8": medians["wcd-post-dfr"] / best,
     }
     print()
     for name, value in ratios.items():

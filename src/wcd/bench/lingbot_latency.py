@@ -61,8 +61,10 @@ def run_lingbot(args: argparse.Namespace) -> None:
         Config("wcd-prewarm", Planner(wam, wcd(8, warm=False))),
         Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
         Config("wcd-pre-fd2", Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL))),
+        Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
     ]
-    warm_up(configs[3].planner, obs, TASK)
+    for config in (configs[3], configs[5]):
+        warm_up(config.planner, obs, TASK)
     repeats = max(5, args.repeats // 2)
     measure(configs, obs, TASK, repeats, "lingbot cycles")
     print(f"\n{wam.spec.name} (tiny random LingBot-VA), {repeats} cycles")
@@ -76,3 +78,4 @@ def run_lingbot(args: argparse.Namespace) -> None:
     print(f"ratio lingbot_wcd_prewarm_over_bestof8 {medians['wcd-prewarm'] / best:.3f}")
     print(f"ratio lingbot_wcd_postwarm_over_bestof8 {medians['wcd-postwarm'] / best:.3f}")
     print(f"ratio lingbot_wcd_prewarm_fd2_over_bestof8 {medians['wcd-pre-fd2'] / best:.3f}")
+    print(f"ratio lingbot_wcd_postwarm_deferred_over_bestof8 {medians['wcd-post-dfr'] / best:.3f}")

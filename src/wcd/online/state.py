@@ -97,6 +97,10 @@ def check_task_name(task: object) -> str:
     return task
 
 
+TrainingDone = Callable[[float, float], None]
+"""Told a finished training's last loss and its seconds (by the thread that ran it)."""
+
+
 class TaskState:
     """The online state of one task: an `OnlinePredictor` and its `ReplayBuffer`.
 
@@ -127,6 +131,7 @@ class TaskState:
         self.episodes = 0
         """Episodes of this task started with this state."""
         self._training: Future[float] | None = None
+        self._owed: list[TrainingDone | None] = []
 
     @property
     def predictor(self) -> OnlinePredictor:
@@ -159,10 +164,7 @@ class TaskState:
         return self._predictor.train(self.buffer)
 
     def learn_in_background(
-        self,
-        features: Features,
-        errors: Tensor,
-        done: Callable[[float, float], None] | None = None,
+        self, features: Features, errors: Tensor, done: TrainingDone | None = None
     ) -> None:
         """`learn`, with the training in a background thread (`wcd.online.training`).
 
@@ -172,16 +174,46 @@ class TaskState:
         """
         self.settle()
         self.buffer.add(features, errors)
+        self._train([done], background=True)
+
+    def learn_later(
+        self, features: Features, errors: Tensor, done: TrainingDone | None = None
+    ) -> None:
+        """Add labelled rows now and owe their training until `pay` (a deferred update)."""
+        self.settle()
+        self.buffer.add(features, errors)
+        self._owed.append(done)
+
+    @property
+    def owed(self) -> int:
+        """Trainings owed by `learn_later` and not started yet."""
+        return len(self._owed)
+
+    def pay(self, background: bool) -> None:
+        """Start the owed trainings, one per labelled step in order (in a background thread,
+        or here)."""
+        if self._owed:
+            self.settle()
+            owed, self._owed = self._owed, []
+            self._train(owed, background)
+
+    def _train(self, done: list[TrainingDone | None], background: bool) -> None:
+        """One training on the buffer per entry of `done`, each told its loss and seconds."""
         predictor, buffer = self._predictor, self.buffer
 
         def train() -> float:
-            t0 = time.perf_counter()
-            loss = predictor.train(buffer)
-            if done is not None:
-                done(loss, time.perf_counter() - t0)
+            loss = float("nan")
+            for callback in done:
+                t0 = time.perf_counter()
+                loss = predictor.train(buffer)
+                if callback is not None:
+                    callback(loss, time.perf_counter() - t0)
             return loss
 
-        self._training = in_background(train)
+        if background:
+            self._training = in_background(train)
+        else:
+            train()
 
     # -- persistence --------------------------------------------------------------------------
     def tensors(self) -> dict[str, Tensor]:
@@ -205,6 +237,8 @@ class TaskState:
             "updates": self.predictor.updates,
             "added": self.buffer.added,
             "episodes": self.episodes,
+            # a deferred update's labels whose training has not run: it runs after loading
+            "owed": self.owed,
         }
         return {"wcd": json.dumps(header)}
 
@@ -267,6 +301,7 @@ class TaskState:
         buf = {k[len("buffer.") :]: v for k, v in tensors.items() if k.startswith("buffer.")}
         state.buffer.load_tensors(buf, int(header["added"]))
         state.episodes = int(header["episodes"])
+        state._owed = [None] * int(header.get("owed", 0))
         return state
 
 

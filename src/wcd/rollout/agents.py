@@ -118,6 +118,9 @@ class PlannerAgent(Agent):
     def act(self) -> np.ndarray:
         return self._act(None)
 
+    def finish(self) -> None:
+        self.planner.finish_episode()  # a deferred update's last training, so records complete
+
     @property
     def decision(self) -> Decision | None:
         """The decision whose chunk runs next (its candidates, scores and record)."""

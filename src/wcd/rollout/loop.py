@@ -97,6 +97,9 @@ class Agent:
         """The next action chunk [L, A]."""
         raise NotImplementedError
 
+    def finish(self) -> None:
+        """The episode is over (after the last `observe`); nothing by default."""
+
     def key_frames(self, n: int) -> list[int]:
         """Indices of the key frames among the n frames observed along an executed chunk."""
         return key_frame_indices(n, self.stride, self.frames)
@@ -191,7 +194,9 @@ class EpisodeRunner:
         self.agent.observe(outcome)
         self.last_frame = chunk.frames[-1]
         self.done = chunk.done or ep.success or (budget is not None and ep.steps >= budget)
-        if not self.done:
+        if self.done:
+            self.agent.finish()
+        else:
             self.actions = self.agent.act()
         ep.seconds = time.perf_counter() - self._t0
         return chunk

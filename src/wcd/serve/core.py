@@ -189,7 +189,7 @@ class SessionCore:
         self.step += 1
         out = jsonable(record.to_dict())
         cfg = self.planner.config
-        if cfg.train_predictor and cfg.background_training:
+        if cfg.train_predictor and cfg.predictor_update != "inline":
             # the reply goes out while the predictor trains; its loss follows in a later reply
             self._training.append(record)
             out["training"] = "background"
@@ -199,8 +199,8 @@ class SessionCore:
         """The training results of audited steps not reported yet, for the steps whose
         background training has finished (all of them with `wait`): step, train_loss and
         predictor_train seconds. Each is reported once; an episode's start drops the rest."""
-        if wait:
-            self.planner.settle()
+        if wait:  # the episode's end, as the client sees it
+            self.planner.finish_episode()
         # the training thread sets train_loss last, after the time
         done = [r for r in self._training if r.train_loss is not None]
         self._training = [r for r in self._training if r.train_loss is None]

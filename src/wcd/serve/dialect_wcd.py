@@ -9,7 +9,7 @@
     {"type": "trained"}                                      -> "trained": the training results
                                                                 not reported yet, waited for
 
-The predictor trains in the background after a feedback (`PlannerConfig.background_training`):
+The predictor trains in the background after a feedback (`PlannerConfig.predictor_update`):
 the feedback's record then has ``"training": "background"`` and no ``train_loss`` yet, and the
 results arrive as ``"trained": [{"step", "train_loss", "predictor_train"}]`` in later infer
 replies, or all at once from ``trained`` (at the end of an episode).
