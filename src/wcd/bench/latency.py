@@ -15,7 +15,8 @@ over `--repeats` cycles after one warm-up cycle each.
                 training the decision still waits for
     oracle      Oracle-N, N = 8, no predictor: every candidate executed from the simulator's
                 state
-    wcd-pre-fd2 WCD before warm-up with the cheap surprisal (`CHEAP_SURPRISAL`)
+    wcd-pre-fast WCD before warm-up with the cheap surprisal (`CHEAP_SURPRISAL`) and a deferred
+                predictor update
     wcd-post-dfr WCD after warm-up with a deferred predictor update: it trains after the
                 decision, while the chunk would execute (here: the next cycle's set-up)
 
@@ -291,7 +292,10 @@ def run(args: argparse.Namespace) -> int:
         Config("wcd-prewarm", Planner(wam, wcd(8, warm=False))),
         Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
         Config("oracle", Planner(wam, oracle(8)), BranchHindsight(env, wam)),
-        Config("wcd-pre-fd2", Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL))),
+        Config(
+            "wcd-pre-fast",
+            Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL, update="deferred")),
+        ),
         Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
     ]
     for config in (configs[3], configs[6]):
@@ -308,7 +312,7 @@ def run(args: argparse.Namespace) -> int:
         "wcd_prewarm_over_bestof8": medians["wcd-prewarm"] / best,
         "wcd_postwarm_over_bestof8": medians["wcd-postwarm"] / best,
         "oracle_over_bestof8": medians["oracle"] / best,
-        "wcd_prewarm_fd2_over_bestof8": medians["wcd-pre-fd2"] / best,
+        "wcd_prewarm_fast_over_bestof8": medians["wcd-pre-fast"] / best,
         "wcd_postwarm_deferred_over_bestof8": medians["wcd-post-dfr"] / best,
     }
     print()

@@ -60,7 +60,10 @@ def run_lingbot(args: argparse.Namespace) -> None:
         Config("bestof8", Planner(wam, plain(8))),
         Config("wcd-prewarm", Planner(wam, wcd(8, warm=False))),
         Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
-        Config("wcd-pre-fd2", Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL))),
+        Config(
+            "wcd-pre-fast",
+            Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL, update="deferred")),
+        ),
         Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
     ]
     for config in (configs[3], configs[5]):
@@ -77,5 +80,5 @@ def run_lingbot(args: argparse.Namespace) -> None:
     print(f"ratio lingbot_bestof8_over_base {best / medians['base']:.3f}")
     print(f"ratio lingbot_wcd_prewarm_over_bestof8 {medians['wcd-prewarm'] / best:.3f}")
     print(f"ratio lingbot_wcd_postwarm_over_bestof8 {medians['wcd-postwarm'] / best:.3f}")
-    print(f"ratio lingbot_wcd_prewarm_fd2_over_bestof8 {medians['wcd-pre-fd2'] / best:.3f}")
+    print(f"ratio lingbot_wcd_prewarm_fast_over_bestof8 {medians['wcd-pre-fast'] / best:.3f}")
     print(f"ratio lingbot_wcd_postwarm_deferred_over_bestof8 {medians['wcd-post-dfr'] / best:.3f}")
