@@ -63,12 +63,14 @@ class PlannerConfig:
     train_predictor: bool = True
     """Train the online predictor on every audited step. Off: the predictor is neither trained
     nor read (plain best-of-N keeps only the audit); selectors that read it refuse this."""
-    predictor_update: PredictorUpdate = "overlapped"
+    predictor_update: PredictorUpdate = "inline"
     """When the predictor trains on a step's label: inline (inside `observe`, the paper's
     order), overlapped (the same trainings in a background thread, overlapped with the next
-    decision's sampling: the same results as inline), or deferred (after the next decision has
-    scored its candidates, in a background thread, overlapped with that chunk's execution: each
-    decision then uses a predictor one label behind inline's, and waits for nothing)."""
+    decision's sampling: the same results as inline, faster where the backbone's sampling runs
+    in large operators, slower where Python's lock is contended), or deferred (after the next
+    decision has scored its candidates, in a background thread, overlapped with that chunk's
+    execution: each decision uses a predictor one label behind inline's, and waits for
+    nothing). docs/latency.md measures all three."""
     seed: int = 0
     """Seeds episodes whose seed is not given to `reset`, and the predictor's initial weights."""
     surprisal: SurprisalConfig = field(default_factory=SurprisalConfig)

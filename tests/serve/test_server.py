@@ -430,7 +430,8 @@ def test_the_server_trains_in_the_background_and_reports_every_loss(
         return reply
 
     monkeypatch.setattr(PolicyClient, "request", spy)
-    with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:  # noqa: SIM117
+    overlapped = replace(planner_config(4), predictor_update="overlapped")
+    with BackgroundServer(wam, ServerConfig(port=0), overlapped) as srv:  # noqa: SIM117
         with PolicyClient(port=srv.port) as client:
             remote = run_remote_episode(client, env, seed=3, max_steps=STEPS, dialect=dialect)
     fed_back = [r["record"] for r in replies if "record" in r]

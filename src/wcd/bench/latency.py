@@ -11,12 +11,13 @@ over `--repeats` cycles after one warm-up cycle each.
     base        N = 1, no predictor (Base)
     bestof8     Random-N, N = 8, no predictor (plain best-of-N)
     wcd-prewarm WCD, N = 8, before warm-up: fused surprisal and path effort
-    wcd-postwarm WCD, N = 8, after warm-up: the predictor's score, and whatever of its last
-                training the decision still waits for
+    wcd-postwarm WCD, N = 8, after warm-up: the predictor's score, and its training on the
+                last label (inline by default)
     oracle      Oracle-N, N = 8, no predictor: every candidate executed from the simulator's
                 state
     wcd-pre-fast WCD before warm-up with the cheap surprisal (`CHEAP_SURPRISAL`) and a deferred
                 predictor update
+    wcd-post-ovl WCD after warm-up, the predictor's update overlapped with the next sampling
     wcd-post-dfr WCD after warm-up with a deferred predictor update: it trains after the
                 decision, while the chunk would execute (here: the next cycle's set-up)
 
@@ -296,9 +297,10 @@ def run(args: argparse.Namespace) -> int:
             "wcd-pre-fast",
             Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL, update="deferred")),
         ),
+        Config("wcd-post-ovl", Planner(wam, wcd(8, warm=True, update="overlapped"))),
         Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
     ]
-    for config in (configs[3], configs[6]):
+    for config in (configs[3], configs[6], configs[7]):
         warm_up(config.planner, obs, args.task)
     measure(configs, obs, args.task, args.repeats, "cycles")
     probe = configs[1].planner
@@ -313,6 +315,7 @@ def run(args: argparse.Namespace) -> int:
         "wcd_postwarm_over_bestof8": medians["wcd-postwarm"] / best,
         "oracle_over_bestof8": medians["oracle"] / best,
         "wcd_prewarm_fast_over_bestof8": medians["wcd-pre-fast"] / best,
+        "wcd_postwarm_overlapped_over_bestof8": medians["wcd-post-ovl"] / best,
         "wcd_postwarm_deferred_over_bestof8": medians["wcd-post-dfr"] / best,
     }
     print()

@@ -64,9 +64,10 @@ def run_lingbot(args: argparse.Namespace) -> None:
             "wcd-pre-fast",
             Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL, update="deferred")),
         ),
+        Config("wcd-post-ovl", Planner(wam, wcd(8, warm=True, update="overlapped"))),
         Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
     ]
-    for config in (configs[3], configs[5]):
+    for config in (configs[3], configs[5], configs[6]):
         warm_up(config.planner, obs, TASK)
     repeats = max(5, args.repeats // 2)
     measure(configs, obs, TASK, repeats, "lingbot cycles")
@@ -81,4 +82,7 @@ def run_lingbot(args: argparse.Namespace) -> None:
     print(f"ratio lingbot_wcd_prewarm_over_bestof8 {medians['wcd-prewarm'] / best:.3f}")
     print(f"ratio lingbot_wcd_postwarm_over_bestof8 {medians['wcd-postwarm'] / best:.3f}")
     print(f"ratio lingbot_wcd_prewarm_fast_over_bestof8 {medians['wcd-pre-fast'] / best:.3f}")
+    print(
+        f"ratio lingbot_wcd_postwarm_overlapped_over_bestof8 {medians['wcd-post-ovl'] / best:.3f}"
+    )
     print(f"ratio lingbot_wcd_postwarm_deferred_over_bestof8 {medians['wcd-post-dfr'] / best:.3f}")
