@@ -97,8 +97,10 @@ def test_ctrl_c_stops_promptly_and_the_rerun_completes(tmp_path: Path) -> None:
         str(root),
         "--collect.tasks",
         "reach,button-press-topdown",
+        # enough episodes that the run is far from done when the first one is staged, also
+        # on a loaded machine
         "--collect.episodes",
-        "3",
+        "8",
         "--workers",
         "2",
         "--no-progress",
@@ -120,8 +122,8 @@ def test_ctrl_c_stops_promptly_and_the_rerun_completes(tmp_path: Path) -> None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert proc.returncode == 130 and "run the same command again to resume" in out, out
-    assert len(list((root / "staging").glob("*/*.parquet"))) < 6
+    assert len(list((root / "staging").glob("*/*.parquet"))) < 16
 
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert len(DemoDataset(root)) == 6
+    assert len(DemoDataset(root)) == 16
