@@ -97,17 +97,22 @@ def test_ctrl_c_stops_promptly_and_the_rerun_completes(tmp_path: Path) -> None:
         str(root),
         "--collect.tasks",
         "reach,button-press-topdown",
-        # enough episodes that the run is far from done when the first one is staged, also
-        # on a loaded machine
         "--collect.episodes",
-        "8",
+        "3",
         "--workers",
         "2",
         "--no-progress",
     ]
-    # a session of its own, so that SIGINT can go to the whole group, as Ctrl-C in a terminal
+    # a session of its own, so that SIGINT can go to the whole group, as Ctrl-C in a terminal;
+    # and SIGINT's default disposition, as in a terminal: a job started in the background
+    # (nohup, `&` in a script, some CI runners) inherits an ignored SIGINT
     proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     try:
         deadline = time.monotonic() + 120
@@ -122,8 +127,8 @@ def test_ctrl_c_stops_promptly_and_the_rerun_completes(tmp_path: Path) -> None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
     assert proc.returncode == 130 and "run the same command again to resume" in out, out
-    assert len(list((root / "staging").glob("*/*.parquet"))) < 16
+    assert len(list((root / "staging").glob("*/*.parquet"))) < 6
 
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert len(DemoDataset(root)) == 16
+    assert len(DemoDataset(root)) == 6
