@@ -276,6 +276,49 @@ def report(configs: Sequence[Config], video_share: float) -> dict[str, float]:
     return {c.name: c.median() for c in configs}
 
 
+def configurations(
+    wam: WorldActionModel, obs: Observations, task: str, hindsight: Any = None
+) -> list[Config]:
+    """Every configuration of the table (the oracle where a simulator's `hindsight` hook is
+    given), the post-warm ones warmed up."""
+    configs = [
+        Config("base", Planner(wam, plain(1))),
+        Config("bestof8", Planner(wam, plain(8))),
+        Config("wcd-prewarm", Planner(wam, wcd(8, warm=False))),
+        Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
+        Config(
+            "wcd-pre-fast",
+            Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL, update="deferred")),
+        ),
+        Config("wcd-post-ovl", Planner(wam, wcd(8, warm=True, update="overlapped"))),
+        Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
+    ]
+    if hindsight is not None:
+        configs.insert(4, Config("oracle", Planner(wam, oracle(8)), hindsight))
+    for config in configs:
+        if config.name.startswith("wcd-post"):
+            warm_up(config.planner, obs, task)
+    return configs
+
+
+def ratios(medians: dict[str, float], prefix: str = "") -> dict[str, float]:
+    """The ratio lines of the median cycles (each where its configurations were measured)."""
+    pairs = {
+        "bestof8_over_base": ("bestof8", "base"),
+        "wcd_prewarm_over_bestof8": ("wcd-prewarm", "bestof8"),
+        "wcd_postwarm_over_bestof8": ("wcd-postwarm", "bestof8"),
+        "oracle_over_bestof8": ("oracle", "bestof8"),
+        "wcd_prewarm_fast_over_bestof8": ("wcd-pre-fast", "bestof8"),
+        "wcd_postwarm_overlapped_over_bestof8": ("wcd-post-ovl", "bestof8"),
+        "wcd_postwarm_deferred_over_bestof8": ("wcd-post-dfr", "bestof8"),
+    }
+    return {
+        prefix + name: medians[a] / medians[b]
+        for name, (a, b) in pairs.items()
+        if a in medians and b in medians
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     from wcd.rollout.agents import make_env
@@ -287,39 +330,15 @@ def run(args: argparse.Namespace) -> int:
     obs = real_observations(wam, env)
     print(f"{wam.spec.name} on {args.task}, {args.threads} torch thread(s), {args.repeats} cycles")
 
-    configs = [
-        Config("base", Planner(wam, plain(1))),
-        Config("bestof8", Planner(wam, plain(8))),
-        Config("wcd-prewarm", Planner(wam, wcd(8, warm=False))),
-        Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
-        Config("oracle", Planner(wam, oracle(8)), BranchHindsight(env, wam)),
-        Config(
-            "wcd-pre-fast",
-            Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL, update="deferred")),
-        ),
-        Config("wcd-post-ovl", Planner(wam, wcd(8, warm=True, update="overlapped"))),
-        Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
-    ]
-    for config in (configs[3], configs[6], configs[7]):
-        warm_up(config.planner, obs, args.task)
+    configs = configurations(wam, obs, args.task, BranchHindsight(env, wam))
     measure(configs, obs, args.task, args.repeats, "cycles")
     probe = configs[1].planner
     probe.reset(args.task, seed=0)
     probe.act(obs.first)
     video_share = sampling_shares(wam, probe.cache, 8, max(3, args.repeats // 4))
     medians = report(configs, video_share)
-    best = medians["bestof8"]
-    ratios = {
-        "bestof8_over_base": best / medians["base"],
-        "wcd_prewarm_over_bestof8": medians["wcd-prewarm"] / best,
-        "wcd_postwarm_over_bestof8": medians["wcd-postwarm"] / best,
-        "oracle_over_bestof8": medians["oracle"] / best,
-        "wcd_prewarm_fast_over_bestof8": medians["wcd-pre-fast"] / best,
-        "wcd_postwarm_overlapped_over_bestof8": medians["wcd-post-ovl"] / best,
-        "wcd_postwarm_deferred_over_bestof8": medians["wcd-post-dfr"] / best,
-    }
     print()
-    for name, value in ratios.items():
+    for name, value in ratios(medians).items():
         print(f"ratio {name} {value:.3f}")
 
     ns = [int(x) for x in args.curve.split(",") if x]

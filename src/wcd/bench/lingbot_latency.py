@@ -14,17 +14,13 @@ import argparse
 import torch
 
 from wcd.bench.latency import (
-    CHEAP_SURPRISAL,
-    Config,
     Observations,
+    configurations,
     measure,
-    plain,
+    ratios,
     report,
     sampling_shares,
-    warm_up,
-    wcd,
 )
-from wcd.planner import Planner
 from wcd.wam.lingbot import lingbot_source
 from wcd.wam.protocol import Observation
 
@@ -55,20 +51,7 @@ def run_lingbot(args: argparse.Namespace) -> None:
         chunk=Observation(frames=frames(wam.spec.frames_per_latent).numpy()),
         executed=None,
     )
-    configs = [
-        Config("base", Planner(wam, plain(1))),
-        Config("bestof8", Planner(wam, plain(8))),
-        Config("wcd-prewarm", Planner(wam, wcd(8, warm=False))),
-        Config("wcd-postwarm", Planner(wam, wcd(8, warm=True))),
-        Config(
-            "wcd-pre-fast",
-            Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL, update="deferred")),
-        ),
-        Config("wcd-post-ovl", Planner(wam, wcd(8, warm=True, update="overlapped"))),
-        Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
-    ]
-    for config in (configs[3], configs[5], configs[6]):
-        warm_up(config.planner, obs, TASK)
+    configs = configurations(wam, obs, TASK)
     repeats = max(5, args.repeats // 2)
     measure(configs, obs, TASK, repeats, "lingbot cycles")
     print(f"\n{wam.spec.name} (tiny random LingBot-VA), {repeats} cycles")
@@ -76,13 +59,6 @@ def run_lingbot(args: argparse.Namespace) -> None:
     probe.reset(TASK, seed=0)
     probe.act(obs.first)
     medians = report(configs, sampling_shares(wam, probe.cache, 8, 3))
-    best = medians["bestof8"]
     print()
-    print(f"ratio lingbot_bestof8_over_base {best / medians['base']:.3f}")
-    print(f"ratio lingbot_wcd_prewarm_over_bestof8 {medians['wcd-prewarm'] / best:.3f}")
-    print(f"ratio lingbot_wcd_postwarm_over_bestof8 {medians['wcd-postwarm'] / best:.3f}")
-    print(f"ratio lingbot_wcd_prewarm_fast_over_bestof8 {medians['wcd-pre-fast'] / best:.3f}")
-    print(
-        f"ratio lingbot_wcd_postwarm_overlapped_over_bestof8 {medians['wcd-post-ovl'] / best:.3f}"
-    )
-    print(f"ratio lingbot_wcd_postwarm_deferred_over_bestof8 {medians['wcd-post-dfr'] / best:.3f}")
+    for name, value in ratios(medians, prefix="lingbot_").items():
+        print(f"ratio {name} {value:.3f}")
