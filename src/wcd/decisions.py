@@ -1,7 +1,8 @@
 """What the planner is configured with, what it takes from a simulator, and what it returns.
 
 `PlannerConfig` decides how it chooses; `HindsightFn` is the privileged hook (a simulator that
-executed every candidate) and `PrivilegedScores` what it reports; `Decision` is one chosen
+executed every candidate), `PrivilegedScores` what it reports and `privileged_scores` its
+checked call; `Decision` is one chosen
 chunk; `PlannerPosition` where an episode stands between decisions (`Planner.position`).
 """
 
@@ -12,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal, get_args
 
 import numpy as np
+import torch
 from torch import Tensor
 
 from wcd.online.predictor import PredictorConfig
@@ -36,6 +38,27 @@ PredictorUpdate = Literal["inline", "overlapped", "deferred"]
 HindsightFn = Callable[[Candidates], "Tensor | PrivilegedScores"]
 """Privileged hook, e.g. by branching a simulator: every candidate's hindsight error ([N]), or
 `PrivilegedScores` with the progress too."""
+
+
+def _per_candidate(x: Tensor | None, n: int, what: str) -> Tensor | None:
+    """A hook's [N] scores as float64, checked against the number of candidates."""
+    if x is None:
+        return None
+    x = torch.as_tensor(x, dtype=torch.float64).flatten()
+    if x.numel() != n:
+        raise ValueError(f"the hindsight hook returned {x.numel()} {what} for {n} candidates")
+    return x
+
+
+def privileged_scores(hook: HindsightFn, candidates: Candidates, n: int) -> PrivilegedScores:
+    """Call the privileged hook on the step's `n` candidates: its scores as [n] float64."""
+    out = hook(candidates)
+    if not isinstance(out, PrivilegedScores):
+        out = PrivilegedScores(hindsight=torch.as_tensor(out))
+    return PrivilegedScores(
+        hindsight=_per_candidate(out.hindsight, n, "hindsight errors"),
+        progress=_per_candidate(out.progress, n, "progress values"),
+    )
 
 
 @dataclass(frozen=True)

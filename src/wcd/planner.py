@@ -35,7 +35,7 @@ from wcd.decisions import (
     HindsightFn,
     PlannerConfig,
     PlannerPosition,
-    PrivilegedScores,
+    privileged_scores,
 )
 from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.state import TaskState
@@ -59,16 +59,6 @@ from wcd.select import (
 )
 from wcd.wam.protocol import Candidates, Observation, WorldActionModel, encode_observation
 from wcd.wam.sampling import candidate_noise, propose
-
-
-def _per_candidate(x: Tensor | None, n: int, what: str) -> Tensor | None:
-    """A hook's [N] scores as float64, checked against the number of candidates."""
-    if x is None:
-        return None
-    x = torch.as_tensor(x, dtype=torch.float64).flatten()
-    if x.numel() != n:
-        raise ValueError(f"the hindsight hook returned {x.numel()} {what} for {n} candidates")
-    return x
 
 
 def _list(x: Tensor | None) -> list[float] | None:
@@ -394,11 +384,8 @@ class Planner:
             timings["predictor_score"] = time.perf_counter() - t0
         if needs & PRIVILEGED_SCORES and hindsight is not None:
             t0 = time.perf_counter()
-            out = hindsight(candidates)
-            if not isinstance(out, PrivilegedScores):
-                out = PrivilegedScores(hindsight=torch.as_tensor(out))
-            scores.hindsight = _per_candidate(out.hindsight, scores.n, "hindsight errors")
-            scores.progress = _per_candidate(out.progress, scores.n, "progress values")
+            out = privileged_scores(hindsight, candidates, scores.n)
+            scores.hindsight, scores.progress = out.hindsight, out.progress
             missing = sorted(n for n in needs & PRIVILEGED_SCORES if getattr(scores, n) is None)
             if missing:
                 raise ValueError(f"the hindsight hook gave no {', '.join(missing)} scores")
