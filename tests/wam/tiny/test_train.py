@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from tests.wam.tiny.test_model import small_cfg
-from wcd.wam.tiny import load_model
+from wcd.wam.tiny import load_config, load_model
 from wcd.wam.tiny.batches import load_demos
 from wcd.wam.tiny.synthetic import ToyDemos
 from wcd.wam.tiny.train import TrainConfig, train
@@ -73,3 +73,45 @@ def test_resumed_training_equals_uninterrupted(demos, tmp_path, stop) -> None:
     resumed = train(demos, TINY_TRAIN, tmp_path / "cut", None, resume=True, progress=False)
     wf, wr = _weights(full), _weights(resumed)
     assert all(torch.equal(wf[k], wr[k]) for k in wf)
+
+
+def test_detail_weights_favour_a_small_object_over_flat_background() -> None:
+    from wcd.wam.tiny.losses import detail_weights
+
+    x = torch.zeros(1, 3, 16, 16)
+    x[:, :, 7:9, 7:9] = 1.0  # a 2x2 object on a flat table
+    w = detail_weights(x, 4.0)
+    assert w.shape == (1, 1, 16, 16)
+    assert w[0, 0, 8, 8] > 10 * w[0, 0, 0, 0]  # the object outweighs the far background
+    assert w[0, 0, 0, 0] == pytest.approx(1.0)  # flat background keeps the plain weight
+    assert w.mean().item() == pytest.approx(5.0, rel=1e-5)  # each frame averages 1 + strength
+    assert torch.equal(detail_weights(x, 0.0), torch.ones(1, 1, 16, 16))
+
+
+def test_detail_loss_charges_a_dropped_object_more_than_plain_mse() -> None:
+    from wcd.wam.tiny.losses import detail_weights
+
+    x = torch.zeros(1, 3, 32, 32)
+    x[:, :, 10:12, 20:22] = 1.0
+    dropped = torch.zeros_like(x)  # a reconstruction that erased the object
+    blurred = x + 0.08  # one that kept it but is off everywhere by a little
+    err_d, err_b = (dropped - x).square(), (blurred - x).square()
+    assert err_d.mean() < err_b.mean()  # plain MSE prefers erasing the object
+    w = detail_weights(x, 8.0)
+    assert (err_d * w).mean() > (err_b * w).mean()  # the detail weighting does not
+
+
+def test_snapshots_are_exported_when_training_time_passes_them(demos, tmp_path) -> None:
+    from wcd.wam.tiny.train import snapshot_folder
+
+    # 0 minutes is passed at the first WAM step; a day never is
+    cfg = TrainConfig(**{**TINY_TRAIN.__dict__, "snapshot_minutes": (0.0, 1440.0)})
+    train(demos, cfg, tmp_path / "run", small_cfg(demos.tasks), progress=False)
+    first = load_model(snapshot_folder(tmp_path / "run", 0.0))
+    final = load_model(tmp_path / "run")
+    assert not snapshot_folder(tmp_path / "run", 1440.0).exists()
+    assert load_config(snapshot_folder(tmp_path / "run", 0.0))[1]["wam_step"] == 1
+    assert load_config(tmp_path / "run")[1]["wam_step"] == cfg.wam_steps
+    a, b = _weights(first.net), _weights(final.net)
+    assert any(not torch.equal(a[k], b[k]) for k in a if k.startswith("video"))
+    assert all(torch.equal(a[k], b[k]) for k in a if k.startswith("encoder"))

@@ -16,10 +16,33 @@ from wcd.wam.tiny.batches import Windows
 from wcd.wam.tiny.model import TinyWAMNet
 
 
-def ae_loss(net: TinyWAMNet, frames: Tensor) -> Tensor:
-    """Reconstruction MSE in [-1, 1] units of uint8 frames [B, H, W, 3]."""
+def detail_weights(x: Tensor, strength: float) -> Tensor:
+    """Per-pixel loss weights [B, 1, H, W] of frames x [B, 3, H, W] that favour fine detail.
+
+    A plain MSE lets a 64x64 autoencoder drop the objects a task is about: a puck or a goal
+    marker covers a few pixels of a frame that is mostly table, so forgetting it costs almost
+    nothing. The weight is 1 + strength * d / mean(d), where d is the frame's local contrast
+    (its distance from a 3x3 box blur, averaged over colour channels and dilated by 3x3): high
+    on edges and small objects, low on flat background. Each frame's weights average
+    1 + strength, so `strength` sets how much of the loss goes to detail.
+    """
+    if strength == 0:
+        return torch.ones_like(x[:, :1])
+    d = (x - F.avg_pool2d(x, 3, stride=1, padding=1, count_include_pad=False)).abs()
+    d = F.max_pool2d(d.mean(1, keepdim=True), 3, stride=1, padding=1)
+    d = d / d.mean(dim=(2, 3), keepdim=True).clamp_min(1e-6)
+    return 1.0 + strength * d
+
+
+def ae_loss(net: TinyWAMNet, frames: Tensor, detail: float = 0.0) -> Tensor:
+    """Reconstruction MSE in [-1, 1] units of uint8 frames [B, H, W, 3], weighted towards
+    detail by `detail_weights` (a plain MSE at detail = 0)."""
     x = frames.permute(0, 3, 1, 2).float() / 127.5 - 1.0
-    return F.mse_loss(net.decoder(net.encoder(x)), x)
+    err = (net.decoder(net.encoder(x)) - x).square()
+    if detail == 0:
+        return err.mean()
+    w = detail_weights(x, detail)
+    return (err * w).mean() / w.mean()
 
 
 def wam_losses(

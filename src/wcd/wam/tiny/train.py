@@ -28,6 +28,7 @@ run is a function of its config and data, and a resumed run equals an uninterrup
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import os
 import time
@@ -65,7 +66,9 @@ from wcd.wam.tiny.losses import ae_loss, wam_losses
 from wcd.wam.tiny.model import TinyWAMConfig, TinyWAMNet, save_model
 from wcd.wam.tiny.train_config import TrainConfig
 
-__all__ = ["TrainConfig", "train"]
+__all__ = ["TrainConfig", "snapshot_folder", "train"]
+
+SNAPSHOTS = "snapshots"
 
 
 def _lr(step: int, total: int, peak: float, warmup: int) -> float:
@@ -251,7 +254,7 @@ def train(
             for group in state.optimizer.param_groups:
                 group["lr"] = _lr(i, total, peak, cfg.warmup)
             if stage == "ae":
-                loss = ae_loss(net, frame_batch(demos, pools, cfg.ae_batch, g))
+                loss = ae_loss(net, frame_batch(demos, pools, cfg.ae_batch, g), cfg.ae_detail)
                 parts = {"recon": loss.item()}
             else:
                 assert latents is not None  # encoded for the wam stage
@@ -295,16 +298,39 @@ def train(
             if state.step % cfg.checkpoint_every == 0 or last:
                 state.wall = wall0 + time.perf_counter() - t_resume
                 save_state(state, out, model_cfg, cfg)
+            if stage == "wam" and cfg.snapshot_minutes:
+                state.wall = wall0 + time.perf_counter() - t_resume
+                _write_due_snapshots(state, out, cfg, split, meta)
         bar.close()
+    net = _ema_model(state)
+    # weights and config as one unit: a reader never loads weights with another run's config
+    atomic_write_folder(
+        out,
+        lambda folder: save_model(net, folder, extra=_model_meta(state, cfg, split, meta)),
+        keep_other_entries=True,
+    )
+    return net.eval()
+
+
+def _ema_model(state: TrainState) -> TinyWAMNet:
+    """A copy of the run's network with its EMA weights (the weights that are saved)."""
     net = copy.deepcopy(state.net)
     _swap_in_ema(net, state.ema)
+    return net
+
+
+def _model_meta(
+    state: TrainState, cfg: TrainConfig, split: Split, meta: dict[str, Any] | None
+) -> dict[str, Any]:
+    """The training facts a saved model's config.json carries."""
     final = [r for r in state.history if r["stage"] == "wam"][-1:] + [
         r for r in state.history if r["stage"] == "ae"
     ][-1:]
-    extra = {
+    return {
         "train": to_dict(cfg),
         "final_validation": final,
         "train_wall_seconds": round(state.wall, 1),
+        "wam_step": state.step if state.stage == "wam" else 0,
         "episodes": {
             "train_clean": len(split.train_clean),
             "train_hard": len(split.train_hard),
@@ -312,8 +338,25 @@ def train(
         },
         **(meta or {}),
     }
-    # weights and config as one unit: a reader never loads weights with another run's config
-    atomic_write_folder(
-        out, lambda folder: save_model(net, folder, extra=extra), keep_other_entries=True
-    )
-    return net.eval()
+
+
+def _save_into(net: TinyWAMNet, extra: dict[str, Any], folder: Path) -> None:
+    save_model(net, folder, extra=extra)
+
+
+def snapshot_folder(out: str | Path, minutes: float) -> Path:
+    """Where `TrainConfig.snapshot_minutes` puts the model exported at `minutes`."""
+    return Path(out) / SNAPSHOTS / f"{minutes:g}min"
+
+
+def _write_due_snapshots(
+    state: TrainState, out: Path, cfg: TrainConfig, split: Split, meta: dict[str, Any] | None
+) -> None:
+    """Export the EMA model once the run's training time passes each snapshot minute."""
+    for minutes in cfg.snapshot_minutes:
+        folder = snapshot_folder(out, minutes)
+        if state.wall >= 60 * minutes and not folder.exists():
+            net = _ema_model(state)
+            folder.parent.mkdir(exist_ok=True)
+            extra = _model_meta(state, cfg, split, meta)
+            atomic_write_folder(folder, functools.partial(_save_into, net, extra))

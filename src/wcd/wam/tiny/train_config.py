@@ -24,6 +24,9 @@ class TrainConfig:
     """Frames per autoencoder batch."""
     ae_lr: float = 2e-3
     """Peak learning rate of the autoencoder stage."""
+    ae_detail: float = 0.0
+    """Extra reconstruction weight on fine detail (`losses.detail_weights`); 0 is a plain MSE,
+    which lets the autoencoder drop small objects."""
     wam_steps: int = 3500
     """Optimizer steps of the WAM stage (video and action flow together)."""
     wam_batch: int = 64
@@ -58,6 +61,10 @@ class TrainConfig:
     """Fixed batches per validation."""
     checkpoint_every: int = 500
     """Write the resumable training state every this many steps."""
+    snapshot_minutes: tuple[float, ...] = ()
+    """Also export the model (EMA weights) to `snapshots/<m>min` in the run folder when its
+    training time first passes each of these minutes (WAM stage only); for a quality-against-time
+    comparison within one run. Wall-clock timed, so the step a snapshot lands on varies."""
     threads: int = 1
     """torch.set_num_threads for training. On a busy 2-core machine one thread measured 5-7x
     faster per step than two (the threads wait on each other when a core is taken)."""
