@@ -6,7 +6,15 @@ from dataclasses import dataclass, field
 import pytest
 
 from wcd.cli import VERBS, main
-from wcd.config import add_config_args, config_from_args, field_docs, from_dict, to_dict
+from wcd.config import (
+    LATER,
+    add_config_args,
+    config_from_args,
+    field_docs,
+    from_dict,
+    stored_dict,
+    to_dict,
+)
 from wcd.planner import PlannerConfig
 
 
@@ -82,6 +90,30 @@ def test_planner_config_round_trips_and_literals_are_choices(capsys):
         parser.parse_args(["--planner.selector", "best"])
     with pytest.raises(ValueError, match="unknown PlannerConfig fields"):
         from_dict(PlannerConfig, {"n": 3})
+
+
+@dataclass(frozen=True)
+class Grown:
+    old: int = 1
+    """There from the start."""
+    added: str | None = field(default=None, metadata=LATER)
+    """Added later."""
+    inner: Outer = field(default_factory=Outer)
+    """Nested settings."""
+
+
+def test_stored_dict_leaves_out_later_fields_at_their_default():
+    assert stored_dict(Grown()) == {"old": 1, "inner": to_dict(Outer())}
+    assert stored_dict(Grown(added="x"))["added"] == "x"
+    # the new planner settings: a planner at its defaults is stored as it was before them
+    stored = stored_dict(PlannerConfig())
+    assert not {"progress_head", "progress_weight", "coherence_actions"} & set(stored)
+    assert stored_dict(PlannerConfig(coherence_actions=4))["coherence_actions"] == 4
+    assert from_dict(PlannerConfig, stored) == PlannerConfig()
+    parser = argparse.ArgumentParser()
+    add_config_args(parser, PlannerConfig, "planner")
+    args = parser.parse_args(["--planner.progress_head", "h.safetensors"])
+    assert config_from_args(PlannerConfig, args, "planner").progress_head == "h.safetensors"
 
 
 def test_version_and_python_dash_m(capsys) -> None:

@@ -402,3 +402,65 @@ def test_an_owed_training_survives_a_save_and_runs_after_loading(tmp_path):
     fresh.reset("t", seed=1)  # the saved owed training starts with the episode
     fresh.settle()
     assert fresh.state.owed == 0 and fresh.state.predictor.updates == cfg.predictor.train_steps
+
+
+def test_a_selector_that_reads_demo_progress_needs_a_head_that_fits(tmp_path):
+    from wcd.scores.demo_progress import ProgressHead, ProgressHeadConfig, save_progress_head
+
+    for selector in ("demo-progress", "wcd-progress"):
+        model, cfg = make(selector)
+        with pytest.raises(ValueError, match=f"{selector}' needs a demonstration-progress head"):
+            Planner(model, cfg)
+    model, cfg = make("demo-progress")
+    with pytest.raises(ValueError, match=r"shape \(4, 2, 2\); the backbone"):
+        Planner(model, cfg, progress_head=ProgressHead((4, 2, 2), ("t",)))
+    with pytest.raises(FileNotFoundError, match="no progress head"):
+        Planner(model, make("demo-progress", progress_head=str(tmp_path / "h.safetensors"))[1])
+    path = tmp_path / "h.safetensors"
+    save_progress_head(ProgressHead((4, 1, 1), ("t",)), path, ProgressHeadConfig())
+    planner = Planner(model, make("demo-progress", progress_head=str(path))[1])
+    with pytest.raises(ValueError, match="not on 'other'"):
+        planner.reset("other")  # a task the head was not trained on
+    assert planner.task is None
+
+
+def test_demo_progress_picks_the_candidate_the_head_rates_furthest_along():
+    from wcd.scores.demo_progress import ProgressHead
+
+    torch.manual_seed(3)
+    head = ProgressHead((4, 1, 1), ("t",), hidden=8)
+    model, cfg = make("demo-progress", n=6)
+    planner, world = Planner(model, cfg, progress_head=head), LinearWorld(model, seed=1)
+    planner.reset("t", seed=0)
+    decision = planner.act(Observation(frames=world.initial_frames()))
+    for _ in range(3):
+        video = decision.candidates.video
+        last, first = head.score(video[:, -1], "t"), head.score(video[:, 0], "t")
+        assert decision.record.chosen == int(torch.argmax(last))
+        assert decision.record.scores["demo_progress"] == pytest.approx((-last).tolist())
+        assert not torch.allclose(last, first)  # the last imagined frame, not the first
+        planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
+        decision = planner.act()
+
+
+def test_coherence_continues_the_last_executed_action_and_is_random_at_first():
+    model, cfg = make("coherence", n=6, coherence_actions=3)
+    world = LinearWorld(model, seed=1)
+    firsts = set()
+    for seed in range(8):
+        planner = Planner(model, cfg)
+        planner.reset("t", seed=seed)
+        d = planner.act(Observation(frames=world.initial_frames()))
+        assert d.record.scores["coherence"] == [0.0] * 6 and planner.last_action is None
+        firsts.add(d.record.chosen)
+        for _ in range(2):
+            executed = d.actions[:5]  # the chunk was cut short: its fifth action came last
+            planner.observe(Observation(frames=world.execute(torch.as_tensor(d.actions))), executed)
+            assert torch.equal(planner.last_action, torch.as_tensor(executed[-1]))
+            d = planner.act()
+            a = d.candidates.actions.to(torch.float64)
+            expected = (a[:, :3] - torch.as_tensor(executed[-1], dtype=torch.float64)).pow(2)
+            expected = expected.flatten(1).mean(1)
+            assert d.record.scores["coherence"] == pytest.approx(expected.tolist())
+            assert d.record.chosen == int(torch.argmin(expected))
+    assert len(firsts) > 1  # the first step's pick is a draw, not candidate 0 of equal scores

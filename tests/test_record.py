@@ -101,3 +101,27 @@ def test_planner_reexports_the_record():
     from wcd.planner import StepRecord as FromPlanner
 
     assert FromPlanner is StepRecord
+
+
+def test_the_reward_free_scores_round_trip_and_are_the_selectors_inputs(tmp_path):
+    from wcd.scores.demo_progress import ProgressHead, ProgressHeadConfig, save_progress_head
+    from wcd.select import make_selector
+
+    torch.manual_seed(0)
+    path = tmp_path / "head.safetensors"
+    save_progress_head(ProgressHead((4, 1, 1), ("t",), 8), path, ProgressHeadConfig(hidden=8))
+    records = live_records("wcd-progress", progress_head=str(path))
+    assert records[0].step == 0 and records[0].scores["coherence"] == [0.0] * 4
+    for r in records:
+        for name in ("demo_progress", "coherence"):
+            assert len(r.scores[name]) == 4 and all(math.isfinite(x) for x in r.scores[name])
+        back = StepRecord.from_dict(json.loads(json.dumps(r.to_dict())))
+        assert _same(back, r)
+        s = back.step_scores()
+        assert s.first == (r.step == 0)
+        assert s.demo_progress.tolist() == r.scores["demo_progress"]
+        assert s.coherence.tolist() == r.scores["coherence"]
+        # the live choice again from the record
+        again = make_selector("wcd-progress").choose(s, back.lam, back.warm, torch.Generator())
+        assert again.index == r.chosen
+    assert any(r.scores["coherence"] != [0.0] * 4 for r in records[1:])

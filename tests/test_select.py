@@ -15,6 +15,8 @@ S = dict(
     hindsight=[0.7, 0.2, 0.9, 0.8],
     progress=[0.1, 0.6, 0.3, 0.2],
     magnitude=[-0.4, -0.1, -0.9, -0.3],
+    demo_progress=[-0.2, -0.7, -0.1, -0.4],
+    coherence=[0.3, 0.05, 0.2, 0.9],
 )
 
 
@@ -30,6 +32,9 @@ def g():
         ("surprisal", True, 1),
         ("predictor", True, 3),
         ("oracle", False, 1),
+        ("demo-progress", False, 1),
+        ("demo-progress", True, 1),
+        ("coherence", True, 1),
     ],
 )
 def test_single_signal_selectors_take_the_argmin(name, warm, expected):
@@ -77,7 +82,43 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
     with pytest.raises(ValueError, match="unknown selector"):
         make_selector("best")
     assert {"random", "wcd", "oracle", "oracle-progress", "magnitude", "first"} <= set(SELECTORS)
-    assert len(SELECTORS) == 9
+    assert {"demo-progress", "wcd-progress", "coherence"} <= set(SELECTORS)
+    assert len(SELECTORS) == 12
+
+
+def test_wcd_progress_adds_the_weighted_demo_progress_to_wcds_fused_score():
+    from wcd.scores.normalize import zscore
+
+    s = scores(**S)
+    assert make_selector("wcd-progress").needs(False) == {"surprisal", "effort", "demo_progress"}
+    assert make_selector("wcd-progress").needs(True) == {"predictor", "effort", "demo_progress"}
+    for warm in (False, True):
+        wcd = make_selector("wcd").choose(s, 0.5, warm, g())
+        # weight 0: WCD itself; a large weight: the demonstration progress decides
+        same = make_selector("wcd-progress", progress_weight=0.0).choose(s, 0.5, warm, g())
+        assert same.index == wcd.index and torch.equal(same.fused, wcd.fused)
+        assert make_selector("wcd-progress", 100.0).choose(s, 0.5, warm, g()).index == 1
+        c = make_selector("wcd-progress").choose(s, 0.5, warm, g())  # weight 1 by default
+        expected = wcd.fused + zscore(s.demo_progress)
+        assert torch.allclose(c.fused, expected) and c.index == int(torch.argmin(expected))
+        assert c.video_score == wcd.video_score
+    # the sum can pick what neither part does: surprisal alone (lambda = 1) picks 0, the
+    # demonstration progress 1, their sum 2
+    t = StepScores(
+        n=3,
+        surprisal=torch.tensor([0.0, 3.0, 1.0], dtype=torch.float64),
+        effort=torch.zeros(3, dtype=torch.float64),
+        demo_progress=torch.tensor([3.0, 0.0, 1.0], dtype=torch.float64),
+    )
+    assert make_selector("wcd").choose(t, 1.0, False, g()).index == 0
+    assert make_selector("demo-progress").choose(t, 1.0, False, g()).index == 1
+    assert make_selector("wcd-progress").choose(t, 1.0, False, g()).index == 2
+    with pytest.raises(ValueError, match="demo_progress"):
+        make_selector("wcd-progress").choose(
+            scores(**{k: v for k, v in S.items() if k != "demo_progress"}), 0.5, False, g()
+        )
+    with pytest.raises(ValueError, match="finite"):
+        make_selector("wcd-progress", float("nan"))
 
 
 def test_oracle_ignores_non_finite_hindsight():
@@ -149,3 +190,8 @@ def test_uniform_marks_the_picks_that_ignore_every_score():
                 )
     assert [n for n in SELECTORS if make_selector(n).uniform(False)] == ["random", "predictor"]
     assert [n for n in SELECTORS if make_selector(n).uniform(True)] == ["random"]
+    # at an episode's first step Coherence has no previous chunk to continue
+    assert [n for n in SELECTORS if make_selector(n).uniform(True, first=True)] == [
+        "random",
+        "coherence",
+    ]

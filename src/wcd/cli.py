@@ -23,6 +23,10 @@ VERBS: dict[str, tuple[str, str]] = {
     "bench": ("wcd.commands.bench", "benchmarks that print ratios measured in one run"),
     "collect": ("wcd.commands.collect", "record scripted-expert demonstrations (Meta-World)"),
     "train": ("wcd.commands.train", "train the built-in World Action Model from demonstrations"),
+    "progress-head": (
+        "wcd.commands.progress_head",
+        "train a demonstration-progress head on a backbone's latents (reward-free selectors)",
+    ),
     "serve": ("wcd.commands.serve", "serve WCD planners over a websocket (openpi / LingBot-VA)"),
     "client": ("wcd.commands.client", "run Meta-World episodes through a WCD policy server"),
     "eval": ("wcd.commands.eval", "evaluation sweeps: tasks x scenes x variants x N x seeds"),

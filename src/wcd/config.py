@@ -4,12 +4,17 @@ Every config in WCD is a frozen dataclass whose fields carry an attribute docstr
 literal right below the field). `add_config_args` turns such a class, nested dataclasses
 included, into ``--prefix.field`` options whose help text is that docstring, and
 `config_from_args` builds the instance back from the parsed namespace.
+
+A field added after configs of its class were first stored carries `LATER` as its metadata:
+`stored_dict` leaves it out while it holds its default, so that a config stored before the field
+existed (a sweep's fingerprint, a testbed's testbed.json) is still the same config.
 """
 
 from __future__ import annotations
 
 import argparse
 import ast
+import copy
 import dataclasses
 import functools
 import inspect
@@ -23,6 +28,9 @@ if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
 T = TypeVar("T", bound="DataclassInstance")
+
+LATER: types.MappingProxyType[str, bool] = types.MappingProxyType({"later": True})
+"""Field metadata of a field added after configs of its class were stored (see `stored_dict`)."""
 
 
 @functools.cache
@@ -142,6 +150,29 @@ def config_from_args(
 def to_dict(config: Any) -> dict[str, Any]:
     """A JSON-ready dict of a (nested) dataclass config."""
     return dataclasses.asdict(config)
+
+
+def stored_dict(config: Any) -> dict[str, Any]:
+    """`to_dict` without the `LATER` fields that hold their default, at every level: what a
+    config stored before those fields existed reads back as."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if f.metadata.get("later") and value == _default(f):
+            continue
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            out[f.name] = stored_dict(value)
+        else:
+            out[f.name] = copy.deepcopy(value)
+    return out
+
+
+def _default(f: dataclasses.Field[Any]) -> Any:
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return dataclasses.MISSING
 
 
 def from_dict(cls: type[T], data: dict[str, Any]) -> T:

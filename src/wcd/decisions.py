@@ -3,7 +3,8 @@
 `PlannerConfig` decides how it chooses; `HindsightFn` is the privileged hook (a simulator that
 executed every candidate), `PrivilegedScores` what it reports and `privileged_scores` its
 checked call; `Decision` is one chosen
-chunk; `PlannerPosition` where an episode stands between decisions (`Planner.position`).
+chunk; `PlannerPosition` where an episode stands between decisions (`Planner.position`);
+`progress_head_for` the demonstration-progress head a configuration reads.
 """
 
 from __future__ import annotations
@@ -16,11 +17,13 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from wcd.config import LATER
 from wcd.online.predictor import PredictorConfig
 from wcd.record import StepRecord
+from wcd.scores.demo_progress import ProgressHead, check_progress_head, load_progress_head
 from wcd.scores.surprisal import SurprisalConfig
-from wcd.select import SelectorName, make_selector
-from wcd.wam.protocol import Candidates
+from wcd.select import Score, Selector, SelectorName, make_selector
+from wcd.wam.protocol import Candidates, WorldActionModel
 
 
 @dataclass
@@ -68,8 +71,9 @@ class PlannerConfig:
     n_candidates: int = 8
     """N, candidates sampled per decision step."""
     selector: SelectorName = "wcd"
-    """random, action, surprisal, predictor, wcd, magnitude, oracle or oracle-progress (and
-    first: Base's own sample with every score computed)."""
+    """random, action, surprisal, predictor, wcd, magnitude, oracle, oracle-progress, or the
+    reward-free demo-progress, wcd-progress (both need progress_head) and coherence (and first:
+    Base's own sample with every score computed)."""
     lambda_base: float = 0.5
     """lambda_base, the fusion weight of the video score at the start of each episode."""
     z_eps: float = 1e-6
@@ -100,6 +104,16 @@ class PlannerConfig:
     """Video flow surprisal."""
     predictor: PredictorConfig = field(default_factory=PredictorConfig)
     """Online predictor and replay buffer."""
+    progress_head: str | None = field(default=None, metadata=LATER)
+    """A demonstration-progress head (the .safetensors file `wcd progress-head` writes, its
+    .json beside it), trained on the backbone's latents: the demo-progress and wcd-progress
+    selectors read it, and score_all records its score when it is given."""
+    progress_weight: float = field(default=1.0, metadata=LATER)
+    """wcd-progress: the weight of the demonstration progress's z-score added to WCD's fused
+    score (0: WCD itself)."""
+    coherence_actions: int = field(default=2, metadata=LATER)
+    """coherence: how many of a candidate's first actions are compared with the last action
+    executed of the previous chunk."""
 
     def __post_init__(self) -> None:
         if self.n_candidates < 1:
@@ -113,7 +127,10 @@ class PlannerConfig:
                 f"predictor_update must be one of {', '.join(get_args(PredictorUpdate))}, "
                 f"got {self.predictor_update!r}"
             )
-        selector = make_selector(self.selector)  # validates the name
+        if self.coherence_actions < 1:
+            raise ValueError(f"coherence_actions must be >= 1, got {self.coherence_actions}")
+        # validates the name and the weight
+        selector = make_selector(self.selector, self.progress_weight)
         if not self.train_predictor and ("predictor" in selector.needs(True) or self.score_all):
             raise ValueError(
                 f"selector {self.selector!r} (or score_all) reads the online predictor: "
@@ -141,3 +158,29 @@ class Decision:
     record: StepRecord
     candidates: Candidates
     """All N candidates (imagined latents, actions, traces) for inspection or logging."""
+
+
+def progress_head_for(
+    model: WorldActionModel, config: PlannerConfig, head: ProgressHead | None = None
+) -> ProgressHead | None:
+    """The demonstration-progress head a planner of `config` over `model` reads: `head`, else
+    the one saved at `config.progress_head`, checked against the backbone; None where neither
+    is given. A ValueError (FileNotFoundError for a missing file) where the head does not fit
+    the backbone, or where the selector needs a head and none is given."""
+    if head is not None:
+        check_progress_head(head, model)
+    elif config.progress_head is not None:
+        head = load_progress_head(config.progress_head, model)
+    if head is None and "demo_progress" in selector_needs(
+        make_selector(config.selector, config.progress_weight)
+    ):
+        raise ValueError(
+            f"selector {config.selector!r} needs a demonstration-progress head: set "
+            "progress_head to a file written by `wcd progress-head`"
+        )
+    return head
+
+
+def selector_needs(selector: Selector) -> set[Score]:
+    """The scores `selector` reads at either phase."""
+    return selector.needs(False) | selector.needs(True)

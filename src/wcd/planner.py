@@ -14,6 +14,11 @@ real key frames observed while the chunk ran, audits the chosen imagination (per
 error), updates the episode's fusion weight, adds the label to the task's replay buffer, trains
 the predictor, and commits the real frames and executed actions to the backbone cache.
 
+Scores beyond the paper's: demonstration progress needs a head trained on demonstrations
+(`PlannerConfig.progress_head`, or `progress_head=` here; a selector that reads it is refused at
+construction without one), and backward coherence compares each candidate with the last action
+executed, which the planner keeps from `observe` to the next `act`.
+
 Seeds: an episode seed fixes everything random in the episode (candidate noise, probes,
 exploration, random choices). Candidate n is drawn from its own seed, so the candidates of an
 N = 1 run are candidate 0 of every N > 1 run with the same episode seed.
@@ -36,20 +41,19 @@ from wcd.decisions import (
     PlannerConfig,
     PlannerPosition,
     privileged_scores,
+    progress_head_for,
+    selector_needs,
 )
 from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.state import TaskState
 from wcd.online.store import TaskStateStore
 from wcd.record import StepRecord
+from wcd.scores.coherence import backward_coherence
+from wcd.scores.demo_progress import ProgressHead, demo_progress
 from wcd.scores.effort import path_effort
 from wcd.scores.features import Features, candidate_features, feature_dims
 from wcd.scores.magnitude import action_magnitude
-from wcd.scores.surprisal import (
-    Surprisal,
-    SurprisalAccumulator,
-    draw_probes,
-    replay_surprisal,
-)
+from wcd.scores.proposal import sample_candidates
 from wcd.select import (
     PRIVILEGED_SCORES,
     Choice,
@@ -58,7 +62,6 @@ from wcd.select import (
     make_selector,
 )
 from wcd.wam.protocol import Candidates, Observation, WorldActionModel, encode_observation
-from wcd.wam.sampling import candidate_noise, propose
 
 
 def _list(x: Tensor | None) -> list[float] | None:
@@ -82,6 +85,8 @@ class Planner:
         config: planner settings.
         store: where per-task online state lives; shared between planners to share what they
             learn about a task. Default: a private in-memory store.
+        progress_head: the demonstration-progress head (default: the one saved at
+            `config.progress_head`, if any); checked against the backbone.
     """
 
     def __init__(
@@ -89,10 +94,16 @@ class Planner:
         model: WorldActionModel,
         config: PlannerConfig | None = None,
         store: TaskStateStore | None = None,
+        progress_head: ProgressHead | None = None,
     ) -> None:
         self.model = model
         self.config = config or PlannerConfig()
-        self.selector = make_selector(self.config.selector)
+        self.selector = make_selector(self.config.selector, self.config.progress_weight)
+        self.progress_head = progress_head_for(model, self.config, progress_head)
+        # the head is read when the selector needs it, or for score_all
+        self._reads_head = self.progress_head is not None and (
+            self.config.score_all or "demo_progress" in selector_needs(self.selector)
+        )
         self.dims = feature_dims(model.spec)
         if store is not None and store.dims != self.dims:
             raise ValueError(
@@ -106,6 +117,7 @@ class Planner:
         self.episodes = 0
         self._cache: Any = None
         self._last_real: Tensor | None = None
+        self._last_action: Tensor | None = None
         self._step = 0
         self._episode_seed = 0
         self._generator = torch.Generator()
@@ -119,6 +131,9 @@ class Planner:
         planner seed and the episode count)."""
         if not isinstance(task, str) or not task:
             raise ValueError("task must be a non-empty string")
+        if self._reads_head:
+            assert self.progress_head is not None
+            self.progress_head.task_index(task)  # refuses a task the head does not know
         if self.state is not None:  # a deferred update's last training starts now
             self.state.pay(background=True)
         self.settle()  # the last episode's records are complete once a new one starts
@@ -135,6 +150,7 @@ class Planner:
         )
         self._cache = self.model.reset(task)
         self._last_real = None
+        self._last_action = None
         self._step = 0
         self._fusion.reset()
         self._pending = None
@@ -183,6 +199,11 @@ class Planner:
         return self._last_real
 
     @property
+    def last_action(self) -> Tensor | None:
+        """[A] the last action executed in this episode (None before the first chunk)."""
+        return self._last_action
+
+    @property
     def lam(self) -> float:
         return self._fusion.value
 
@@ -222,6 +243,8 @@ class Planner:
                 )
         self._cache = self.model.commit(cache, latents, state, executed)
         self._last_real = latents[-1].detach()
+        if executed is not None:
+            self._last_action = executed[-1].detach().clone()
 
     # -- decide -------------------------------------------------------------------------------
     def act(
@@ -253,7 +276,9 @@ class Planner:
         warm = self.state.warm
         needs: set[Score] = set(self.selector.needs(warm))
         if cfg.score_all:
-            needs |= {"surprisal", "effort", "magnitude"}
+            needs |= {"surprisal", "effort", "magnitude", "coherence"}
+            if self.progress_head is not None:
+                needs.add("demo_progress")
             if warm:
                 needs.add("predictor")
             if hindsight is not None:
@@ -261,9 +286,20 @@ class Planner:
         if needs & PRIVILEGED_SCORES and hindsight is None:
             raise ValueError(f"selector {cfg.selector!r} needs the privileged hindsight hook")
 
-        candidates, surprisal = self._sample("surprisal" in needs, timings)
+        candidates, surprisal = sample_candidates(
+            self.model,
+            self._cache,
+            cfg.n_candidates,
+            cfg.surprisal,
+            self._episode_seed,
+            self._step,
+            "surprisal" in needs,
+            timings,
+        )
         scores = StepScores(
-            n=cfg.n_candidates, surprisal=None if surprisal is None else surprisal.total
+            n=cfg.n_candidates,
+            surprisal=None if surprisal is None else surprisal.total,
+            first=self._step == 0,
         )
         features = self._score(candidates, scores, needs, hindsight, timings)
         n = cfg.n_candidates
@@ -297,6 +333,8 @@ class Planner:
                 "hindsight": _list(scores.hindsight),
                 "progress": _list(scores.progress),
                 "magnitude": _list(scores.magnitude),
+                "demo_progress": _list(scores.demo_progress),
+                "coherence": _list(scores.coherence),
                 "fused": _list(choice.fused),
             },
             timings=timings,
@@ -307,55 +345,6 @@ class Planner:
         self.state.pay(background=True)
         actions = candidates.actions[choice.index].detach().to(torch.float32).numpy()
         return Decision(actions=actions, record=record, candidates=candidates)
-
-    def _sample(
-        self, want_surprisal: bool, timings: dict[str, float]
-    ) -> tuple[Candidates, Surprisal | None]:
-        """The step's N candidates and, when asked, their video surprisal (fused or replayed)."""
-        cfg, spec = self.config, self.model.spec
-        n, seed, step = cfg.n_candidates, self._episode_seed, self._step
-        video_noise = candidate_noise(seed, step, n, spec.latent_shape, "video")
-        action_noise = candidate_noise(seed, step, n, spec.action_shape, "action")
-        probes = None
-        if want_surprisal and cfg.surprisal.mode != "exact":
-            g = torch.Generator().manual_seed(derive_seed(seed, step, "probes"))
-            probes = draw_probes(n, spec.latent_shape, cfg.surprisal, g)
-        fused = want_surprisal and cfg.surprisal.mode != "replay"
-        accumulator = (
-            SurprisalAccumulator(cfg.surprisal, probes, spec.video_schedule.steps)
-            if fused
-            else None
-        )
-
-        t0 = time.perf_counter()
-        candidates = propose(
-            self.model,
-            self._cache,
-            video_noise,
-            action_noise,
-            keep_video_states=want_surprisal and not fused,
-            # the estimator evaluates the video velocity itself (with gradients, forward-mode
-            # tangents or a widened batch at the probed steps, plainly at the others)
-            video_evaluate=None if accumulator is None else accumulator.evaluate,
-        )
-        timings["sampling"] = time.perf_counter() - t0
-        if not want_surprisal:
-            return candidates, None
-        t0 = time.perf_counter()
-        if accumulator is not None:
-            surprisal = accumulator.result(video_noise, candidates.video_trace.sigmas)
-            # the divergence VJPs ran inside sampling: book them under surprisal
-            timings["sampling"] -= accumulator.seconds
-            timings["surprisal"] = accumulator.seconds + time.perf_counter() - t0
-        else:
-            surprisal = replay_surprisal(
-                lambda x, s: self.model.video_velocity(self._cache, x, s),
-                candidates.video_trace,
-                cfg.surprisal,
-                probes,
-            )
-            timings["surprisal"] = time.perf_counter() - t0
-        return candidates, surprisal
 
     def _score(
         self,
@@ -373,6 +362,15 @@ class Planner:
             timings["effort"] = time.perf_counter() - t0
         if "magnitude" in needs:
             scores.magnitude = action_magnitude(candidates.actions)
+        if "coherence" in needs:
+            scores.coherence = backward_coherence(
+                candidates.actions, self._last_action, self.config.coherence_actions
+            )
+        if "demo_progress" in needs:
+            assert self.progress_head is not None and self.task is not None
+            t0 = time.perf_counter()
+            scores.demo_progress = demo_progress(self.progress_head, candidates.video, self.task)
+            timings["demo_progress"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         features = candidate_features(candidates, self._last_real)
         timings["features"] = time.perf_counter() - t0

@@ -19,7 +19,16 @@ import torch
 
 from wcd.select import StepScores
 
-SELECTOR_SCORES = ("surprisal", "effort", "predictor", "hindsight", "progress", "magnitude")
+SELECTOR_SCORES = (
+    "surprisal",
+    "effort",
+    "predictor",
+    "hindsight",
+    "progress",
+    "magnitude",
+    "demo_progress",
+    "coherence",
+)
 """The recorded scores that are selector inputs (the others, stderr and fused, are outputs)."""
 
 
@@ -37,7 +46,8 @@ class StepRecord:
     explored: bool
     scores: dict[str, list[float] | None]
     """Raw scores per candidate: surprisal, surprisal_stderr, effort, predictor, hindsight,
-    progress, magnitude, fused."""
+    progress, magnitude, demo_progress, coherence, fused (records written before a score
+    existed lack its key)."""
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
     """Seconds spent per phase of the step (left out of lines compared across runs)."""
     frame_errors: list[float] | None = None
@@ -78,12 +88,12 @@ class StepRecord:
 
     def step_scores(self) -> StepScores:
         """The recorded selector inputs as the selectors take them: [N] float64 tensors, None
-        where a score was not computed."""
+        where a score was not computed; `first` at the episode's first step."""
         tensors: dict[str, torch.Tensor | None] = {}
         for name in SELECTOR_SCORES:
             values = self.scores.get(name)
             tensors[name] = None if values is None else torch.tensor(values, dtype=torch.float64)
-        return StepScores(n=self.n, **tensors)
+        return StepScores(n=self.n, first=self.step == 0, **tensors)
 
 
 def _required(f: dataclasses.Field[Any]) -> bool:

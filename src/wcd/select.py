@@ -13,16 +13,26 @@ The paper's ablation (Table 4) plus the privileged upper bound:
 | magnitude   | -                                    | largest mean absolute action | - |
 | oracle-progress | task progress from the simulator: success within the chunk, else the reward at its end (privileged) |
 
+Reward-free selectors beyond the paper (what a robot has at decision time, and learned heads
+trained on demonstrations alone):
+
+| selector      | video score                                  | action score | online predictor |
+|---------------|----------------------------------------------|--------------|------------------|
+| demo-progress | demonstration progress of the last imagined frame (a learned head) | - | - |
+| wcd-progress  | WCD's fused score + a weighted z-score of demonstration progress | path effort | yes |
+| coherence     | -                                            | distance of the first actions from the last executed one (random at an episode's first step) | - |
+
 Each selector says which scores it needs at a step (`needs`), so the planner computes only those:
 after warm-up, WCD no longer asks for surprisal and the divergence replay is skipped.
 
 `SELECTORS` is the one registry of selectors: name -> class, each class carrying its table label
 and whether it is privileged. The evaluation's variants (`wcd.eval.config.VARIANTS`) are derived
-from it.
+from it; those marked `in_default_sweep = False` run only when a sweep names them.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
@@ -41,8 +51,20 @@ SelectorName = Literal[
     "oracle-progress",
     "first",
     "magnitude",
+    "demo-progress",
+    "wcd-progress",
+    "coherence",
 ]
-Score = Literal["surprisal", "effort", "predictor", "hindsight", "progress", "magnitude"]
+Score = Literal[
+    "surprisal",
+    "effort",
+    "predictor",
+    "hindsight",
+    "progress",
+    "magnitude",
+    "demo_progress",
+    "coherence",
+]
 PRIVILEGED_SCORES: frozenset[Score] = frozenset({"hindsight", "progress"})
 """Scores only a simulator that executed every candidate can give (`wcd.planner.HindsightFn`)."""
 
@@ -61,6 +83,14 @@ class StepScores:
     """Task progress each candidate's chunk made when executed (higher is better)."""
     magnitude: Tensor | None = None
     """Minus each candidate's mean absolute action (`wcd.scores.magnitude`)."""
+    demo_progress: Tensor | None = None
+    """Minus the demonstration progress a learned head reads in each candidate's last imagined
+    frame (`wcd.scores.demo_progress`)."""
+    coherence: Tensor | None = None
+    """How far each candidate's first actions are from the last executed action
+    (`wcd.scores.coherence`); 0 for all at an episode's first step."""
+    first: bool = False
+    """Whether this is the episode's first decision: no chunk has been executed before it."""
 
     def get(self, name: Score) -> Tensor:
         value = getattr(self, name)
@@ -92,13 +122,18 @@ class Selector:
     branched to execute them all; no deployable robot has them."""
     variant: ClassVar[bool] = True
     """Whether the evaluation runs it as a variant of its own."""
+    in_default_sweep: ClassVar[bool] = True
+    """Whether a sweep that names no variants runs it. Selectors added after the paper's sweeps
+    run only when named, so that a default sweep stays the one already run (its fingerprint
+    too)."""
 
     def needs(self, warm: bool) -> set[Score]:
         raise NotImplementedError
 
-    def uniform(self, warm: bool) -> bool:
-        """Whether the choice at this phase is a uniform draw from the generator that ignores
-        every score: a step's recorded scores do not determine it, only its expectation."""
+    def uniform(self, warm: bool, first: bool = False) -> bool:
+        """Whether the choice at this phase (`first`: the episode's first decision) is a uniform
+        draw from the generator that ignores every score: a step's recorded scores do not
+        determine it, only its expectation."""
         return False
 
     def choose(
@@ -134,7 +169,7 @@ class RandomN(Selector):
     def needs(self, warm: bool) -> set[Score]:
         return set()
 
-    def uniform(self, warm: bool) -> bool:
+    def uniform(self, warm: bool, first: bool = False) -> bool:
         return True
 
     def choose(self, scores, lam, warm, generator, z_eps=1e-6):
@@ -186,7 +221,7 @@ class PredictorOnly(Selector):
     def needs(self, warm):
         return {"predictor"} if warm else set()
 
-    def uniform(self, warm):
+    def uniform(self, warm, first=False):
         return not warm
 
     def choose(self, scores, lam, warm, generator, z_eps=1e-6):
@@ -205,11 +240,71 @@ class WCD(Selector):
         return {"effort", "predictor" if warm else "surprisal"}
 
     def choose(self, scores, lam, warm, generator, z_eps=1e-6):
-        video_name: Score = "predictor" if warm else "surprisal"
-        video = zscore(scores.get(video_name), z_eps, video_name)
-        action = zscore(scores.get("effort"), z_eps, "effort")
-        fused = fuse(video, action, lam)
+        fused, video_name = _wcd_fused(scores, lam, warm, z_eps)
         return Choice(index=argmin_choice(fused), fused=fused, video_score=video_name)
+
+
+def _wcd_fused(scores: StepScores, lam: float, warm: bool, z_eps: float) -> tuple[Tensor, Score]:
+    """WCD's c_n [N] and the score that stood for the video side."""
+    video_name: Score = "predictor" if warm else "surprisal"
+    video = zscore(scores.get(video_name), z_eps, video_name)
+    action = zscore(scores.get("effort"), z_eps, "effort")
+    return fuse(video, action, lam), video_name
+
+
+class DemoProgress(_LowestScore):
+    """Furthest along the demonstrations: the candidate whose last imagined frame a head trained
+    on demonstrations rates furthest through its task (reward-free; needs the head)."""
+
+    name = "demo-progress"
+    label = "Demo-progress"
+    score = "demo_progress"
+    in_default_sweep = False
+
+
+class WCDProgress(Selector):
+    """c_n = WCD's fused score + w z(demo progress)_n: WCD, pulled towards the candidates that
+    look further through the demonstrations (reward-free; needs the head)."""
+
+    name = "wcd-progress"
+    label = "WCD + demo-progress"
+    in_default_sweep = False
+
+    def __init__(self, progress_weight: float = 1.0) -> None:
+        if not math.isfinite(progress_weight):
+            raise ValueError(f"progress_weight must be finite, got {progress_weight}")
+        self.progress_weight = progress_weight
+
+    def needs(self, warm):
+        return {"effort", "predictor" if warm else "surprisal", "demo_progress"}
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        fused, video_name = _wcd_fused(scores, lam, warm, z_eps)
+        progress = zscore(scores.get("demo_progress"), z_eps, "demo_progress")
+        fused = fused + self.progress_weight * progress
+        return Choice(index=argmin_choice(fused), fused=fused, video_score=video_name)
+
+
+class Coherence(Selector):
+    """Closest to what was just executed (Bidirectional Decoding's backward coherence, Liu et al.
+    2024): the candidate whose first actions continue the previous chunk's last action, so that
+    the robot does not switch between modes from chunk to chunk. At an episode's first step
+    there is no previous chunk: a uniform pick."""
+
+    name = "coherence"
+    label = "Coherence (BID)"
+    in_default_sweep = False
+
+    def needs(self, warm):
+        return {"coherence"}
+
+    def uniform(self, warm, first=False):
+        return first
+
+    def choose(self, scores, lam, warm, generator, z_eps=1e-6):
+        if scores.first:
+            return Choice(index=_random(scores.n, generator))
+        return _argmin_of(scores, "coherence", z_eps)
 
 
 def _finite_argmin(x: Tensor) -> Choice:
@@ -284,14 +379,19 @@ SELECTORS: dict[str, type[Selector]] = {
         ProgressOracle,
         First,
         Magnitude,
+        DemoProgress,
+        WCDProgress,
+        Coherence,
     )
 }
 """Every selector by name, in the paper's order (the order of the evaluation's variants)."""
 
 
-def make_selector(name: str) -> Selector:
-    """The selector registered under `name` (see SELECTORS)."""
+def make_selector(name: str, progress_weight: float = 1.0) -> Selector:
+    """The selector registered under `name` (see SELECTORS); `progress_weight` is wcd-progress's
+    weight of the demonstration progress (the other selectors take no setting)."""
     try:
-        return SELECTORS[name]()
+        cls = SELECTORS[name]
     except KeyError:
         raise ValueError(f"unknown selector {name!r}; choose one of {sorted(SELECTORS)}") from None
+    return WCDProgress(progress_weight) if cls is WCDProgress else cls()

@@ -189,3 +189,43 @@ def test_ray_backend_on_a_two_node_cluster_gives_the_serial_results(
     assert len(nodes) == 2 and worker.node_id in nodes
     assert used == nodes  # the worker node ran groups too
     assert _lines(tmp_path) == _lines(serial)
+
+
+def test_a_sweep_of_the_reward_free_variants_end_to_end(
+    checkpoint: str | None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """One short episode per reward-free variant through `wcd eval`, a head given by file."""
+    from tests.scores.test_demo_progress import monotone_head
+    from wcd.cli import main
+    from wcd.eval.runner import load_backbone
+    from wcd.eval.selection import rule_choice
+    from wcd.eval.store import read_lines
+    from wcd.scores.demo_progress import ProgressHeadConfig, save_progress_head
+
+    wam = load_backbone(checkpoint)
+    head = tmp_path / "head.safetensors"
+    save_progress_head(
+        monotone_head(wam.spec.latent_shape[1:], wam.tasks), head, ProgressHeadConfig(hidden=8)
+    )
+    variants = ("demo-progress", "wcd-progress", "coherence")
+    args = ["eval", "--out", str(tmp_path / "run"), "--workers", "0", "--no-progress"]
+    args += ["--sweep.tasks", "reach", "--sweep.variants", ",".join(variants), "--sweep.n", "2"]
+    args += ["--sweep.episodes", "1", "--sweep.max_steps", "16", "--sweep.pilot_seeds", "0"]
+    args += ["--sweep.expert_episodes", "1", "--sweep.hindsight_all", "false"]
+    if checkpoint is not None:
+        args += ["--sweep.checkpoint", checkpoint]
+    # the head is asked for before anything runs
+    assert main(args) == 2 and "--sweep.planner.progress_head" in capsys.readouterr().err
+    assert main([*args, "--sweep.planner.progress_head", str(head)]) == 0
+    eps = read_lines(tmp_path / "run" / "episodes.jsonl")
+    assert sorted(e["variant"] for e in eps) == sorted(variants)
+    for e in eps:
+        assert len(e["decisions"]) == 2
+        for d in e["decisions"]:
+            # score_all records both reward-free scores for every variant, a head given
+            assert len(d["scores"]["demo_progress"]) == 2 and len(d["scores"]["coherence"]) == 2
+            if e["variant"] == "coherence" and d["step"] == 0:
+                assert d["scores"]["coherence"] == [0.0, 0.0]
+                assert rule_choice(d, "coherence") is None  # a uniform draw
+            else:
+                assert rule_choice(d, e["variant"]) == d["chosen"]

@@ -441,3 +441,33 @@ def test_the_server_trains_in_the_background_and_reports_every_loss(
     assert all("training" not in r for r in remote.records)
     # post-warm infers wait for the training, so their replies carry the last step's loss
     assert any("trained" in r for r in replies)
+
+
+def test_the_server_loads_the_progress_head_once_and_refuses_a_selector_without_one(
+    wam, tmp_path, monkeypatch
+) -> None:
+    import wcd.decisions
+    from tests.scores.test_demo_progress import monotone_head
+    from wcd.planner import PlannerConfig
+    from wcd.scores.demo_progress import ProgressHeadConfig, save_progress_head
+    from wcd.serve.server import PolicyServer
+
+    with pytest.raises(ValueError, match="needs a demonstration-progress head"):
+        PolicyServer(wam, ServerConfig(port=0), PlannerConfig(selector="demo-progress"))
+    path = tmp_path / "head.safetensors"
+    save_progress_head(
+        monotone_head(wam.spec.latent_shape[1:], wam.tasks), path, ProgressHeadConfig(hidden=8)
+    )
+    loads = []
+    load = wcd.decisions.load_progress_head
+    monkeypatch.setattr(wcd.decisions, "load_progress_head", lambda *a: loads.append(a) or load(*a))
+    cfg = PlannerConfig(n_candidates=3, selector="demo-progress", progress_head=str(path))
+    frame = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
+    with BackgroundServer(wam, ServerConfig(port=0), cfg) as srv:
+        for _ in range(2):  # two connections, two sessions: one head, loaded at the start
+            with PolicyClient(port=srv.port) as client:
+                client.reset(TASK, seed=0)
+                reply = client.infer(frame, np.zeros(4, np.float32), return_candidates=True)
+                progress = reply["scores"]["demo_progress"]
+                assert len(progress) == 3 and reply["chosen"] == int(np.argmin(progress))
+    assert len(loads) == 1

@@ -66,6 +66,10 @@ def test_scoring_matches_the_picks_and_the_branch_outcomes(testbed) -> None:
     # the progress oracle's score is the progress itself: a perfect rank correlation
     assert result["rules"]["oracle-progress"]["spearman_progress"]["mean"] == pytest.approx(1.0)
     assert set(result["outcomes"]) == {"hard"} and result["outcomes"]["hard"]["states"] == 4
+    # the live planner records the coherence: a rule wherever it is no uniform draw (step 0)
+    assert [s.line["step"] for s in states[:2]] == [0, 2]
+    assert "coherence" not in rule_picks(states[0]) and "coherence" in rule_picks(states[1])
+    assert states[0].record.scores["coherence"] == [0.0] * 3
 
 
 def test_a_build_resumes_by_group_and_refuses_another_config(testbed) -> None:

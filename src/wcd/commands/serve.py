@@ -148,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
     model = load_backbone(args)
     try:
         server = PolicyServer(model, server_cfg, planner_cfg)  # type: ignore[arg-type]
-    except ValueError as exc:  # e.g. an unreadable or empty API key file
+    except (ValueError, FileNotFoundError) as exc:  # e.g. an unreadable API key file, no head
         raise UserError(str(exc)) from None
     exposed = server_cfg.host not in ("127.0.0.1", "localhost", "::1")
     if exposed and server_cfg.api_key is None and server_cfg.api_key_file is None:

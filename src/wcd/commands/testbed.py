@@ -4,18 +4,25 @@
     wcd testbed build --out runs/testbed-quick --testbed.tasks drawer-close,reach \\
         --testbed.episodes 1 --testbed.steps 1,3 --testbed.scenes hard
     wcd testbed score runs/testbed                 # every rule, in seconds
+    wcd testbed score runs/testbed --progress-head runs/progress-head.safetensors
 
 Running the same build again finishes an interrupted one (group by group). Every
-``--testbed.*`` option is a field of `wcd.testbed.config.TestbedConfig`.
+``--testbed.*`` option is a field of `wcd.testbed.config.TestbedConfig`. ``--progress-head``
+(a head of ``wcd progress-head``, trained on the testbed's backbone) adds the demonstration
+progress of the stored imagined latents, and with it the demo-progress and wcd-progress rules.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from typing import TYPE_CHECKING
 
 from wcd.cli import UserError, at_least, parsed_config
 from wcd.config import add_config_args
+
+if TYPE_CHECKING:
+    from wcd.scores.demo_progress import ProgressHead
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,6 +39,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     score = sub.add_parser("score", help="score every selection rule on a built testbed")
     score.add_argument("root", help="testbed folder")
     score.add_argument("--json", default=None, help="also write the metrics to this file")
+    score.add_argument(
+        "--progress-head",
+        default=None,
+        help="a demonstration-progress head (wcd progress-head) to score the stored latents with",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -71,10 +83,27 @@ def _score(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     if not states:
         raise UserError(f"{args.root} holds no decision states yet")
-    result = score_states(states)
+    head = _progress_head(args.root, args.progress_head) if args.progress_head else None
+    result = score_states(states, head)
     for line in score_lines(result):
         print(line)
     print(f"scored in {time.perf_counter() - t0:.1f} s")
     if args.json:
         atomic_write_json(args.json, jsonable(result))
     return 0
+
+
+def _progress_head(root: str, path: str) -> ProgressHead:
+    """The head at `path`, checked against the backbone the testbed at `root` was built with."""
+    import json
+    from pathlib import Path
+
+    from wcd.eval.runner import load_backbone
+    from wcd.scores.demo_progress import load_progress_head
+    from wcd.testbed.build import CONFIG
+
+    checkpoint = json.loads((Path(root) / CONFIG).read_text()).get("checkpoint")
+    try:
+        return load_progress_head(path, load_backbone(checkpoint))
+    except (FileNotFoundError, ValueError) as exc:
+        raise UserError(str(exc)) from None

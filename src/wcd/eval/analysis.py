@@ -236,6 +236,7 @@ def latency(episodes: list[Episode]) -> list[dict[str, Any]]:
                     ("surprisal", "surprisal"),
                     ("effort", "effort"),
                     ("predictor_score", "predictor"),
+                    ("demo_progress", "demo_progress"),
                     ("hindsight", "hindsight"),
                 )
                 if need in needs

@@ -17,8 +17,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from wcd.base.seeds import derive_seed
+from wcd.config import stored_dict
 from wcd.planner import PlannerConfig
-from wcd.select import SELECTORS
+from wcd.select import SELECTORS, make_selector
 
 BASE = "base"
 """The base policy: a single sampled candidate (Random-N with N forced to 1)."""
@@ -29,6 +30,13 @@ VARIANTS: dict[str, tuple[str, bool]] = {
     **{name: (name, False) for name, cls in SELECTORS.items() if cls.variant},
 }
 """The paper's Table 4 variants plus Base (N = 1) and the privileged Oracle-N."""
+
+DEFAULT_VARIANTS: tuple[str, ...] = (
+    BASE,
+    *(name for name, cls in SELECTORS.items() if cls.variant and cls.in_default_sweep),
+)
+"""What a sweep runs when it names no variants: the paper's, the oracles and Action-magnitude
+(the selectors added later run only when named, `Selector.in_default_sweep`)."""
 
 VARIANT_LABELS: dict[str, str] = {
     BASE: "Base (N=1)",
@@ -54,8 +62,10 @@ class SweepConfig:
     """A task set (mt10, mt50) or comma-separated tasks; each must be one the backbone knows."""
     scenes: tuple[str, ...] = ("hard",)
     """Scenes to evaluate: easy and/or hard."""
-    variants: tuple[str, ...] = tuple(VARIANTS)
-    """Variants: base, random, action, surprisal, predictor, wcd, oracle, oracle-progress."""
+    variants: tuple[str, ...] = DEFAULT_VARIANTS
+    """Variants: base, random, action, surprisal, predictor, wcd, oracle, oracle-progress,
+    magnitude by default; also demo-progress and wcd-progress (with
+    planner.progress_head) and coherence."""
     n: tuple[int, ...] = (8,)
     """Candidate counts N for every variant but base (base always samples one); N = 1 of a
     non-base variant is skipped, since it is Base."""
@@ -96,6 +106,17 @@ class SweepConfig:
             raise ValueError(f"unknown variants {bad}; choose from {', '.join(VARIANTS)}")
         if not self.variants:
             raise ValueError("no variants")
+        if self.planner.progress_head is None:
+            headless = [
+                v
+                for v in self.variants
+                if "demo_progress" in make_selector(VARIANTS[v][0]).needs(True)
+            ]
+            if headless:
+                raise ValueError(
+                    f"variants {', '.join(headless)} read a demonstration-progress head: pass "
+                    "--sweep.planner.progress_head FILE (written by wcd progress-head)"
+                )
         bad_scenes = [s for s in self.scenes if s not in ("easy", "hard")]
         if bad_scenes or not self.scenes:
             raise ValueError(f"scenes must be easy and/or hard, got {self.scenes}")
@@ -112,8 +133,10 @@ class SweepConfig:
         return dataclasses.asdict(self)
 
     def fingerprint(self) -> str:
-        """A hash of everything that decides the results (threads excluded: same numbers)."""
-        data = self.to_dict()
+        """A hash of everything that decides the results (threads excluded: same numbers).
+        Fields added since the first sweeps count only when they are set (`stored_dict`), so
+        a sweep keeps its fingerprint across versions."""
+        data = stored_dict(self)
         data.pop("threads")
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -170,5 +193,5 @@ def groups(sweep: SweepConfig, tasks: tuple[str, ...]) -> list[Group]:
                     for g in range(sweep.seed_groups):
                         out.append(Group(task, scene, variant, n, g))
     # expensive groups first so that the last worker is not left with the longest group
-    cost = {"oracle": 3, "oracle-progress": 3, "wcd": 2, "surprisal": 2}
+    cost = {"oracle": 3, "oracle-progress": 3, "wcd": 2, "wcd-progress": 2, "surprisal": 2}
     return sorted(out, key=lambda gr: (-cost.get(gr.variant, 1) * gr.n, gr))

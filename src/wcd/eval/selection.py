@@ -129,10 +129,10 @@ def rule_choice(decision: dict[str, Any], rule: str, z_eps: float = 1e-6) -> int
     """The candidate the selector `rule` picks from a decision step's recorded scores (its
     JSON line, see `StepRecord.from_dict`): what the live selector picked on the same scores,
     non-finite scores included (they rank last). None where a score it needs was not recorded,
-    and where it picks at random (Random-N, and Predictor-only before warm-up): a random pick is
-    a draw from the planner's selection generator, whose state at a step the record does not
-    hold (it depends on every earlier draw of the episode; replaying the episode's records in
-    order from the generator's seed reproduces the picks)."""
+    and where it picks at random (Random-N, Predictor-only before warm-up, Coherence at an
+    episode's first step): a random pick is a draw from the planner's selection generator, whose
+    state at a step the record does not hold (it depends on every earlier draw of the episode;
+    replaying the episode's records in order from the generator's seed reproduces the picks)."""
     record = StepRecord.from_dict(decision)
     return _recorded_choice(make_selector(rule), record, record.step_scores(), z_eps)
 
@@ -142,7 +142,9 @@ def _recorded_choice(
 ) -> int | None:
     """`selector`'s pick on `scores` at `record`'s phase and lambda; None as in `rule_choice`."""
     warm = record.warm
-    if selector.uniform(warm) or any(getattr(scores, s) is None for s in selector.needs(warm)):
+    if selector.uniform(warm, scores.first) or any(
+        getattr(scores, s) is None for s in selector.needs(warm)
+    ):
         return None
     # deterministic at this phase: the generator is never drawn from
     return selector.choose(scores, record.lam, warm, torch.Generator(), z_eps).index
@@ -159,13 +161,14 @@ def counterfactual_regret(episodes: list[Episode], z_eps: float = 1e-6) -> dict[
     """Regret of every selection rule on the *same* branched decision steps.
 
     At a step where every candidate's hindsight error is known, each registered selector is
-    run on the recorded scores (`rule_choice`; Random-N and Predictor-only before warm-up: the
-    expected regret of a uniform pick) and its regret is the hindsight error of its pick minus
+    run on the recorded scores (`rule_choice`; Random-N, Predictor-only before warm-up and
+    Coherence at a first step: the expected regret of a uniform pick) and its regret is the hindsight error of its pick minus
     the best. A rule is left out at a step where a score it needs is missing or not finite.
     Unlike `selection_quality`'s regret, which is measured on each variant's own trajectory,
     all rules face the same states here (those of the branched groups, e.g. Oracle-N's when
     only Oracle-N branches).
     """
+    # wcd-progress with its default weight: the records do not hold a sweep's setting
     selectors = [make_selector(name) for name in SELECTORS]
     acc: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     for e, d in _steps_with_hindsight(episodes):
@@ -175,7 +178,7 @@ def counterfactual_regret(episodes: list[Episode], z_eps: float = 1e-6) -> dict[
         record = StepRecord.from_dict(d)
         scores = record.step_scores()
         for selector in selectors:
-            if selector.uniform(record.warm):
+            if selector.uniform(record.warm, scores.first):
                 acc[selector.name][ep].append(float(h.mean()) - best)
                 continue
             if _finite(scores, selector.needs(record.warm)):

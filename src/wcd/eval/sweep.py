@@ -38,16 +38,22 @@ class _LineCounter:
 
 
 def resolve_sweep_tasks(sweep: SweepConfig) -> tuple[str, ...]:
-    """The sweep's tasks; raises ValueError for a task the backbone was not trained on."""
+    """The sweep's tasks; raises ValueError for a task the backbone was not trained on, and for
+    a demonstration-progress head that does not fit the backbone (FileNotFoundError for a
+    missing one), before any episode runs."""
     from wcd.envs import resolve_tasks
+    from wcd.scores.demo_progress import load_progress_head
 
     tasks = resolve_tasks(sweep.tasks)
-    known = load_backbone(sweep.checkpoint, sweep.threads).tasks
+    backbone = load_backbone(sweep.checkpoint, sweep.threads)
+    known = backbone.tasks
     unknown = [t for t in tasks if t not in known]
     if unknown:
         raise ValueError(
             f"the backbone was trained on {', '.join(known)}; not on {', '.join(unknown)}"
         )
+    if sweep.planner.progress_head is not None:
+        load_progress_head(sweep.planner.progress_head, backbone)
     return tasks
 
 

@@ -19,6 +19,7 @@ import torch
 from wcd.base.jsonable import jsonable
 from wcd.planner import Decision, Planner, PlannerConfig
 from wcd.record import StepRecord
+from wcd.scores.demo_progress import ProgressHead
 from wcd.serve.config import SessionConfig
 from wcd.serve.errors import ProtocolError, brief
 from wcd.serve.inputs import parse_flag
@@ -55,6 +56,7 @@ class SessionCore:
         planner_config: how the planner chooses.
         store: the shared per-task state store.
         config: the default task and reply options.
+        progress_head: the demonstration-progress head (default: `planner_config`'s file).
     """
 
     def __init__(
@@ -63,10 +65,11 @@ class SessionCore:
         planner_config: PlannerConfig,
         store: Any,
         config: SessionConfig,
+        progress_head: ProgressHead | None = None,
     ) -> None:
         self.model = model
         self.config = config
-        self.planner = Planner(model, planner_config, store=store)
+        self.planner = Planner(model, planner_config, store=store, progress_head=progress_head)
         self.spec = model.spec
         # the backbone's own action units at the boundary (e.g. LingBot-VA's quantile scaling);
         # without the declared transform actions cross unchanged

@@ -50,6 +50,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.frames import CloseCode
 from websockets.http11 import Request, Response
 
+from wcd.decisions import progress_head_for
 from wcd.online.state import CorruptStateError, read_header
 from wcd.online.store import TaskStateStore
 from wcd.planner import PlannerConfig
@@ -111,6 +112,8 @@ class PolicyServer:
         self.model = model
         self.config = config or ServerConfig()
         self.planner_config = planner or PlannerConfig()
+        # loaded and checked once, before any connection: shared by every session's planner
+        self.progress_head = progress_head_for(model, self.planner_config)
         self._api_key = self.config.api_key
         if self.config.api_key_file is not None:
             self._api_key = read_api_key_file(self.config.api_key_file)
@@ -337,7 +340,7 @@ class PolicyServer:
         client = _Client(
             await self._on(
                 self._control,
-                Session,
+                functools.partial(Session, progress_head=self.progress_head),
                 self.model,
                 self.planner_config,
                 self.store,

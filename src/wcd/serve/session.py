@@ -28,6 +28,7 @@ from __future__ import annotations
 from typing import Any
 
 from wcd.planner import PlannerConfig
+from wcd.scores.demo_progress import ProgressHead
 from wcd.serve.config import SessionConfig
 from wcd.serve.core import SessionCore
 from wcd.serve.dialect_lingbot import FramePadding, LingBotDialect
@@ -50,6 +51,7 @@ class Session:
         planner_config: how the planner chooses.
         store: the shared per-task state store.
         config: observation keys and reply options.
+        progress_head: the demonstration-progress head (default: `planner_config`'s file).
     """
 
     def __init__(
@@ -58,10 +60,11 @@ class Session:
         planner_config: PlannerConfig,
         store: Any,
         config: SessionConfig | None = None,
+        progress_head: ProgressHead | None = None,
     ) -> None:
         self.model = model
         self.config = config or SessionConfig()
-        self.core = SessionCore(model, planner_config, store, self.config)
+        self.core = SessionCore(model, planner_config, store, self.config, progress_head)
         self.planner = self.core.planner
         self.spec = model.spec
         self.inputs = InputReader(model, self.config, self.core.from_robot)

@@ -25,6 +25,7 @@ import torch
 
 from wcd.base.atomic import atomic_write, atomic_write_json, atomic_write_with
 from wcd.base.jsonable import jsonable
+from wcd.config import stored_dict
 from wcd.testbed.config import TestbedConfig
 
 CONFIG = "testbed.json"
@@ -146,11 +147,13 @@ def build_testbed(
 
     root = Path(root)
     stored = root / CONFIG
+    # fields added since a testbed was stored count only when they are set
+    described = jsonable(stored_dict(config))
     if stored.exists():
-        if json.loads(stored.read_text()) != jsonable(config.to_dict()):
+        if json.loads(stored.read_text()) != described:
             raise ValueError(f"{root} holds another testbed (see {stored}); use a new folder")
     else:
-        atomic_write_json(stored, jsonable(config.to_dict()))
+        atomic_write_json(stored, described)
     todo = [
         (config, str(root), task, scene)
         for task in resolve_tasks(config.tasks)

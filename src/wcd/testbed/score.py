@@ -18,8 +18,9 @@ import numpy as np
 import torch
 
 from wcd.base.stats import cluster_bootstrap, spearman
+from wcd.scores.demo_progress import ProgressHead
 from wcd.select import SELECTORS, make_selector
-from wcd.testbed.signals import SIGNALS
+from wcd.testbed.signals import SIGNALS, add_demo_progress
 from wcd.testbed.store import State
 
 
@@ -28,7 +29,7 @@ def selector_pick(state: State, name: str) -> tuple[int, np.ndarray | None] | No
     where the recorded scores do not determine the pick (a uniform draw, a missing score)."""
     record = state.record
     selector = make_selector(name)
-    if selector.uniform(record.warm):
+    if selector.uniform(record.warm, record.step == 0):
         return None
     try:
         choice = selector.choose(record.step_scores(), record.lam, record.warm, torch.Generator())
@@ -58,8 +59,13 @@ def _interval(per_episode: dict[str, list[float]]) -> dict[str, float]:
     return {"mean": mean, "lo": lo, "hi": hi, "states": count}
 
 
-def score_states(states: list[State]) -> dict[str, Any]:
-    """Every rule's metrics over `states` (see the module docstring)."""
+def score_states(states: list[State], progress_head: ProgressHead | None = None) -> dict[str, Any]:
+    """Every rule's metrics over `states` (see the module docstring); with `progress_head`, the
+    demonstration progress it reads in the stored latents is put into every state's record
+    first, so the selectors that read it are scored too."""
+    if progress_head is not None:
+        for state in states:
+            add_demo_progress(state, progress_head)
     acc: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
         lambda: defaultdict(lambda: defaultdict(list))
     )

@@ -1,8 +1,15 @@
 """Candidate scores computed from a testbed state's stored latents (lower is better).
 
 Each signal maps a `State` to [N] scores. Reward-free signals use only what a robot has at
-decision time (the imagined latents, the actions, the last real frame); privileged ones use the
-branches' real outcomes and are diagnostics, never selectors.
+decision time (the imagined latents, the actions, the last real frame, heads trained on
+demonstrations); privileged ones use the branches' real outcomes and are diagnostics, never
+selectors.
+
+The demonstration progress needs a head, so it is not in `SIGNALS`: `add_demo_progress` writes
+it into a state's record, where the selectors demo-progress and wcd-progress read it as they
+read it live. Backward coherence cannot be computed here: a state stores its own candidates'
+actions but not the chunk executed before it (the live planner records the score, so testbeds
+built since it exists hold it in their records).
 """
 
 from __future__ import annotations
@@ -10,7 +17,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+import torch
 
+from wcd.scores.demo_progress import ProgressHead, demo_progress
 from wcd.testbed.store import State
 
 Signal = Callable[[State], np.ndarray]
@@ -62,6 +71,18 @@ def moving_hindsight(state: State, quantile: float = 0.75) -> np.ndarray:
         moving = ok & (change[i] >= np.quantile(change[i][ok], quantile))
         out[i] = float(((video[i] - real[i])[moving] ** 2).mean())
     return out
+
+
+def demo_progress_signal(state: State, head: ProgressHead) -> np.ndarray:
+    """[N] minus the head's demonstration progress of each candidate's last imagined frame
+    (`wcd.scores.demo_progress`), for the state's task."""
+    video = torch.as_tensor(state.array("video"))
+    return demo_progress(head, video, state.line["task"]).numpy()
+
+
+def add_demo_progress(state: State, head: ProgressHead) -> None:
+    """Put the head's score into the state's record (its `demo_progress`), replacing any."""
+    state.record.scores["demo_progress"] = demo_progress_signal(state, head).tolist()
 
 
 SIGNALS: dict[str, tuple[Signal, bool]] = {

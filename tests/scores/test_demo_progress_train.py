@@ -1,16 +1,22 @@
-"""The demonstration-progress head learns where in a demonstration a latent frame lies."""
+"""Training the demonstration-progress head: it learns where in a demonstration a latent lies."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from tests.wam.tiny.test_model import random_wam
+from wcd.scores.demo_progress import (
+    ProgressHeadConfig,
+    load_progress_head,
+    save_progress_head,
+)
+from wcd.scores.demo_progress_train import train_progress_head
 from wcd.wam.tiny.batches import DemoArrays
-from wcd.wam.tiny.progress import ProgressHeadConfig, train_progress_head
 
 
-def ramp_demos(episodes: int = 16, seed: int = 0) -> DemoArrays:
+def ramp_demos(episodes: int = 16, seed: int = 0, tasks=("left", "right")) -> DemoArrays:
     """Demonstrations whose scene brightens as they go on (each of its own length, so the step
     index alone does not give the progress away), for the tasks of `random_wam`."""
     rng = np.random.default_rng(seed)
@@ -32,7 +38,7 @@ def ramp_demos(episodes: int = 16, seed: int = 0) -> DemoArrays:
         lengths=np.asarray(lengths),
         task_index=np.arange(episodes) % 2,
         hard=np.zeros(episodes, bool),
-        tasks=("left", "right"),
+        tasks=tasks,
     )
 
 
@@ -51,3 +57,17 @@ def test_the_head_ranks_held_out_frames_by_their_progress() -> None:
     again, _ = train_progress_head(wam, demos, cfg)
     z = wam.encode(demos.frames[:3])
     assert torch.equal(head.score(z, 1), again.score(z, 1))
+
+
+def test_the_head_takes_the_backbones_task_order_and_loads_against_it(tmp_path) -> None:
+    wam = random_wam()
+    # the demonstrations list their tasks in another order than the backbone
+    demos = ramp_demos(episodes=4, tasks=("right", "left"))
+    cfg = ProgressHeadConfig(steps=2, batch=8, validation=0.0)
+    head, report = train_progress_head(wam, demos, cfg)
+    assert head.tasks == wam.tasks == ("left", "right") and report["val_episodes"] == 0
+    path = tmp_path / "head.safetensors"
+    save_progress_head(head, path, cfg, report)
+    assert load_progress_head(path, wam).tasks == wam.tasks
+    with pytest.raises(ValueError, match="not on"):
+        train_progress_head(wam, ramp_demos(episodes=2, tasks=("left", "up")), cfg)
