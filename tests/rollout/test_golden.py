@@ -1,19 +1,25 @@
-"""The episode loop reproduces, line for line, the episodes recorded before it existed.
+"""The episode loop reproduces, line for line, a recording of every kind of episode it runs.
 
-`golden_f019312.jsonl` holds episode lines recorded at commit f019312, when four loops ran
-episodes (the in-process runner, Base without the planner, the pilot's branching and the two
-robot-side client loops): sweep groups of WCD, Oracle-N (branching at every step), Base and
-Random-N; a pilot prefix branched four ways; a Base episode; and episodes through a real
-policy server in both message sets. Each is run again here through `wcd.rollout` and compared
-with its recorded line, timings aside: every choice, step count and success exactly, every score
-to 1e-6 relative (the lines store 7 significant digits). Fields added to the lines since the
-recording are not compared.
+`golden_v2.jsonl` holds episode lines of the four loops that run episodes (the in-process runner,
+Base without the planner, the pilot's branching and the two robot-side client loops): sweep
+groups of WCD, Oracle-N (branching at every step), Base and Random-N; a pilot prefix branched four
+ways; a Base episode; and episodes through a real policy server in both message sets. They were
+recorded on the shipped reference TinyWAM v2 (its weights' sha256 is `RECORDED_ON`); the
+lines recorded at commit f019312 on TinyWAM v1, before the loops became one, were reproduced
+exactly by the one loop until v1 was replaced. Each is run again here and compared with its
+recorded line, timings aside: every choice, step count and success exactly, every score to 1e-6
+relative (the lines store 7 significant digits). Fields added to the lines since the recording
+are not compared. A change that is meant to change episodes re-records the file:
+
+    python3 -m tests.rollout.test_golden --record
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +34,9 @@ from wcd.rollout.agents import BaseAgent, make_env
 from wcd.rollout.loop import run_episode
 from wcd.wam.tiny import REFERENCE_DIR, load_model
 
-GOLDEN = Path(__file__).with_name("golden_f019312.jsonl")
+GOLDEN = Path(__file__).with_name("golden_v2.jsonl")
+RECORDED_ON = "d7d7751f15bb83c7dd2ed8b1c878cadb0b8dd7358e425f42b9f96a4e8de68e9f"
+"""sha256 of the reference weights the recording was made with."""
 UNTIMED = ("timings", "seconds", "pid", "round_trip_ms")
 
 pytestmark = pytest.mark.skipif(
@@ -83,23 +91,23 @@ def _run_all() -> list[dict[str, Any]]:
     predictor = PredictorConfig(warmup=2, train_steps=3, hidden=16)
     sweep = SweepConfig(
         tasks="drawer-close,reach",
-        scenes=("hard",),
+        scenes=("easy", "hard"),
         n=(4,),
         episodes=3,
-        max_steps=48,
+        max_steps=96,
         pilot_seeds=1,
         pilot_prefixes=(1,),
         pilot_n=4,
         planner=PlannerConfig(predictor=predictor),
     )
     out: list[dict[str, Any]] = []
-    for variant, task, n, episodes in [
-        ("wcd", "drawer-close", 4, 3),
-        ("oracle", "reach", 4, 1),
-        ("base", "reach", 1, 1),
-        ("random", "drawer-close", 4, 1),
+    for variant, task, scene, n, episodes in [
+        ("wcd", "drawer-close", "easy", 4, 3),
+        ("oracle", "reach", "hard", 4, 1),
+        ("base", "reach", "hard", 1, 1),
+        ("random", "drawer-close", "hard", 4, 1),
     ]:
-        runner = GroupRunner(sweep, Group(task, "hard", variant, n, 0))
+        runner = GroupRunner(sweep, Group(task, scene, variant, n, 0))
         out.extend(runner.run(k) for k in range(episodes))
         runner.close()
     out.append(run_pilot(sweep, ("reach", "hard", 12345, 1)))
@@ -139,6 +147,14 @@ def _run_all() -> list[dict[str, Any]]:
     return [strip(json.loads(json.dumps(row))) for row in out]
 
 
+def test_the_recording_was_made_on_the_shipped_reference() -> None:
+    digest = hashlib.sha256((REFERENCE_DIR / "model.safetensors").read_bytes()).hexdigest()
+    assert digest == RECORDED_ON, (
+        "the reference checkpoint is not the one the golden episodes were recorded on: "
+        "re-record them (python3 -m tests.rollout.test_golden --record) and update RECORDED_ON"
+    )
+
+
 def test_the_recording_covers_every_loop(golden) -> None:
     kinds = [g["kind"] for g in golden]
     assert kinds.count("episode") == 6 and {"pilot", "base_episode", "remote", "lingbot"} <= set(
@@ -155,3 +171,16 @@ def test_every_recorded_episode_is_reproduced(lines, golden) -> None:
     assert len(lines) == len(golden)
     for got, want in zip(lines, golden, strict=True):
         assert_same(got, want, f"{want['kind']} {want.get('variant', '')} seed {want['seed']}")
+
+
+def record() -> None:
+    """Write `GOLDEN` from the current code and reference (1 torch thread, as compared)."""
+    torch.set_num_threads(1)
+    rows = _run_all()
+    GOLDEN.write_text("".join(json.dumps(row, sort_keys=True) + "\n" for row in rows))
+    digest = hashlib.sha256((REFERENCE_DIR / "model.safetensors").read_bytes()).hexdigest()
+    print(f"{len(rows)} lines written to {GOLDEN}; set RECORDED_ON = {digest!r}")
+
+
+if __name__ == "__main__" and "--record" in sys.argv:
+    record()

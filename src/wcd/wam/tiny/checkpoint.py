@@ -101,7 +101,8 @@ def load_state(directory: Path) -> tuple[TrainState, TinyWAMConfig, TrainConfig]
     meta = json.loads((directory / STATE_META).read_text())
     tensors = load_file(str(directory / STATE_FILE))
     model_cfg = from_dict(TinyWAMConfig, meta["model"])
-    cfg = from_dict(TrainConfig, meta["train"])
+    # a state saved before the detail weighting existed trained its autoencoder on a plain MSE
+    cfg = from_dict(TrainConfig, {"ae_detail": 0.0, **meta["train"]})
     net = TinyWAMNet(model_cfg)
     net.load_state_dict({k[4:]: v for k, v in tensors.items() if k.startswith("net.")})
     ema = {k[4:]: v for k, v in tensors.items() if k.startswith("ema.")}

@@ -18,16 +18,16 @@ class TrainConfig:
 
     seed: int = 0
     """Seeds the initial weights, the validation split and every batch."""
-    ae_steps: int = 1500
+    ae_steps: int = 3000
     """Optimizer steps of the autoencoder stage."""
     ae_batch: int = 32
     """Frames per autoencoder batch."""
     ae_lr: float = 2e-3
     """Peak learning rate of the autoencoder stage."""
-    ae_detail: float = 0.0
+    ae_detail: float = 32.0
     """Extra reconstruction weight on fine detail (`losses.detail_weights`); 0 is a plain MSE,
     which lets the autoencoder drop small objects."""
-    wam_steps: int = 3500
+    wam_steps: int = 14000
     """Optimizer steps of the WAM stage (video and action flow together)."""
     wam_batch: int = 64
     """Windows per WAM batch."""
