@@ -11,24 +11,16 @@ deterministic selector given `step_scores()` picks what it picked live.
 from __future__ import annotations
 
 import dataclasses
+import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 
-from wcd.select import StepScores
+from wcd.select import Score, StepScores
 
-SELECTOR_SCORES = (
-    "surprisal",
-    "effort",
-    "predictor",
-    "hindsight",
-    "progress",
-    "magnitude",
-    "demo_progress",
-    "coherence",
-)
+SELECTOR_SCORES: tuple[str, ...] = typing.get_args(Score)
 """The recorded scores that are selector inputs (the others, stderr and fused, are outputs)."""
 
 
