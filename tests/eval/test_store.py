@@ -67,3 +67,16 @@ def test_groups_and_paired_seeds() -> None:
     assert not Group("reach", "hard", "base", 1, 0).planner_config(sweep).score_all
     with pytest.raises(ValueError, match="unknown variants"):
         SweepConfig(variants=("best",))
+
+
+def test_a_sweep_grows_by_more_variants_and_episodes_only() -> None:
+    from wcd.eval.store import grows
+
+    a = SweepConfig(tasks="reach", variants=("base", "wcd"), episodes=4).to_dict()
+    more = SweepConfig(tasks="reach", variants=("wcd", "random", "base"), episodes=6).to_dict()
+    assert grows(a, a) and grows(a, more)
+    assert not grows(more, a)  # fewer variants and episodes
+    assert not grows(a, SweepConfig(tasks="reach", variants=("random",), episodes=6).to_dict())
+    assert not grows(a, SweepConfig(tasks="reach", variants=("base", "wcd"), episodes=3).to_dict())
+    assert not grows(a, SweepConfig(tasks="push", variants=("base", "wcd"), episodes=4).to_dict())
+    assert not grows({}, a) and not grows(a | {"episodes": "x"}, a)

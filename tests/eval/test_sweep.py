@@ -229,3 +229,28 @@ def test_a_sweep_of_the_reward_free_variants_end_to_end(
                 assert rule_choice(d, "coherence") is None  # a uniform draw
             else:
                 assert rule_choice(d, e["variant"]) == d["chosen"]
+
+
+def test_a_sweep_grown_by_variants_and_episodes_gives_the_full_sweeps_results(
+    serial: Path, checkpoint: str | None, tmp_path: Path
+) -> None:
+    import dataclasses
+
+    from wcd.eval import run_sweep
+
+    full = quick_config(checkpoint)
+    small = dataclasses.replace(full, variants=("base", "wcd"), episodes=1)
+    run_sweep(small, tmp_path, workers=0, progress=False)
+    first = _lines(tmp_path)
+    assert len(first) == 2 * 2  # 2 tasks x 2 variants x 1 episode
+    with pytest.raises(ValueError, match="may only grow"):  # another option: refused
+        run_sweep(dataclasses.replace(full, max_steps=8), tmp_path, workers=0, progress=False)
+    run_sweep(full, tmp_path, workers=0, progress=False)
+    grown = _lines(tmp_path)  # raises on a duplicated episode
+    assert grown == _lines(serial)
+    assert all(grown[key] == line for key, line in first.items())
+    sweep = json.loads((tmp_path / "sweep.json").read_text())
+    assert sweep["fingerprint"] == full.fingerprint()
+    assert sweep["grown_from"] == [small.fingerprint()]
+    with pytest.raises(ValueError, match="may only grow"):  # and it cannot shrink back
+        run_sweep(small, tmp_path, workers=0, progress=False)

@@ -119,16 +119,23 @@ class ResultsStore:
         return self.root / PILOT
 
     def create(self, sweep: dict[str, Any], fingerprint: str) -> None:
-        """Create the folder for a sweep, or check that it holds the same sweep."""
+        """Create the folder for a sweep, or check that it holds the same sweep or one that
+        this sweep grows (`grows`): then the folder becomes this sweep, and only the new
+        variants and episodes run. Anything else is a ValueError."""
         self.root.mkdir(parents=True, exist_ok=True)
         path = self.root / SWEEP
         if path.exists():
             old = json.loads(path.read_text())
-            if old.get("fingerprint") != fingerprint:
+            if old.get("fingerprint") == fingerprint:
+                return
+            if not grows(old.get("config", {}), sweep):
                 raise ValueError(
                     f"{self.root} holds a different sweep (fingerprint {old.get('fingerprint')}, "
-                    f"this one {fingerprint}); use another --out or the same options"
+                    f"this one {fingerprint}); use another --out or the same options (a sweep "
+                    "may only grow: more variants or more episodes, every other option alike)"
                 )
+            grown = [*old.get("grown_from", []), old.get("fingerprint")]
+            write_json(path, {"fingerprint": fingerprint, "config": sweep, "grown_from": grown})
             return
         write_json(path, {"fingerprint": fingerprint, "config": sweep})
 
@@ -179,3 +186,20 @@ class ResultsStore:
             with contextlib.suppress(ValueError, OSError):
                 if int(p.name.split("-")[1]) < keep_after:
                     shutil.rmtree(p)
+
+
+def grows(old: dict[str, Any], new: dict[str, Any]) -> bool:
+    """Whether the sweep config `new` holds all of `old` and more: the same options but for
+    more variants (old's among them) and as many episodes per group or more. The episodes a
+    folder holds stay valid then, since a group's episode k depends only on the group and k."""
+    old, new = json.loads(json.dumps(old)), json.loads(json.dumps(new))  # tuples as lists
+    rest = {"variants", "episodes"}
+    if {k: v for k, v in old.items() if k not in rest} != {
+        k: v for k, v in new.items() if k not in rest
+    }:
+        return False
+    try:
+        more_variants = set(old["variants"]) <= set(new["variants"])
+        return more_variants and int(new["episodes"]) >= int(old["episodes"])
+    except (KeyError, TypeError, ValueError):
+        return False
