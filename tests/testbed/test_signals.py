@@ -100,3 +100,27 @@ def test_the_score_command_takes_a_head_checked_against_the_testbeds_backbone(tm
     assert "demo-progress" in out and "wcd-progress" in out
     assert main(["testbed", "score", str(root), "--progress-head", str(bad)]) == 2
     assert "in this order" in capsys.readouterr().err
+
+
+def test_the_score_command_scores_wcd_progress_at_each_weight(tmp_path, capsys):
+    from wcd.cli import main
+
+    root = write_testbed(tmp_path / "tb")
+    head_path = tmp_path / "head.safetensors"
+    save_progress_head(
+        monotone_head(tasks=reference_tasks()), head_path, ProgressHeadConfig(hidden=8)
+    )
+    metrics = tmp_path / "metrics.json"
+    args = ["testbed", "score", str(root), "--progress-head", str(head_path)]
+    assert main([*args, "--progress-weights", "0,100", "--json", str(metrics)]) == 0
+    rules = json.loads(metrics.read_text())["rules"]
+    # weight 0 is WCD's fused score (candidate 0, a success); a large weight follows the head
+    # to candidate 1, the one failing branch
+    assert rules["wcd-progress@0"]["gain"]["mean"] == pytest.approx(1 / 3)
+    assert rules["wcd"]["gain"]["mean"] == pytest.approx(1 / 3)
+    assert rules["wcd-progress@100"]["gain"]["mean"] == pytest.approx(-2 / 3)
+    assert "wcd-progress@100" in capsys.readouterr().out
+    assert main([*args[:3], "--progress-weights", "1"]) == 2
+    assert "needs --progress-head" in capsys.readouterr().err
+    assert main([*args, "--progress-weights", "1,x"]) == 2
+    assert main([*args, "--progress-weights", "nan"]) == 2

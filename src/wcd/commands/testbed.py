@@ -44,6 +44,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="a demonstration-progress head (wcd progress-head) to score the stored latents with",
     )
+    score.add_argument(
+        "--progress-weights",
+        default="",
+        help="comma-separated weights at which wcd-progress is also scored, as rules "
+        "wcd-progress@W (needs --progress-head) [default: none]",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -83,14 +89,27 @@ def _score(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     if not states:
         raise UserError(f"{args.root} holds no decision states yet")
+    weights = _weights(args.progress_weights)
+    if weights and not args.progress_head:
+        raise UserError("--progress-weights needs --progress-head (wcd-progress reads its scores)")
     head = _progress_head(args.root, args.progress_head) if args.progress_head else None
-    result = score_states(states, head)
+    try:
+        result = score_states(states, head, weights)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     for line in score_lines(result):
         print(line)
     print(f"scored in {time.perf_counter() - t0:.1f} s")
     if args.json:
         atomic_write_json(args.json, jsonable(result))
     return 0
+
+
+def _weights(text: str) -> list[float]:
+    try:
+        return [float(w) for w in text.split(",") if w.strip()]
+    except ValueError:
+        raise UserError(f"--progress-weights takes comma-separated numbers, got {text!r}") from None
 
 
 def _progress_head(root: str, path: str) -> ProgressHead:

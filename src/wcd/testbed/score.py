@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -24,11 +25,14 @@ from wcd.testbed.signals import SIGNALS, add_demo_progress
 from wcd.testbed.store import State
 
 
-def selector_pick(state: State, name: str) -> tuple[int, np.ndarray | None] | None:
+def selector_pick(
+    state: State, name: str, progress_weight: float = 1.0
+) -> tuple[int, np.ndarray | None] | None:
     """The selector's pick at the state and the score it minimized ([N], lower better); None
-    where the recorded scores do not determine the pick (a uniform draw, a missing score)."""
+    where the recorded scores do not determine the pick (a uniform draw, a missing score).
+    `progress_weight` is wcd-progress's (`make_selector`)."""
     record = state.record
-    selector = make_selector(name)
+    selector = make_selector(name, progress_weight)
     if selector.uniform(record.warm, record.step == 0):
         return None
     try:
@@ -39,14 +43,26 @@ def selector_pick(state: State, name: str) -> tuple[int, np.ndarray | None] | No
     return choice.index, fused
 
 
-def rule_picks(state: State) -> dict[str, tuple[int, np.ndarray | None]]:
-    """Every rule's (pick, score) at the state."""
+def weighted_rule(weight: float) -> str:
+    """The rule name of wcd-progress at another weight of the demonstration progress."""
+    return f"wcd-progress@{weight:g}"
+
+
+def rule_picks(
+    state: State, progress_weights: Sequence[float] = ()
+) -> dict[str, tuple[int, np.ndarray | None]]:
+    """Every rule's (pick, score) at the state; wcd-progress also at each of `progress_weights`
+    (rules named by `weighted_rule`), so that its weight is chosen on the testbed."""
     out: dict[str, tuple[int, np.ndarray | None]] = {}
     for name, cls in SELECTORS.items():
         if cls.variant:
             pick = selector_pick(state, name)
             if pick is not None:
                 out[name] = pick
+    for weight in progress_weights:
+        pick = selector_pick(state, "wcd-progress", weight)
+        if pick is not None:
+            out[weighted_rule(weight)] = pick
     for name, (signal, _) in SIGNALS.items():
         values = signal(state)
         finite = np.where(np.isfinite(values), values, np.inf)
@@ -59,10 +75,18 @@ def _interval(per_episode: dict[str, list[float]]) -> dict[str, float]:
     return {"mean": mean, "lo": lo, "hi": hi, "states": count}
 
 
-def score_states(states: list[State], progress_head: ProgressHead | None = None) -> dict[str, Any]:
+def score_states(
+    states: list[State],
+    progress_head: ProgressHead | None = None,
+    progress_weights: Sequence[float] = (),
+) -> dict[str, Any]:
     """Every rule's metrics over `states` (see the module docstring); with `progress_head`, the
     demonstration progress it reads in the stored latents is put into every state's record
-    first, so the selectors that read it are scored too."""
+    first, so the selectors that read it are scored too (wcd-progress also at each of
+    `progress_weights`)."""
+    bad = [w for w in progress_weights if not math.isfinite(w)]
+    if bad:
+        raise ValueError(f"progress weights must be finite, got {bad}")
     if progress_head is not None:
         for state in states:
             add_demo_progress(state, progress_head)
@@ -72,7 +96,7 @@ def score_states(states: list[State], progress_head: ProgressHead | None = None)
     for state in states:
         episode = f"{state.line['task']}|{state.line['scene']}|{state.line['seed']}"
         success = state.success.astype(np.float64)
-        for name, (pick, score) in rule_picks(state).items():
+        for name, (pick, score) in rule_picks(state, progress_weights).items():
             m = acc[name]
             gain = success[pick] - success.mean()
             m["gain"][episode].append(gain)
@@ -125,6 +149,7 @@ def outcome_summary(states: list[State]) -> dict[str, dict[str, float]]:
 
 
 def privileged(name: str) -> bool:
+    name = name.split("@")[0]
     if name in SELECTORS:
         return SELECTORS[name].privileged
     return SIGNALS[name][1]
