@@ -23,6 +23,8 @@ def test_demo_runs_both_planners_and_writes_a_picture_per_episode(tmp_path, caps
             "hard",
             "--seeds",
             "3",
+            "--selectors",
+            "wcd,demo-progress",
             "--n",
             "2",
             "--max-steps",
@@ -33,11 +35,30 @@ def test_demo_runs_both_planners_and_writes_a_picture_per_episode(tmp_path, caps
     )
     assert rc == 0
     out = capsys.readouterr().out
-    assert "base success" in out and "drawer-close" in out
+    assert "drawer-close" in out and "wcd (N=2)" in out and "demo-progress (N=2)" in out
+    # one row per scene, one "successes/episodes, seconds" cell per planner
+    row = next(line for line in out.splitlines() if line.startswith("hard "))
+    assert row.split()[1] == "1" and row.count("/1,") == 3
+    # demo-progress read the head shipped beside the reference's weights
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
         "drawer-close-hard-3-base.png",
+        "drawer-close-hard-3-demo-progress.png",
         "drawer-close-hard-3-wcd.png",
     ]
+
+
+def test_demo_refuses_bad_selectors_before_running(tmp_path, capsys) -> None:
+    if not (REFERENCE_DIR / WEIGHTS_FILE).exists():
+        pytest.skip("no reference checkpoint")
+    for bad in ("wcd,wcd", "base", "best", "", "random,oracle-progress"):
+        assert main(["demo", "--selectors", bad, "--out", str(tmp_path)]) == 2, bad
+    err = capsys.readouterr().err
+    assert "--selectors" in err and "'best'" in err and "reads the simulator" in err
+    missing = tmp_path / "none.safetensors"
+    args = ["demo", "--selectors", "demo-progress", "--progress-head", str(missing)]
+    assert main([*args, "--out", str(tmp_path)]) == 2
+    assert "none.safetensors" in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.png"))
 
 
 def test_demo_refuses_a_task_the_model_does_not_know(tmp_path, capsys) -> None:

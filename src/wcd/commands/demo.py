@@ -1,15 +1,20 @@
-"""``wcd demo``: WCD against the base policy on the built-in World Action Model, in Meta-World.
+"""``wcd demo``: selection against the base policy on the built-in World Action Model, in Meta-World.
 
     wcd demo                                   # 2 tasks x (easy, hard) x 1 seed, a few minutes
     wcd demo --tasks drawer-close --seeds 0,1,2 --out outputs/demo
+    wcd demo --selectors wcd                   # the paper's WCD alone against Base
 
-For every (task, scene, seed) both planners run the same episode (same environment seed, same
+For every (task, scene, seed) every planner runs the same episode (same environment seed, same
 candidate noise seed): Base samples one candidate per decision step and executes it (selector
-``random``, N = 1), WCD samples N = 8 and selects with its fused score. It prints a table of
-success and steps, and writes one PNG per episode: for each decision step the last real frame,
-then per latent frame the executed candidate's imagination (decoded) beside the real frame that
-arrived, and the candidates' scores with the executed one marked (WCD), against each
-candidate's error once the real future was known.
+``random``, N = 1); each of ``--selectors`` samples N = 8 and executes the candidate it ranks
+first. It prints a table of success and steps, and writes one PNG per episode: for each decision
+step the last real frame, then per latent frame the executed candidate's imagination (decoded)
+beside the real frame that arrived, and the candidates' scores with the executed one marked,
+against each candidate's error once the real future was known.
+
+A selector that reads the demonstration progress takes its head from ``--progress-head``, by
+default the ``progress_head.safetensors`` beside the checkpoint's weights (the reference ships
+one).
 """
 
 from __future__ import annotations
@@ -18,7 +23,7 @@ import argparse
 import math
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from wcd.cli import UserError
 
@@ -27,6 +32,9 @@ if TYPE_CHECKING:
     from wcd.rollout.loop import Episode
 
 DEFAULT_TASKS = "door-open,button-press-topdown"
+DEFAULT_SELECTORS = "wcd"
+PROGRESS_HEAD_FILE = "progress_head.safetensors"
+"""The demonstration-progress head a checkpoint folder may hold beside its weights."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -36,7 +44,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--scenes", default="easy,hard", help="[default: %(default)s]")
     parser.add_argument("--seeds", default="1000", help="episode seeds [default: %(default)s]")
-    parser.add_argument("--n", type=int, default=8, help="WCD's candidates [default: %(default)s]")
+    parser.add_argument(
+        "--selectors",
+        default=DEFAULT_SELECTORS,
+        help="comma-separated selectors run against Base, each with --n candidates "
+        "[default: %(default)s]",
+    )
+    parser.add_argument(
+        "--n", type=int, default=8, help="the selectors' candidates [default: %(default)s]"
+    )
+    parser.add_argument(
+        "--progress-head",
+        default=None,
+        help="demonstration-progress head for demo-progress and wcd-progress "
+        f"[default: the checkpoint's {PROGRESS_HEAD_FILE}]",
+    )
     parser.add_argument(
         "--checkpoint",
         default=None,
@@ -64,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
     from wcd.planner import Planner, PlannerConfig
     from wcd.rollout.agents import PlannerAgent, make_env
     from wcd.rollout.loop import run_episode
+    from wcd.select import SELECTORS, SelectorName
     from wcd.wam.tiny import load_model
 
     torch.set_num_threads(max(1, args.threads))
@@ -86,22 +109,34 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--seeds takes comma-separated integers, got {args.seeds!r}") from None
     if args.n < 1:
         raise UserError(f"--n must be >= 1, got {args.n}")
+    selectors = _split(args.selectors)
+    if not selectors or "base" in selectors or len(set(selectors)) < len(selectors):
+        raise UserError(
+            f"--selectors takes distinct selectors to run against Base, got {args.selectors!r}"
+        )
 
     out = Path(args.out)
     if not args.no_pictures:
         out.mkdir(parents=True, exist_ok=True)
     keep = not args.no_pictures
+    head = _progress_head_path(args)
     agents = {
         "base": PlannerAgent(
             Planner(wam, PlannerConfig(n_candidates=1, selector="random")), keep=keep
-        ),
-        "wcd": PlannerAgent(
-            Planner(wam, PlannerConfig(n_candidates=args.n, selector="wcd")), keep=keep
-        ),
+        )
     }
+    for name in selectors:
+        if name in SELECTORS and SELECTORS[name].privileged:
+            raise UserError(f"{name!r} reads the simulator; wcd demo runs reward-free selectors")
+        try:
+            selector = cast(SelectorName, name)  # PlannerConfig refuses an unknown name
+            config = PlannerConfig(n_candidates=args.n, selector=selector, progress_head=head)
+            agents[name] = PlannerAgent(Planner(wam, config), keep=keep)
+        except (ValueError, FileNotFoundError) as exc:
+            raise UserError(f"--selectors {name}: {exc}") from None
     rows: list[dict[str, Any]] = []
     t_start = time.perf_counter()
-    print(f"{wam.spec.name}: WCD (N = {args.n}) against Base (N = 1)")
+    print(f"{wam.spec.name}: {', '.join(selectors)} (N = {args.n}) against Base (N = 1)")
     for task in tasks:
         env = make_env(wam, task)
         for scene in scenes:
@@ -116,16 +151,23 @@ def run(args: argparse.Namespace) -> int:
                             wam, episode, agent.decisions, path, title=f"{name.upper()}  "
                         )
                 rows.append(row)
-                b, w = row["base"], row["wcd"]
-                print(
-                    f"  {task:<22} {scene:<5} seed {seed:<5} base: {_outcome(b)}   wcd: {_outcome(w)}",
-                    flush=True,
-                )
+                outcomes = "   ".join(f"{name}: {_outcome(row[name])}" for name in agents)
+                print(f"  {task:<22} {scene:<5} seed {seed:<5} {outcomes}", flush=True)
         env.close()
-    _table(rows, args.n)
+    _table(rows, list(agents), args.n)
     print(f"{time.perf_counter() - t_start:.0f} s", end="")
     print(f"; pictures in {out}/" if not args.no_pictures else "")
     return 0
+
+
+def _progress_head_path(args: argparse.Namespace) -> str | None:
+    """--progress-head, else the checkpoint folder's head where it has one."""
+    from wcd.wam.tiny import REFERENCE_DIR
+
+    if args.progress_head is not None:
+        return str(args.progress_head)
+    beside = Path(args.checkpoint or REFERENCE_DIR) / PROGRESS_HEAD_FILE
+    return str(beside) if beside.exists() else None
 
 
 def _outcome(run: tuple[Episode, list[DecisionLog]]) -> str:
@@ -133,25 +175,21 @@ def _outcome(run: tuple[Episode, list[DecisionLog]]) -> str:
     return f"{'success' if episode.success else 'failure'} in {episode.steps:>3} steps"
 
 
-def _table(rows: list[dict[str, Any]], n: int) -> None:
+def _table(rows: list[dict[str, Any]], names: list[str], n: int) -> None:
+    """Per scene: each planner's successes and mean seconds per decision."""
+    labels = [name if name == "base" else f"{name} (N={n})" for name in names]
+    width = max(14, *(len(label) + 2 for label in labels))
     print()
-    print(
-        f"{'scene':<6} {'episodes':>8} {'base success':>13} {f'wcd (N={n}) success':>19} "
-        f"{'base s/decision':>16} {'wcd s/decision':>15}"
-    )
+    print(f"{'scene':<6} {'episodes':>8}" + "".join(f"{label:>{width}}" for label in labels))
     for scene in sorted({r["scene"] for r in rows}):
         sel = [r for r in rows if r["scene"] == scene]
         cells = []
-        for name in ("base", "wcd"):
+        for name in names:
             succ = sum(r[name][0].success for r in sel)
-            cells.append(f"{succ}/{len(sel)}")
-        lat = []
-        for name in ("base", "wcd"):
             times = [d.record.timings.get("total", math.nan) for r in sel for d in r[name][1]]
-            lat.append(sum(times) / max(len(times), 1))
-        print(
-            f"{scene:<6} {len(sel):>8} {cells[0]:>13} {cells[1]:>19} {lat[0]:>16.3f} {lat[1]:>15.3f}"
-        )
+            cells.append(f"{succ}/{len(sel)}, {sum(times) / max(len(times), 1):.3f} s")
+        print(f"{scene:<6} {len(sel):>8}" + "".join(f"{c:>{width}}" for c in cells))
+    print("(successes / episodes, seconds per decision)")
     print()
 
 
@@ -206,7 +244,7 @@ def episode_picture(
         fused = rec.scores.get("fused")
         if fused is not None and rec.n > 1:
             ax.bar(xs, fused, color=["tab:green" if i == rec.chosen else "tab:gray" for i in xs])
-            ax.set_ylabel("fused score", fontsize=6)
+            ax.set_ylabel("score (lowest runs)", fontsize=6)
         ax.tick_params(labelsize=6)
         if len(err):
             ax2 = ax.twinx()

@@ -8,7 +8,7 @@ import torch
 
 from wcd.wam.sampling import candidate_noise, propose
 from wcd.wam.tiny import REFERENCE_DIR, load_config, load_model
-from wcd.wam.tiny.model import CONFIG_FILE, WEIGHTS_FILE
+from wcd.wam.tiny.model import WEIGHTS_FILE
 
 pytestmark = pytest.mark.skipif(
     not (REFERENCE_DIR / WEIGHTS_FILE).exists(), reason="no reference checkpoint in this checkout"
@@ -16,7 +16,7 @@ pytestmark = pytest.mark.skipif(
 
 
 def test_reference_checkpoint_is_small_and_documents_its_training() -> None:
-    size = sum((REFERENCE_DIR / f).stat().st_size for f in (WEIGHTS_FILE, CONFIG_FILE))
+    size = sum(p.stat().st_size for p in REFERENCE_DIR.iterdir() if p.is_file())
     assert size <= 25 * 2**20
     cfg, meta = load_config(REFERENCE_DIR)
     assert len(cfg.tasks) == 10
@@ -37,3 +37,31 @@ def test_reference_model_imagines_and_acts() -> None:
     )
     assert torch.isfinite(c.video).all() and torch.isfinite(c.actions).all()
     assert wam.decode(c.video).shape == (2, 2, 64, 64, 3)
+
+
+def test_the_shipped_progress_head_fits_the_reference_and_orders_a_real_demonstration() -> None:
+    """The demonstration-progress head beside the weights (wcd demo's default for the
+    demo-progress selectors) loads against the reference backbone, and reads a scripted
+    expert's episode in the real simulator as moving forward: its progress at the end is
+    above its progress at the start."""
+    pytest.importorskip("wcd.envs")  # chooses the headless GL backend before mujoco loads
+    pytest.importorskip("metaworld")
+    from wcd.commands.demo import PROGRESS_HEAD_FILE
+    from wcd.envs import MetaWorldEnv
+    from wcd.envs.experts import make_expert
+    from wcd.scores.demo_progress import load_progress_head
+
+    wam = load_model()
+    head = load_progress_head(REFERENCE_DIR / PROGRESS_HEAD_FILE, wam)
+    env, expert = MetaWorldEnv("drawer-close"), make_expert("drawer-close")
+    obs, info = env.reset(seed=5)
+    frames = [obs[env.image_key]]
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, info = env.step(expert(info["privileged_obs"]))
+        frames.append(obs[env.image_key])
+    env.close()
+    assert info["is_success"]
+    latents = wam.encode(np.stack([frames[0], frames[-1]]))
+    start, end = head.score(latents, "drawer-close").tolist()
+    assert end > start + 0.3, (start, end)
