@@ -464,3 +464,20 @@ def test_coherence_continues_the_last_executed_action_and_is_random_at_first():
             assert d.record.scores["coherence"] == pytest.approx(expected.tolist())
             assert d.record.chosen == int(torch.argmin(expected))
     assert len(firsts) > 1  # the first step's pick is a draw, not candidate 0 of equal scores
+
+
+def test_motion_picks_the_candidate_that_imagines_the_scene_moving_most():
+    model, cfg = make("motion", n=6)
+    planner, world = Planner(model, cfg), LinearWorld(model, seed=1)
+    planner.reset("t", seed=0)
+    decision = planner.act(Observation(frames=world.initial_frames()))
+    for _ in range(3):
+        last_real = planner.last_real
+        assert last_real is not None
+        video = decision.candidates.video.to(torch.float64)
+        frames = torch.cat([last_real.to(torch.float64).expand_as(video[:, :1]), video], dim=1)
+        moved = (frames[:, 1:] - frames[:, :-1]).pow(2).flatten(1).mean(1)
+        assert decision.record.scores["motion"] == pytest.approx((-moved).tolist())
+        assert decision.record.chosen == int(torch.argmax(moved))
+        planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
+        decision = planner.act()

@@ -17,6 +17,7 @@ S = dict(
     magnitude=[-0.4, -0.1, -0.9, -0.3],
     demo_progress=[-0.2, -0.7, -0.1, -0.4],
     coherence=[0.3, 0.05, 0.2, 0.9],
+    motion=[-0.1, -0.2, -0.05, -0.6],
 )
 
 
@@ -35,6 +36,7 @@ def g():
         ("demo-progress", False, 1),
         ("demo-progress", True, 1),
         ("coherence", True, 1),
+        ("motion", False, 3),
     ],
 )
 def test_single_signal_selectors_take_the_argmin(name, warm, expected):
@@ -82,8 +84,8 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
     with pytest.raises(ValueError, match="unknown selector"):
         make_selector("best")
     assert {"random", "wcd", "oracle", "oracle-progress", "magnitude", "first"} <= set(SELECTORS)
-    assert {"demo-progress", "wcd-progress", "coherence"} <= set(SELECTORS)
-    assert len(SELECTORS) == 12
+    assert {"demo-progress", "wcd-progress", "coherence", "motion"} <= set(SELECTORS)
+    assert len(SELECTORS) == 13
 
 
 def test_wcd_progress_adds_the_weighted_demo_progress_to_wcds_fused_score():
@@ -146,6 +148,23 @@ def test_magnitude_takes_the_candidate_that_acts_most():
     s = StepScores(n=3, magnitude=m)
     assert make_selector("magnitude").choose(s, 0.5, False, g()).index == 1
     assert make_selector("magnitude").needs(False) == {"magnitude"}
+
+
+def test_motion_takes_the_candidate_that_imagines_most_change():
+    from wcd.scores.motion import imagined_motion
+
+    last = torch.zeros(1, 2, 2)
+    video = torch.zeros(3, 2, 1, 2, 2)
+    video[0] = 1.0  # jumps by 1 at the first frame, then stays: mean (1 + 0) / 2
+    video[1, 1] = 2.0  # still at first, then a jump by 2: mean (0 + 4) / 2
+    video[2, 0], video[2, 1] = 0.5, 1.0  # steady steps of 0.5: mean 0.25
+    m = imagined_motion(video, last)
+    assert m.tolist() == pytest.approx([-0.5, -2.0, -0.25])
+    s = StepScores(n=3, motion=m)
+    assert make_selector("motion").choose(s, 0.5, False, g()).index == 1
+    assert make_selector("motion").needs(True) == {"motion"}
+    with pytest.raises(ValueError, match="last real frame"):
+        imagined_motion(video, torch.zeros(2, 2))
 
 
 def test_the_registry_is_the_evaluations_variants():

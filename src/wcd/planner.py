@@ -53,6 +53,7 @@ from wcd.scores.demo_progress import ProgressHead, demo_progress
 from wcd.scores.effort import path_effort
 from wcd.scores.features import Features, candidate_features, feature_dims
 from wcd.scores.magnitude import action_magnitude
+from wcd.scores.motion import imagined_motion
 from wcd.scores.proposal import sample_candidates
 from wcd.select import (
     PRIVILEGED_SCORES,
@@ -276,7 +277,7 @@ class Planner:
         warm = self.state.warm
         needs: set[Score] = set(self.selector.needs(warm))
         if cfg.score_all:
-            needs |= {"surprisal", "effort", "magnitude", "coherence"}
+            needs |= {"surprisal", "effort", "magnitude", "coherence", "motion"}
             if self.progress_head is not None:
                 needs.add("demo_progress")
             if warm:
@@ -335,6 +336,7 @@ class Planner:
                 "magnitude": _list(scores.magnitude),
                 "demo_progress": _list(scores.demo_progress),
                 "coherence": _list(scores.coherence),
+                "motion": _list(scores.motion),
                 "fused": _list(choice.fused),
             },
             timings=timings,
@@ -366,6 +368,9 @@ class Planner:
             scores.coherence = backward_coherence(
                 candidates.actions, self._last_action, self.config.coherence_actions
             )
+        if "motion" in needs:
+            assert self._last_real is not None  # committed before every act
+            scores.motion = imagined_motion(candidates.video, self._last_real)
         if "demo_progress" in needs:
             assert self.progress_head is not None and self.task is not None
             t0 = time.perf_counter()

@@ -38,7 +38,7 @@ class StepRecord:
     explored: bool
     scores: dict[str, list[float] | None]
     """Raw scores per candidate: surprisal, surprisal_stderr, effort, predictor, hindsight,
-    progress, magnitude, demo_progress, coherence, fused (records written before a score
+    progress, magnitude, demo_progress, coherence, motion, fused (records written before a score
     existed lack its key)."""
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
     """Seconds spent per phase of the step (left out of lines compared across runs)."""

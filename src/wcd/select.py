@@ -21,6 +21,7 @@ trained on demonstrations alone):
 | demo-progress | demonstration progress of the last imagined frame (a learned head) | - | - |
 | wcd-progress  | WCD's fused score + a weighted z-score of demonstration progress | path effort | yes |
 | coherence     | -                                            | distance of the first actions from the last executed one (random at an episode's first step) | - |
+| motion        | most imagined change of the scene (from the last real frame on) | - | - |
 
 Each selector says which scores it needs at a step (`needs`), so the planner computes only those:
 after warm-up, WCD no longer asks for surprisal and the divergence replay is skipped.
@@ -54,6 +55,7 @@ SelectorName = Literal[
     "demo-progress",
     "wcd-progress",
     "coherence",
+    "motion",
 ]
 Score = Literal[
     "surprisal",
@@ -64,6 +66,7 @@ Score = Literal[
     "magnitude",
     "demo_progress",
     "coherence",
+    "motion",
 ]
 PRIVILEGED_SCORES: frozenset[Score] = frozenset({"hindsight", "progress"})
 """Scores only a simulator that executed every candidate can give (`wcd.planner.HindsightFn`)."""
@@ -89,6 +92,8 @@ class StepScores:
     coherence: Tensor | None = None
     """How far each candidate's first actions are from the last executed action
     (`wcd.scores.coherence`); 0 for all at an episode's first step."""
+    motion: Tensor | None = None
+    """Minus how much each candidate imagines the scene to change (`wcd.scores.motion`)."""
     first: bool = False
     """Whether this is the episode's first decision: no chunk has been executed before it."""
 
@@ -210,6 +215,16 @@ class Magnitude(_LowestScore):
     name = "magnitude"
     label = "Action-magnitude"
     score = "magnitude"
+
+
+class ImaginedMotion(_LowestScore):
+    """Most imagined change of the scene: the candidate whose imagined future moves most
+    (reward-free; the opposite of what world-coherence prefers)."""
+
+    name = "motion"
+    label = "Imagined-motion"
+    score = "motion"
+    in_default_sweep = False
 
 
 class PredictorOnly(Selector):
@@ -382,6 +397,7 @@ SELECTORS: dict[str, type[Selector]] = {
         DemoProgress,
         WCDProgress,
         Coherence,
+        ImaginedMotion,
     )
 }
 """Every selector by name, in the paper's order (the order of the evaluation's variants)."""

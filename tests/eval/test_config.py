@@ -41,11 +41,11 @@ def test_the_new_settings_count_once_they_are_set() -> None:
 
 
 def test_the_reward_free_variants_run_only_when_named_and_need_their_head() -> None:
-    new = ("demo-progress", "wcd-progress", "coherence")
+    new = ("demo-progress", "wcd-progress", "coherence", "motion")
     assert all(v in VARIANTS for v in new) and not set(new) & set(DEFAULT_VARIANTS)
     assert SweepConfig().variants == DEFAULT_VARIANTS
     assert tuple(v for v in VARIANTS if v not in new) == DEFAULT_VARIANTS
-    SweepConfig(variants=("coherence",))  # no head needed
+    SweepConfig(variants=("coherence", "motion"))  # no head needed
     for variant in ("demo-progress", "wcd-progress"):
         with pytest.raises(
             ValueError, match=rf"{variant} read a .*--sweep\.planner\.progress_head"

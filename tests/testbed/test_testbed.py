@@ -115,9 +115,7 @@ def test_the_score_command_prints_every_rule_and_writes_the_metrics(
     out = tmp_path / "score.json"
     assert main(["testbed", "score", str(testbed), "--json", str(out)]) == 0
     text = capsys.readouterr().out
-    assert (
-        "4 states" in text and "oracle-progress (privileged)" in text and "imagined_motion" in text
-    )
+    assert "4 states" in text and "oracle-progress (privileged)" in text and "motion " in text
     assert json.loads(out.read_text())["states"] == 4
     assert main(["testbed", "score", str(tmp_path / "nothing")]) == 2
     assert "not a testbed" in capsys.readouterr().err

@@ -5,6 +5,8 @@ decision time (the imagined latents, the actions, the last real frame, heads tra
 demonstrations); privileged ones use the branches' real outcomes and are diagnostics, never
 selectors.
 
+The reward-free scores that are functions of the stored candidates alone (action magnitude,
+imagined motion) are selectors: `State.record` fills them in where a recording predates them.
 The demonstration progress needs a head, so it is not in `SIGNALS`: `add_demo_progress` writes
 it into a state's record, where the selectors demo-progress and wcd-progress read it as they
 read it live. Backward coherence cannot be computed here: a state stores its own candidates'
@@ -23,22 +25,6 @@ from wcd.scores.demo_progress import ProgressHead, demo_progress
 from wcd.testbed.store import State
 
 Signal = Callable[[State], np.ndarray]
-
-
-def _imagined_steps(state: State) -> np.ndarray:
-    """[N, K] mean squared change of each imagined latent frame from the one before it (the
-    first from the last real frame)."""
-    video = state.array("video")
-    prev = np.concatenate(
-        [np.broadcast_to(state.array("last_real"), video[:, :1].shape), video[:, :-1]], axis=1
-    )
-    return ((video - prev) ** 2).mean(axis=(2, 3, 4))
-
-
-def imagined_motion(state: State) -> np.ndarray:
-    """Minus how much each candidate imagines the scene to change: prefers the futures that
-    move (a candidate that stands still is easy to predict, and makes no progress)."""
-    return -_imagined_steps(state).mean(axis=1)
 
 
 def real_motion(state: State) -> np.ndarray:
@@ -86,7 +72,6 @@ def add_demo_progress(state: State, head: ProgressHead) -> None:
 
 
 SIGNALS: dict[str, tuple[Signal, bool]] = {
-    "imagined_motion": (imagined_motion, False),
     "real_motion": (real_motion, True),
     "motion_normalized_hindsight": (motion_normalized_hindsight, True),
     "moving_hindsight": (moving_hindsight, True),

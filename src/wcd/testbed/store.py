@@ -13,6 +13,7 @@ import torch
 
 from wcd.record import StepRecord
 from wcd.scores.magnitude import action_magnitude
+from wcd.scores.motion import imagined_motion
 from wcd.testbed.build import CONFIG
 
 
@@ -35,6 +36,9 @@ class State:
         if record.scores.get("magnitude") is None:
             actions = torch.as_tensor(self.array("actions"))
             record.scores["magnitude"] = action_magnitude(actions).tolist()
+        if record.scores.get("motion") is None:
+            video, last = torch.as_tensor(self.array("video")), self.array("last_real")
+            record.scores["motion"] = imagined_motion(video, torch.as_tensor(last)).tolist()
         return record
 
     @property
