@@ -1,6 +1,6 @@
 """``wcd demo``: selection against the base policy on the built-in World Action Model, in Meta-World.
 
-    wcd demo                                   # 2 tasks x (easy, hard) x 1 seed, a few minutes
+    wcd demo                                   # Base, WCD and motion; 2 tasks x (easy, hard)
     wcd demo --tasks drawer-close --seeds 0,1,2 --out outputs/demo
     wcd demo --selectors wcd                   # the paper's WCD alone against Base
 
@@ -32,7 +32,9 @@ if TYPE_CHECKING:
     from wcd.rollout.loop import Episode
 
 DEFAULT_TASKS = "door-open,button-press-topdown"
-DEFAULT_SELECTORS = "wcd"
+DEFAULT_SELECTORS = "wcd,motion"
+"""The paper's WCD and the reward-free selector the branch-outcome testbed ranked first
+(docs/results.md)."""
 PROGRESS_HEAD_FILE = "progress_head.safetensors"
 """The demonstration-progress head a checkpoint folder may hold beside its weights."""
 
