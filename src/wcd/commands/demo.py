@@ -85,10 +85,11 @@ def _split(text: str) -> list[str]:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from wcd.decisions import selector_needs
     from wcd.planner import Planner, PlannerConfig
     from wcd.rollout.agents import PlannerAgent, make_env
     from wcd.rollout.loop import run_episode
-    from wcd.select import SELECTORS, SelectorName
+    from wcd.select import SELECTORS, SelectorName, make_selector
     from wcd.wam.tiny import load_model
 
     torch.set_num_threads(max(1, args.threads))
@@ -132,7 +133,10 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{name!r} reads the simulator; wcd demo runs reward-free selectors")
         try:
             selector = cast(SelectorName, name)  # PlannerConfig refuses an unknown name
-            config = PlannerConfig(n_candidates=args.n, selector=selector, progress_head=head)
+            reads_head = "demo_progress" in selector_needs(make_selector(name))
+            config = PlannerConfig(
+                n_candidates=args.n, selector=selector, progress_head=head if reads_head else None
+            )
             agents[name] = PlannerAgent(Planner(wam, config), keep=keep)
         except (ValueError, FileNotFoundError) as exc:
             raise UserError(f"--selectors {name}: {exc}") from None
