@@ -191,7 +191,8 @@ class ResultsStore:
 def grows(old: dict[str, Any], new: dict[str, Any]) -> bool:
     """Whether the sweep config `new` holds all of `old` and more: the same options but for
     more variants (old's among them) and as many episodes per group or more. The episodes a
-    folder holds stay valid then, since a group's episode k depends only on the group and k."""
+    folder holds stay valid then: a group's first k episodes (seeds, online state) do not
+    depend on the other groups or on how many episodes follow them."""
     old, new = json.loads(json.dumps(old)), json.loads(json.dumps(new))  # tuples as lists
     rest = {"variants", "episodes"}
     if {k: v for k, v in old.items() if k not in rest} != {
