@@ -35,8 +35,6 @@ DEFAULT_TASKS = "door-open,button-press-topdown"
 DEFAULT_SELECTORS = "wcd,motion"
 """The paper's WCD and the reward-free selector the branch-outcome testbed ranked first
 (docs/results.md)."""
-PROGRESS_HEAD_FILE = "progress_head.safetensors"
-"""The demonstration-progress head a checkpoint folder may hold beside its weights."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -59,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--progress-head",
         default=None,
         help="demonstration-progress head for demo-progress and wcd-progress "
-        f"[default: the checkpoint's {PROGRESS_HEAD_FILE}]",
+        "[default: the checkpoint folder's progress_head.safetensors]",
     )
     parser.add_argument(
         "--checkpoint",
@@ -168,11 +166,12 @@ def run(args: argparse.Namespace) -> int:
 
 def _progress_head_path(args: argparse.Namespace) -> str | None:
     """--progress-head, else the checkpoint folder's head where it has one."""
+    from wcd.scores.demo_progress import BESIDE_CHECKPOINT
     from wcd.wam.tiny import REFERENCE_DIR
 
     if args.progress_head is not None:
         return str(args.progress_head)
-    beside = Path(args.checkpoint or REFERENCE_DIR) / PROGRESS_HEAD_FILE
+    beside = Path(args.checkpoint or REFERENCE_DIR) / BESIDE_CHECKPOINT
     return str(beside) if beside.exists() else None
 
 

@@ -41,6 +41,8 @@ from wcd.config import from_dict, to_dict
 
 FORMAT = "wcd-progress-head/1"
 SUFFIX = ".safetensors"
+BESIDE_CHECKPOINT = "progress_head.safetensors"
+"""The head a checkpoint folder may hold beside its weights (the reference TinyWAM ships one)."""
 
 
 @dataclass(frozen=True)

@@ -46,13 +46,12 @@ def test_the_shipped_progress_head_fits_the_reference_and_orders_a_real_demonstr
     above its progress at the start."""
     pytest.importorskip("wcd.envs")  # chooses the headless GL backend before mujoco loads
     pytest.importorskip("metaworld")
-    from wcd.commands.demo import PROGRESS_HEAD_FILE
     from wcd.envs import MetaWorldEnv
     from wcd.envs.experts import make_expert
-    from wcd.scores.demo_progress import load_progress_head
+    from wcd.scores.demo_progress import BESIDE_CHECKPOINT, load_progress_head
 
     wam = load_model()
-    head = load_progress_head(REFERENCE_DIR / PROGRESS_HEAD_FILE, wam)
+    head = load_progress_head(REFERENCE_DIR / BESIDE_CHECKPOINT, wam)
     env, expert = MetaWorldEnv("drawer-close"), make_expert("drawer-close")
     obs, info = env.reset(seed=5)
     frames = [obs[env.image_key]]
