@@ -84,9 +84,8 @@ def score_states(
     demonstration progress it reads in the stored latents is put into every state's record
     first, so the selectors that read it are scored too (wcd-progress also at each of
     `progress_weights`)."""
-    bad = [w for w in progress_weights if not math.isfinite(w)]
-    if bad:
-        raise ValueError(f"progress weights must be finite, got {bad}")
+    for weight in progress_weights:
+        make_selector("wcd-progress", weight)  # refuses a weight it cannot use, before any work
     if progress_head is not None:
         for state in states:
             add_demo_progress(state, progress_head)
