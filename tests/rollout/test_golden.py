@@ -147,9 +147,13 @@ def _run_all() -> list[dict[str, Any]]:
     return [strip(json.loads(json.dumps(row))) for row in out]
 
 
+def reference_digest() -> str:
+    """sha256 of the shipped reference weights."""
+    return hashlib.sha256((REFERENCE_DIR / "model.safetensors").read_bytes()).hexdigest()
+
+
 def test_the_recording_was_made_on_the_shipped_reference() -> None:
-    digest = hashlib.sha256((REFERENCE_DIR / "model.safetensors").read_bytes()).hexdigest()
-    assert digest == RECORDED_ON, (
+    assert reference_digest() == RECORDED_ON, (
         "the reference checkpoint is not the one the golden episodes were recorded on: "
         "re-record them (python3 -m tests.rollout.test_golden --record) and update RECORDED_ON"
     )
@@ -178,8 +182,7 @@ def record() -> None:
     torch.set_num_threads(1)
     rows = _run_all()
     GOLDEN.write_text("".join(json.dumps(row, sort_keys=True) + "\n" for row in rows))
-    digest = hashlib.sha256((REFERENCE_DIR / "model.safetensors").read_bytes()).hexdigest()
-    print(f"{len(rows)} lines written to {GOLDEN}; set RECORDED_ON = {digest!r}")
+    print(f"{len(rows)} lines written to {GOLDEN}; set RECORDED_ON = {reference_digest()!r}")
 
 
 if __name__ == "__main__" and "--record" in sys.argv:
