@@ -7,9 +7,10 @@ ways; a Base episode; and episodes through a real policy server in both message 
 recorded on the shipped reference TinyWAM v2 (its weights' sha256 is `RECORDED_ON`); the
 lines recorded at commit f019312 on TinyWAM v1, before the loops became one, were reproduced
 exactly by the one loop until v1 was replaced. Each is run again here and compared with its
-recorded line, timings aside: every choice, step count and success exactly, every score to 1e-6
-relative (the lines store 7 significant digits). Fields added to the lines since the recording
-are not compared. A change that is meant to change episodes re-records the file:
+recorded line, timings aside: every choice, step count, success and every other integer, boolean
+and string exactly, and the floats within `FLOAT_TOLERANCE` (below: why that much, and no more).
+Fields added to the lines since the recording are not compared. A change that is meant to change
+episodes re-records the file:
 
     python3 -m tests.rollout.test_golden --record
 """
@@ -38,6 +39,20 @@ GOLDEN = Path(__file__).with_name("golden_v2.jsonl")
 RECORDED_ON = "d7d7751f15bb83c7dd2ed8b1c878cadb0b8dd7358e425f42b9f96a4e8de68e9f"
 """sha256 of the reference weights the recording was made with."""
 UNTIMED = ("timings", "seconds", "pid", "round_trip_ms")
+FLOAT_TOLERANCE = 1e-2
+"""How far a recorded float may move, as a share of the largest magnitude of the list it is in
+(a score over the N candidates, a frame error over the K frames; a lone float: of itself).
+
+The recording machine's float32 kernels are not another CPU's: vector width, fused
+multiply-adds and summation order differ in the last bits, and the torch and numpy builds a
+release brings differ again. The online predictor trains on those labels, so a difference grows
+with the steps of an episode: on an AMD EPYC against the recording's Intel Xeon, a frame error
+differed by 1e-6 of itself at the first decision and a fused score by 1.3e-3 of the scores'
+scale by decision 8, with every choice, step and success identical. 1e-2 leaves a margin of
+about 8 over that. A change to what a score computes (another formula, a sign, a seed, a
+normalisation) moves it by much more than 1 % of its scale, and nearly always moves a choice,
+which is compared exactly. Scaled by the list, not by each value: a z-score near 0 moves by the
+same absolute amount as its neighbours."""
 
 pytestmark = pytest.mark.skipif(
     not (REFERENCE_DIR / "model.safetensors").exists(), reason="needs the reference TinyWAM"
@@ -52,7 +67,13 @@ def strip(x: Any) -> Any:
     return x
 
 
-def assert_same(got: Any, want: Any, where: str = "") -> None:
+def _finite_float(x: Any) -> bool:
+    return isinstance(x, float) and math.isfinite(x)
+
+
+def assert_same(got: Any, want: Any, where: str = "", scale: float = 0.0) -> None:
+    """`got` is `want`: integers, booleans and strings exactly, floats within `FLOAT_TOLERANCE`
+    of `scale` (the largest magnitude in their list) or of themselves."""
     if isinstance(want, dict):
         # keys the recording lacks are fields added since; every recorded key must be there
         assert isinstance(got, dict) and set(want) <= set(got), f"{where}: keys missing"
@@ -60,13 +81,18 @@ def assert_same(got: Any, want: Any, where: str = "") -> None:
             assert_same(got[k], want[k], f"{where}.{k}")
     elif isinstance(want, list):
         assert isinstance(got, list) and len(got) == len(want), f"{where}: lengths differ"
+        scale = max((abs(w) for w in want if _finite_float(w)), default=0.0)
         for i, (g, w) in enumerate(zip(got, want, strict=True)):
-            assert_same(g, w, f"{where}[{i}]")
-    elif isinstance(want, float) and not isinstance(got, bool):
-        assert isinstance(got, int | float), f"{where}: {got!r} is not a number"
-        assert (math.isnan(got) and math.isnan(want)) or math.isclose(
-            got, want, rel_tol=1e-6, abs_tol=1e-12
-        ), f"{where}: {got!r} != {want!r}"
+            assert_same(g, w, f"{where}[{i}]", scale)
+    elif isinstance(want, float):
+        assert isinstance(got, int | float) and not isinstance(got, bool), (
+            f"{where}: {got!r} is not a number"
+        )
+        if math.isnan(want) or math.isinf(want):
+            assert got == want or (math.isnan(got) and math.isnan(want)), f"{where}: {got!r}"
+            return
+        allowed = FLOAT_TOLERANCE * max(scale, abs(want)) + 1e-12
+        assert abs(got - want) <= allowed, f"{where}: {got!r} != {want!r} (allowed {allowed:.3g})"
     else:
         assert got == want and type(got) is type(want), f"{where}: {got!r} != {want!r}"
 
@@ -169,6 +195,21 @@ def test_the_recording_covers_every_loop(golden) -> None:
     assert any(g["success"] for g in episodes)
     assert any("branch" in d for g in episodes for d in g["decisions"])
     assert {d["phase"] for g in episodes for d in g["decisions"]} == {"pre-warm", "post-warm"}
+
+
+def test_the_comparison_is_exact_on_choices_and_scaled_on_floats() -> None:
+    want = {"chosen": 3, "success": True, "scores": {"fused": [1.2, -0.8, 0.0004, -0.4]}}
+    drift = {"chosen": 3, "success": True, "scores": {"fused": [1.2012, -0.8009, 0.0014, -0.4]}}
+    assert_same(drift, want)  # 1e-3 of the scale, also on the value near 0
+    for wrong in (
+        {**want, "chosen": 2},
+        {**want, "success": False},
+        {**want, "chosen": 3.0},
+        {**want, "scores": {"fused": [1.2, -0.8, 0.05, -0.4]}},  # 4 % of the scale
+        {**want, "scores": {"fused": [1.2, -0.8, 0.0004]}},
+    ):
+        with pytest.raises(AssertionError):
+            assert_same(wrong, want)
 
 
 def test_every_recorded_episode_is_reproduced(lines, golden) -> None:
