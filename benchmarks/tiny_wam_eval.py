@@ -183,8 +183,7 @@ def main() -> None:
     parser.add_argument("--report-only", action="store_true")
     args = parser.parse_args()
 
-    from wcd.wam.tiny import load_config
-    from wcd.wam.tiny.model import REFERENCE_DIR
+    from wcd.wam.tiny import REFERENCE_DIR, load_config
 
     cfg, _ = load_config(args.checkpoint or REFERENCE_DIR)
     tasks = args.tasks.split(",") if args.tasks else list(cfg.tasks)

@@ -8,7 +8,7 @@ import pytest
 
 from wcd.cli import main
 from wcd.wam.tiny import REFERENCE_DIR
-from wcd.wam.tiny.model import WEIGHTS_FILE
+from wcd.wam.tiny.checkpoint import WEIGHTS_FILE
 
 
 @pytest.mark.skipif(not (REFERENCE_DIR / WEIGHTS_FILE).exists(), reason="no reference checkpoint")

@@ -59,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
 
     from wcd.data.config import DataConfig
     from wcd.wam.tiny.batches import load_demos
-    from wcd.wam.tiny.checkpoint import STATE_META
-    from wcd.wam.tiny.model import CONFIG_FILE, WEIGHTS_FILE, TinyWAMConfig
+    from wcd.wam.tiny.checkpoint import CONFIG_FILE, STATE_META, WEIGHTS_FILE
+    from wcd.wam.tiny.model import TinyWAMConfig
     from wcd.wam.tiny.train import TrainConfig, train
 
     try:

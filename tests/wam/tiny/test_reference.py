@@ -8,7 +8,7 @@ import torch
 
 from wcd.wam.sampling import candidate_noise, propose
 from wcd.wam.tiny import REFERENCE_DIR, load_config, load_model
-from wcd.wam.tiny.model import WEIGHTS_FILE
+from wcd.wam.tiny.checkpoint import WEIGHTS_FILE
 
 pytestmark = pytest.mark.skipif(
     not (REFERENCE_DIR / WEIGHTS_FILE).exists(), reason="no reference checkpoint in this checkout"

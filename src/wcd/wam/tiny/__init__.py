@@ -4,17 +4,13 @@ from wcd.wam.tiny import load_model
 wam = load_model()            # the reference checkpoint trained on Meta-World MT10
 """
 
+from wcd.wam.tiny.checkpoint import REFERENCE_DIR, load_config, load_model, load_net, save_model
 from wcd.wam.tiny.model import (
-    REFERENCE_DIR,
     TinyActionCondition,
     TinyCache,
     TinyWAM,
     TinyWAMConfig,
     TinyWAMNet,
-    load_config,
-    load_model,
-    load_net,
-    save_model,
 )
 
 __all__ = [

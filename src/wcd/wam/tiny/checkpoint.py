@@ -1,4 +1,7 @@
-"""The resumable state of a TinyWAM training run and the run folder's files.
+"""TinyWAM's files: the saved model, and the resumable state of a training run.
+
+A saved model is a folder with `WEIGHTS_FILE` (weights and statistics) and `CONFIG_FILE` (the
+architecture plus metadata): `save_model`, `load_config`, `load_net`, `load_model`.
 
 A run folder holds `STATE_FILE` (weights, EMA weights, optimizer moments) with `STATE_META`
 (stage, step, history, configs), written together as one unit, and `LOG_FILE`, one JSON record
@@ -19,13 +22,56 @@ from torch import Tensor
 
 from wcd.base.atomic import atomic_write_folder
 from wcd.config import from_dict, to_dict
-from wcd.wam.tiny.model import TinyWAMConfig, TinyWAMNet
+from wcd.wam.tiny.model import TinyWAM, TinyWAMConfig, TinyWAMNet
 from wcd.wam.tiny.train_config import TrainConfig
 
 STAGE_PARTS = {"ae": ("encoder", "decoder"), "wam": ("context", "video", "action")}
 STATE_FILE = "train_state.safetensors"
 STATE_META = "train_state.json"
 LOG_FILE = "log.jsonl"
+WEIGHTS_FILE = "model.safetensors"
+CONFIG_FILE = "config.json"
+REFERENCE_DIR = Path(__file__).parent / "reference"
+"""The reference checkpoint shipped with the package (trained on Meta-World MT10)."""
+
+
+# ---------------------------------------------------------------------------------- the model
+def save_model(net: TinyWAMNet, directory: str | Path, extra: dict[str, Any] | None = None) -> None:
+    """Write `model.safetensors` (weights and statistics) and `config.json` (architecture plus
+    `extra`, e.g. the training config and final losses) into `directory`."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous().clone() for k, v in net.state_dict().items()}
+    save_file(tensors, str(directory / WEIGHTS_FILE))
+    meta = {"format": "wcd-tiny-wam/1", "model": to_dict(net.cfg), **(extra or {})}
+    (directory / CONFIG_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+
+
+def load_config(directory: str | Path) -> tuple[TinyWAMConfig, dict[str, Any]]:
+    """The architecture and the whole JSON metadata of a saved model."""
+    meta = json.loads((Path(directory) / CONFIG_FILE).read_text())
+    return from_dict(TinyWAMConfig, meta["model"]), meta
+
+
+def load_net(directory: str | Path) -> TinyWAMNet:
+    """A `TinyWAMNet` from a directory written by `save_model`."""
+    cfg, _ = load_config(directory)
+    net = TinyWAMNet(cfg)
+    net.load_state_dict(load_file(str(Path(directory) / WEIGHTS_FILE)))
+    return net.eval()
+
+
+def load_model(directory: str | Path | None = None) -> TinyWAM:
+    """The `TinyWAM` saved in `directory` (default: the shipped reference checkpoint)."""
+    directory = REFERENCE_DIR if directory is None else Path(directory)
+    if not (directory / WEIGHTS_FILE).exists():
+        raise FileNotFoundError(f"no TinyWAM checkpoint in {directory} ({WEIGHTS_FILE} missing)")
+    _, meta = load_config(directory)
+    camera = meta.get("dataset", {}).get("camera")
+    return TinyWAM(load_net(directory), name=f"tiny-wam:{directory.name}", camera=camera)
+
+
+# ---------------------------------------------------------------------------------- training state
 
 
 def stage_params(net: TinyWAMNet, stage: str) -> list[tuple[str, torch.nn.Parameter]]:

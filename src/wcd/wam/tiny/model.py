@@ -18,24 +18,20 @@ Latent frame k of a chunk is the frame observed after action k * stride - 1 of t
 (K = 2, stride = 4: after the 4th and the 8th action of an 8-action chunk).
 
 The file reads top to bottom: config, building blocks, autoencoder, the two flows, the module that
-holds them all, then `TinyWAM`, the `wcd.wam.WorldActionModel` over it, and checkpoint I/O.
+holds them all, then `TinyWAM`, the `wcd.wam.WorldActionModel` over it. Saving and loading are in
+`wcd.wam.tiny.checkpoint`.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from safetensors.torch import load_file, save_file
 from torch import Tensor, nn
 
-from wcd.config import from_dict, to_dict
 from wcd.flow import FlowSchedule
 from wcd.wam.protocol import WAMSpec
 
@@ -542,48 +538,3 @@ class TinyWAM:
         n, dtype = x.shape[0], condition.feature.dtype
         sig = torch.full((n,), float(sigma), dtype=dtype)
         return self.net.action(x.to(dtype), sig, condition.feature).to(x.dtype)
-
-
-# ------------------------------------------------------------------------------ checkpoints
-
-WEIGHTS_FILE = "model.safetensors"
-CONFIG_FILE = "config.json"
-
-
-def save_model(net: TinyWAMNet, directory: str | Path, extra: dict[str, Any] | None = None) -> None:
-    """Write `model.safetensors` (weights and statistics) and `config.json` (architecture plus
-    `extra`, e.g. the training config and final losses) into `directory`."""
-    directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().contiguous().clone() for k, v in net.state_dict().items()}
-    save_file(tensors, str(directory / WEIGHTS_FILE))
-    meta = {"format": "wcd-tiny-wam/1", "model": to_dict(net.cfg), **(extra or {})}
-    (directory / CONFIG_FILE).write_text(json.dumps(meta, indent=2) + "\n")
-
-
-def load_config(directory: str | Path) -> tuple[TinyWAMConfig, dict[str, Any]]:
-    """The architecture and the whole JSON metadata of a saved model."""
-    meta = json.loads((Path(directory) / CONFIG_FILE).read_text())
-    return from_dict(TinyWAMConfig, meta["model"]), meta
-
-
-def load_net(directory: str | Path) -> TinyWAMNet:
-    """A `TinyWAMNet` from a directory written by `save_model`."""
-    cfg, _ = load_config(directory)
-    net = TinyWAMNet(cfg)
-    net.load_state_dict(load_file(str(Path(directory) / WEIGHTS_FILE)))
-    return net.eval()
-
-
-REFERENCE_DIR = Path(__file__).parent / "reference"
-"""The reference checkpoint shipped with the package (trained on Meta-World MT10)."""
-
-
-def load_model(directory: str | Path | None = None) -> TinyWAM:
-    """The `TinyWAM` saved in `directory` (default: the shipped reference checkpoint)."""
-    directory = REFERENCE_DIR if directory is None else Path(directory)
-    if not (directory / WEIGHTS_FILE).exists():
-        raise FileNotFoundError(f"no TinyWAM checkpoint in {directory} ({WEIGHTS_FILE} missing)")
-    _, meta = load_config(directory)
-    camera = meta.get("dataset", {}).get("camera")
-    return TinyWAM(load_net(directory), name=f"tiny-wam:{directory.name}", camera=camera)

@@ -59,11 +59,12 @@ from wcd.wam.tiny.checkpoint import (
     append_log,
     load_state,
     make_optimizer,
+    save_model,
     save_state,
     stage_params,
 )
 from wcd.wam.tiny.losses import ae_loss, wam_losses
-from wcd.wam.tiny.model import TinyWAMConfig, TinyWAMNet, save_model
+from wcd.wam.tiny.model import TinyWAMConfig, TinyWAMNet
 from wcd.wam.tiny.train_config import TrainConfig
 
 __all__ = ["TrainConfig", "snapshot_folder", "train"]
