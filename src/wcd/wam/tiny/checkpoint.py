@@ -12,15 +12,17 @@ bit for bit where the saved one stopped.
 from __future__ import annotations
 
 import json
+import secrets
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import Tensor
 
-from wcd.base.atomic import atomic_write_folder
+from wcd.base.atomic import atomic_write, atomic_write_folder, atomic_write_with
 from wcd.config import from_dict, to_dict
 from wcd.wam.tiny.model import TinyWAM, TinyWAMConfig, TinyWAMNet
 from wcd.wam.tiny.train_config import TrainConfig
@@ -31,6 +33,8 @@ STATE_META = "train_state.json"
 LOG_FILE = "log.jsonl"
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
+SAVE_ID = "save_id"
+"""The key of the id that ties a saved model's weights to its config (`save_model`)."""
 REFERENCE_DIR = Path(__file__).parent / "reference"
 """The reference checkpoint shipped with the package (trained on Meta-World MT10)."""
 
@@ -38,13 +42,25 @@ REFERENCE_DIR = Path(__file__).parent / "reference"
 # ---------------------------------------------------------------------------------- the model
 def save_model(net: TinyWAMNet, directory: str | Path, extra: dict[str, Any] | None = None) -> None:
     """Write `model.safetensors` (weights and statistics) and `config.json` (architecture plus
-    `extra`, e.g. the training config and final losses) into `directory`."""
+    `extra`, e.g. the training config and final losses) into `directory`.
+
+    Each file is replaced atomically (`wcd.base.atomic`): a reader, or a save that fails or is
+    killed part-way, never leaves a half-written file, and the previous model stays loadable.
+    The config is serialized before anything is written, so a bad `extra` changes nothing. The
+    weights go first and the config last; both carry one random save id, so that a save killed
+    between the two renames (new weights beside the old config) is refused by `load_net`
+    instead of pairing weights with another save's metadata.
+    """
     directory = Path(directory)
-    directory.mkdir(parents=True, exist_ok=True)
+    save_id = secrets.token_hex(8)
+    meta = {"format": "wcd-tiny-wam/1", "save_id": save_id, "model": to_dict(net.cfg)}
+    text = json.dumps({**meta, **(extra or {})}, indent=2) + "\n"
     tensors = {k: v.detach().contiguous().clone() for k, v in net.state_dict().items()}
-    save_file(tensors, str(directory / WEIGHTS_FILE))
-    meta = {"format": "wcd-tiny-wam/1", "model": to_dict(net.cfg), **(extra or {})}
-    (directory / CONFIG_FILE).write_text(json.dumps(meta, indent=2) + "\n")
+    atomic_write_with(
+        directory / WEIGHTS_FILE,
+        lambda tmp: save_file(tensors, str(tmp), metadata={SAVE_ID: save_id}),
+    )
+    atomic_write(directory / CONFIG_FILE, text)
 
 
 def load_config(directory: str | Path) -> tuple[TinyWAMConfig, dict[str, Any]]:
@@ -54,10 +70,24 @@ def load_config(directory: str | Path) -> tuple[TinyWAMConfig, dict[str, Any]]:
 
 
 def load_net(directory: str | Path) -> TinyWAMNet:
-    """A `TinyWAMNet` from a directory written by `save_model`."""
-    cfg, _ = load_config(directory)
+    """A `TinyWAMNet` from a directory written by `save_model`.
+
+    Raises:
+        ValueError: the weights and the config come from different saves (one was killed
+            between its two files, or finished between this function's two reads: read again).
+    """
+    cfg, meta = load_config(directory)
+    path = Path(directory) / WEIGHTS_FILE
+    with safe_open(str(path), framework="pt") as fh:  # tensors and save id from one open
+        weights_id = (fh.metadata() or {}).get(SAVE_ID)
+        tensors = {k: fh.get_tensor(k) for k in fh.keys()}  # noqa: SIM118 (not a dict)
+    if weights_id != meta.get(SAVE_ID):
+        raise ValueError(
+            f"{path} and its {CONFIG_FILE} come from different saves "
+            f"({weights_id} and {meta.get(SAVE_ID)}): an interrupted save; save the model again"
+        )
     net = TinyWAMNet(cfg)
-    net.load_state_dict(load_file(str(Path(directory) / WEIGHTS_FILE)))
+    net.load_state_dict(tensors)
     return net.eval()
 
 

@@ -1,0 +1,85 @@
+"""Saved TinyWAM models: a save that fails part-way leaves the previous model loadable."""
+
+from __future__ import annotations
+
+import pytest
+import safetensors.torch
+import torch
+
+from wcd.wam.tiny import (
+    TinyWAMConfig,
+    TinyWAMNet,
+    checkpoint,
+    load_config,
+    load_model,
+    save_model,
+)
+
+SMALL = TinyWAMConfig(
+    tasks=("left", "right"),
+    ae_widths=(8, 8, 16, 16),
+    video_width=16,
+    video_blocks=1,
+    action_width=32,
+    action_blocks=1,
+    cond_dim=16,
+)
+
+
+def _net(seed: int) -> TinyWAMNet:
+    torch.manual_seed(seed)
+    return TinyWAMNet(SMALL)
+
+
+def _same_weights(a: TinyWAMNet, b: TinyWAMNet) -> bool:
+    sa, sb = a.state_dict(), b.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def _save_file_that_dies_half_way(tensors, filename, metadata=None) -> None:
+    """safetensors' writer, killed after half of the file is on the disk (a full disk, a crash)."""
+    data = safetensors.torch.save(tensors, metadata=metadata)
+    with open(filename, "wb") as fh:
+        fh.write(data[: len(data) // 2])
+    raise OSError("No space left on device")
+
+
+def test_a_weights_write_that_fails_half_way_leaves_the_previous_model(tmp_path, monkeypatch):
+    old = _net(0)
+    save_model(old, tmp_path / "m", extra={"version": 1})
+    monkeypatch.setattr(checkpoint, "save_file", _save_file_that_dies_half_way)
+    with pytest.raises(OSError, match="No space"):
+        save_model(_net(1), tmp_path / "m", extra={"version": 2})
+    assert _same_weights(load_model(tmp_path / "m").net, old)
+    assert load_config(tmp_path / "m")[1]["version"] == 1
+    assert sorted(p.name for p in (tmp_path / "m").iterdir()) == [
+        "config.json",
+        "model.safetensors",
+    ]
+
+
+def test_a_config_that_cannot_be_written_leaves_the_previous_model(tmp_path) -> None:
+    old = _net(0)
+    save_model(old, tmp_path / "m", extra={"version": 1})
+    with pytest.raises(TypeError):
+        save_model(_net(1), tmp_path / "m", extra={"version": object()})  # not JSON
+    assert _same_weights(load_model(tmp_path / "m").net, old)
+    assert load_config(tmp_path / "m")[1]["version"] == 1
+
+
+def test_weights_are_never_loaded_with_the_config_of_another_save(tmp_path, monkeypatch) -> None:
+    save_model(_net(0), tmp_path / "m", extra={"version": 1})
+
+    def dies(*args, **kwargs) -> None:
+        raise OSError("killed between the weights and the config")
+
+    # the new weights are in place, the config of the save before is still there
+    monkeypatch.setattr(checkpoint, "atomic_write", dies)
+    with pytest.raises(OSError, match="killed"):
+        save_model(_net(1), tmp_path / "m", extra={"version": 2})
+    with pytest.raises(ValueError, match="different saves"):
+        load_model(tmp_path / "m")
+    monkeypatch.undo()
+    new = _net(2)
+    save_model(new, tmp_path / "m", extra={"version": 3})  # a complete save repairs it
+    assert _same_weights(load_model(tmp_path / "m").net, new)
