@@ -29,25 +29,9 @@ import torch
 from websockets.exceptions import ConnectionClosed
 
 from wcd.testing.fuzz import mutate
+from wcd.testing.tiny import random_tiny_wam
 
 TASK = "drawer-close"
-
-
-def small_wam():
-    from wcd.wam.tiny import TinyWAM, TinyWAMConfig, TinyWAMNet
-
-    torch.manual_seed(0)
-    cfg = TinyWAMConfig(
-        tasks=(TASK,),
-        ae_widths=(8, 16, 16, 32),
-        video_width=32,
-        video_blocks=1,
-        action_width=64,
-        action_blocks=1,
-        video_steps=3,
-        action_steps=3,
-    )
-    return TinyWAM(TinyWAMNet(cfg).eval(), name="tiny-wam:fuzz")
 
 
 def random_value(rng: random.Random, depth: int = 0):
@@ -136,7 +120,11 @@ def main() -> int:
     crashes, sent, feedbacks = 0, 0, 0
     cfg = ServerConfig(port=0, max_message_bytes=256 * 1024)
     t0 = time.perf_counter()
-    with BackgroundServer(small_wam(), cfg, PlannerConfig(n_candidates=2, seed=0)) as srv:
+    with BackgroundServer(
+        random_tiny_wam((TASK,), name="tiny-wam:fuzz", video_steps=3, action_steps=3),
+        cfg,
+        PlannerConfig(n_candidates=2, seed=0),
+    ) as srv:
         client = PolicyClient(port=srv.port)
         client.reset(TASK, seed=args.seed)
         pending = client.infer(frame, state)

@@ -43,12 +43,9 @@ import argparse
 import contextlib
 import math
 import multiprocessing as mp
-import os
-import queue
 import random
 import re
 import signal
-import subprocess
 import sys
 import tempfile
 import threading
@@ -68,6 +65,7 @@ from wcd.serve.client import PolicyClient, ServerError
 from wcd.serve.errors import ERROR_CODES
 from wcd.serve.wire import packb, unpackb
 from wcd.testing.fuzz import DEFECT_KINDS, defect_payload, mutate
+from wcd.testing.serve_process import ServeProcess
 
 SOAK_SESSIONS = 8
 LATENCY_TARGET_MS = 50.0
@@ -79,64 +77,10 @@ STATUS_KEYS = ("task", "episodes", "buffer", "added", "updates", "predictor_chec
 # -- the server under test ----------------------------------------------------------------------
 
 
-class Server:
-    """`wcd serve` in a subprocess on 127.0.0.1, port 0; its output is collected by a thread."""
-
-    def __init__(self, extra: list[str], n: int = 2) -> None:
-        cmd = [sys.executable, "-m", "wcd.cli", "serve", "--server.port", "0", "--threads", "1"]
-        cmd += ["--planner.n_candidates", str(n), *extra]
-        env = {k: v for k, v in os.environ.items() if k != "WCD_API_KEY"}
-        self.proc = subprocess.Popen(
-            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
-        )
-        self.output: list[str] = []
-        lines: queue.Queue[str] = queue.Queue()
-
-        def read() -> None:
-            for line in self.proc.stdout or []:
-                self.output.append(line)
-                lines.put(line)
-
-        self.reader = threading.Thread(target=read, daemon=True)
-        self.reader.start()
-        self.port = 0
-        deadline = time.monotonic() + 180
-        while not self.port and time.monotonic() < deadline and self.proc.poll() is None:
-            with contextlib.suppress(queue.Empty):
-                found = re.search(r"listening on ws://127\.0\.0\.1:(\d+)", lines.get(timeout=0.5))
-                self.port = int(found.group(1)) if found else 0
-        if not self.port:
-            self.stop()
-            raise RuntimeError("wcd serve did not start:\n" + "".join(self.output[-40:]))
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def healthy(self) -> bool:
-        try:
-            url = f"http://127.0.0.1:{self.port}/healthz"
-            with urllib.request.urlopen(url, timeout=10) as r:
-                return bool(r.status == 200)
-        except OSError:
-            return False
-
-    def tracebacks(self) -> int:
-        return sum("Traceback" in line for line in self.output)
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 90.0) -> int | None:
-        """Send `sig` and wait; SIGKILL after `timeout`. The exit status, None if it hung."""
-        code: int | None = None
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                code = self.proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=30)
-        else:
-            code = self.proc.returncode
-        self.reader.join(timeout=10)
-        return code
+def Server(extra: list[str], n: int = 2) -> ServeProcess:
+    """`wcd serve` started on 127.0.0.1, port 0, with N = `n` and `extra` arguments."""
+    args = ["--planner.n_candidates", str(n), *extra]
+    return ServeProcess(args).start()
 
 
 TEXT_REFUSAL = re.compile(r"wcd serve refused the request \((\w+)\): (.*)", re.S)
@@ -820,6 +764,7 @@ def main() -> int:
     results.update(signals(args, (tasks[SOAK_SESSIONS], tasks[SOAK_SESSIONS + 1])))
     for name, value in results.items():
         print(f"target {name} {value}")
+    print(f"zero_targets {' '.join(ZERO_TARGETS)}")
     missed = [n for n in ZERO_TARGETS if results[n] != 0]
     missed += [n for n in LATENCY_TARGETS if not results[n] < LATENCY_TARGET_MS]
     print(

@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.serve.conftest import TASK, ServeProcess, planner_config
+from tests.serve.conftest import TASK, planner_config
 from wcd.envs import MetaWorldEnv
 from wcd.planner import Planner
+from wcd.testing.serve_process import ServeProcess
 from wcd.wam.protocol import Observation
 
 OPENPI_CLIENT = "openpi-client==0.1.2"
@@ -130,7 +131,7 @@ def wcd_serve(wam: Any, tmp_path: Path) -> Iterator[int]:
     args += ["--planner.predictor.warmup", str(pred.warmup)]
     args += ["--planner.predictor.train_steps", str(pred.train_steps)]
     args += ["--planner.predictor.hidden", str(pred.hidden)]
-    with ServeProcess(wam, tmp_path, args) as srv:
+    with ServeProcess(args, model=wam, workdir=tmp_path) as srv:
         try:
             yield srv.port
         finally:

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from websockets.exceptions import ConnectionClosedError, InvalidStatus
 
-from tests.serve.conftest import TASK, ServeProcess, planner_config
+from tests.serve.conftest import TASK, planner_config
 from wcd.envs import MetaWorldEnv
 from wcd.planner import Planner
 from wcd.rollout.agents import PlannerAgent
@@ -28,6 +28,7 @@ from wcd.serve import (
     run_lingbot_episode,
     run_remote_episode,
 )
+from wcd.testing.serve_process import ServeProcess
 
 STEPS = 32  # four decision steps of 8 actions: short, ends on a chunk boundary
 
@@ -385,7 +386,7 @@ def test_wcd_serve_saves_every_acknowledged_feedback_on_a_stop_signal(
 
     state_dir = tmp_path / "state"
     args = ["--server.state_dir", str(state_dir), "--server.save_every", "0"]
-    with ServeProcess(wam, tmp_path, [*args, "--planner.n_candidates", "2"]) as srv:
+    with ServeProcess([*args, "--planner.n_candidates", "2"], model=wam, workdir=tmp_path) as srv:
         client = PolicyClient(port=srv.port)
         remote = run_remote_episode(client, env, seed=4, max_steps=STEPS)
         acknowledged = client.status()["buffer"]

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from wcd.planner import Planner, PlannerConfig
+from wcd.testing.tiny import random_tiny_wam
 from wcd.wam.protocol import (
     Observation,
     ObservationComposer,
@@ -14,7 +15,7 @@ from wcd.wam.protocol import (
     WorldActionModel,
 )
 from wcd.wam.sampling import candidate_noise, propose
-from wcd.wam.tiny import TinyWAM, TinyWAMConfig, TinyWAMNet, load_model, save_model
+from wcd.wam.tiny import TinyWAM, TinyWAMConfig, load_model, save_model
 
 SMALL = dict(
     ae_widths=(8, 8, 16, 16),
@@ -32,15 +33,9 @@ def small_cfg(tasks: tuple[str, ...] = ("left", "right")) -> TinyWAMConfig:
 
 def random_wam(seed: int = 0) -> TinyWAM:
     """A TinyWAM with random weights, its output layers randomized too so flows are not zero."""
-    torch.manual_seed(seed)
-    net = TinyWAMNet(small_cfg())
-    with torch.no_grad():
-        # zero-initialized layers (output, FiLM) would hide the conditioning
-        for block in net.video.blocks:
-            block.film.weight.normal_(0, 0.1)
-        for p in (net.video.out.weight, net.action.out.weight):
-            p.normal_(0, 0.1)
-    return TinyWAM(net)
+    return random_tiny_wam(
+        small_cfg().tasks, seed=seed, name="tiny-wam", randomize_outputs=True, **SMALL
+    )
 
 
 def start(wam: TinyWAM, task: str = "left", seed: int = 0):
