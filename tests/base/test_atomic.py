@@ -15,6 +15,7 @@ import pytest
 
 from wcd.base import atomic
 from wcd.base.atomic import (
+    atomic_create_folder,
     atomic_open,
     atomic_write,
     atomic_write_folder,
@@ -179,12 +180,37 @@ def test_the_exchange_is_used_where_the_system_has_it(tmp_path: Path) -> None:
     assert (b / "x").read_text() == "in a" and not (a / "x").exists()
 
 
+def test_a_new_folder_appears_whole_and_is_never_replaced(tmp_path: Path) -> None:
+    target = tmp_path / "steps" / "000004"
+
+    def write(folder: Path) -> None:
+        (folder / "state.bin").write_bytes(b"tensors")
+        (folder / "state.json").write_text("{}")
+
+    atomic_create_folder(target, write)
+    assert _tree(target) == {"state.bin": b"tensors", "state.json": b"{}"}
+    with pytest.raises(FileExistsError):
+        atomic_create_folder(target, lambda f: (f / "state.bin").write_bytes(b"other"))
+    assert _tree(target) == {"state.bin": b"tensors", "state.json": b"{}"}
+    assert os.listdir(tmp_path / "steps") == ["000004"]  # no temporaries
+
+
+def test_a_new_folder_whose_writer_fails_is_not_created(tmp_path: Path) -> None:
+    def writer(folder: Path) -> None:
+        (folder / "a.bin").write_bytes(b"half")
+        raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        atomic_create_folder(tmp_path / "ck", writer)
+    assert os.listdir(tmp_path) == []
+
+
 # ---------------------------------------------------------------------------------- killed writers
 SLOW_WRITER = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
-    from wcd.base.atomic import atomic_write_folder, atomic_write_with
+    from wcd.base.atomic import atomic_create_folder, atomic_write_folder, atomic_write_with
 
     form, target = sys.argv[1], Path(sys.argv[2])
 
@@ -203,6 +229,8 @@ SLOW_WRITER = textwrap.dedent(
 
     if form == "file":
         atomic_write_with(target, slow_file)
+    elif form == "new folder":
+        atomic_create_folder(target, slow_folder)
     else:
         atomic_write_folder(target, slow_folder)
     """
@@ -303,3 +331,14 @@ def test_a_swap_that_dies_between_its_renames_is_repaired(tmp_path: Path) -> Non
     assert remove_stale_temporaries(tmp_path) == [new]
     assert _tree(target) == old
     assert [p.name for p in tmp_path.iterdir()] == ["ck"]
+
+
+def test_a_new_folder_whose_writer_is_killed_is_absent_and_its_debris_removed(tmp_path) -> None:
+    target = tmp_path / "ck"
+    pid = _kill_mid_write("new folder", target)
+    assert not target.exists()
+    (debris,) = tmp_path.iterdir()
+    assert debris.name.startswith(f".ck.{pid}.") and (debris / "a.bin").exists()
+    decoys = _decoys(tmp_path)
+    assert remove_stale_temporaries(tmp_path) == [debris]
+    assert {p.name for p in tmp_path.iterdir()} == decoys

@@ -404,3 +404,34 @@ def atomic_write_folder(
         # the process's working folder was the old version, now deleted: re-enter it by name
         with contextlib.suppress(OSError):
             os.chdir(cwd)
+
+
+def atomic_create_folder(path: PathLike, writer: Callable[[Path], object]) -> None:
+    """Create the folder `path`, which must not exist, as one unit through `writer`, which
+    fills the folder it is given (an empty temporary folder beside `path`).
+
+    Once the writer returns, every file under the temporary folder is fsynced, it is renamed to
+    `path` and the parent is fsynced. So `path` is absent or complete, whether the writer
+    returns, raises or is killed; a killed writer's temporary is removed by
+    `remove_stale_temporaries`, an exception's at once. A folder is written once and never
+    replaced (immutable step folders, snapshots), which is why one rename suffices.
+
+    Raises:
+        FileExistsError: `path` exists (before the writer runs, or when it is done).
+    """
+    target = _resolve(path)
+    if os.path.lexists(target):
+        raise FileExistsError(f"{target} exists: a folder is created once, never replaced")
+    make_folders(target.parent)
+    tmp = _create_temp_folder(target)
+    try:
+        writer(tmp)
+        _fsync_tree(tmp)
+        if os.path.lexists(target):  # rename would replace an empty folder made meanwhile
+            raise FileExistsError(f"{target} was created while it was being written")
+        os.rename(tmp, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            _remove(tmp)
+        raise
+    fsync_folder(target.parent)
