@@ -5,11 +5,14 @@ Example (the reference checkpoint; see docs/model-card.md)::
     wcd train --data data/mt10 --out runs/tiny-mt10 --export src/wcd/wam/tiny/reference
 
 Stages: the autoencoder, then the video and action flows. The run folder holds the resumable
-state (``train_state.safetensors`` + ``.json``, written every ``--train.checkpoint_every``
-steps), ``log.jsonl`` (training and validation losses) and, at the end, the model
-(``model.safetensors`` + ``config.json``). ``--resume`` continues an interrupted run from its
-last saved state and gives the same model as an uninterrupted run. Every ``--train.*`` option is
-a field of `wcd.wam.tiny.train.TrainConfig`, every ``--model.*`` one of `TinyWAMConfig`.
+state as immutable step folders (``checkpoints/wam-000500/``, one every
+``--train.checkpoint_every`` steps, the newest ``--train.keep_checkpoints`` kept) with
+``checkpoints/last.json`` naming the last complete one, ``log.jsonl`` (training and validation
+losses) and, at the end, the model (``model.safetensors`` + ``config.json``), each file written
+atomically. ``--resume`` continues an interrupted run from the step folder the pointer names and
+gives the same model as an uninterrupted run; a crash during a save leaves the previous one.
+Every ``--train.*`` option is a field of `wcd.wam.tiny.train.TrainConfig`, every ``--model.*``
+one of `TinyWAMConfig`.
 
 ``--data`` may also be any other LeRobot v3.0 dataset, its camera stored as images or as video:
 ``--dataset.*`` (the fields of `wcd.data.DataConfig`) name its image, state and action features
@@ -59,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     from wcd.data.config import DataConfig
     from wcd.wam.tiny.batches import load_demos
-    from wcd.wam.tiny.checkpoint import CONFIG_FILE, STATE_META, WEIGHTS_FILE
+    from wcd.wam.tiny.checkpoint import CONFIG_FILE, WEIGHTS_FILE, last_checkpoint
     from wcd.wam.tiny.model import TinyWAMConfig
     from wcd.wam.tiny.train import TrainConfig, train
 
@@ -71,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     torch.set_num_threads(cfg.threads)
     out = Path(args.out)
-    if not args.resume and (out / STATE_META).exists():
+    if not args.resume and last_checkpoint(out) is not None:
         raise UserError(
             f"{out} already holds a run: pass --resume to continue it, or another --out"
         )

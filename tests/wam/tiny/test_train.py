@@ -118,13 +118,14 @@ def test_snapshots_are_exported_when_training_time_passes_them(demos, tmp_path) 
 
 
 def test_a_state_saved_before_the_detail_weighting_resumes_with_plain_mse(demos, tmp_path) -> None:
-    from wcd.wam.tiny.checkpoint import STATE_META, load_state
+    from wcd.wam.tiny.checkpoint import STATE_META, last_checkpoint, load_state
 
     cfg = TrainConfig(**{**TINY_TRAIN.__dict__, "ae_detail": 8.0})
     train(demos, cfg, tmp_path / "run", small_cfg(demos.tasks), progress=False, stop_after=4)
-    meta_path = tmp_path / "run" / STATE_META
-    meta = json.loads(meta_path.read_text())
-    assert load_state(tmp_path / "run")[2].ae_detail == 8.0
+    folder = last_checkpoint(tmp_path / "run")
+    assert folder is not None
+    meta = json.loads((folder / STATE_META).read_text())
+    assert load_state(folder)[2].ae_detail == 8.0
     del meta["train"]["ae_detail"]  # as written before the field existed
-    meta_path.write_text(json.dumps(meta))
-    assert load_state(tmp_path / "run")[2].ae_detail == 0.0
+    (folder / STATE_META).write_text(json.dumps(meta))
+    assert load_state(folder)[2].ae_detail == 0.0

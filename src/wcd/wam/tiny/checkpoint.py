@@ -3,16 +3,38 @@
 A saved model is a folder with `WEIGHTS_FILE` (weights and statistics) and `CONFIG_FILE` (the
 architecture plus metadata): `save_model`, `load_config`, `load_net`, `load_model`.
 
-A run folder holds `STATE_FILE` (weights, EMA weights, optimizer moments) with `STATE_META`
-(stage, step, history, configs), written together as one unit, and `LOG_FILE`, one JSON record
-per validation. `load_state` rebuilds exactly what `save_state` wrote, so a resumed run continues
-bit for bit where the saved one stopped.
+A run folder (`wcd train --out RUN`) holds::
+
+    RUN/log.jsonl                        one JSON record per validation (LOG_FILE)
+    RUN/checkpoints/ae-003000/           the resumable state after a step: STATE_FILE (weights,
+    RUN/checkpoints/wam-000500/            EMA weights, optimizer moments) and STATE_META (stage,
+                                           step, history, configs), written once, never changed
+    RUN/checkpoints/last.json            {"checkpoint": "wam-000500", ...}: the last complete one
+    RUN/snapshots/<m>min/                models exported during training (`snapshot_minutes`)
+    RUN/model.safetensors, config.json   the final model (`save_model`)
+
+A step folder is filled under a temporary name and renamed into place once all its files are
+on the disk (`atomic_create_folder`); only then is the pointer rewritten (`atomic_write_json`),
+and only after that are the folders beyond `TrainConfig.keep_checkpoints` deleted. So a crash at
+any point leaves the pointer naming a complete folder, the previous one or the new one, and
+resuming reads the pointer (`last_checkpoint`). What a dead writer leaves (a temporary folder,
+or a step folder renamed in but never pointed to) is removed by `clean_checkpoints` before a run
+resumes. The pointer is a JSON file rather than a `last` symbolic link (LeRobot's layout)
+because it is written by the same atomic file writer as every other small file, survives copies
+and file systems that drop links, and says which stage and step it names.
+
+`load_state` rebuilds exactly what `save_state` wrote, so a resumed run continues bit for bit
+where the saved one stopped.
 """
 
 from __future__ import annotations
 
+import functools
 import json
+import os
+import re
 import secrets
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -22,7 +44,13 @@ from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 from torch import Tensor
 
-from wcd.base.atomic import atomic_write, atomic_write_folder, atomic_write_with
+from wcd.base.atomic import (
+    atomic_create_folder,
+    atomic_write,
+    atomic_write_json,
+    atomic_write_with,
+    remove_stale_temporaries,
+)
 from wcd.config import from_dict, to_dict
 from wcd.wam.tiny.model import TinyWAM, TinyWAMConfig, TinyWAMNet
 from wcd.wam.tiny.train_config import TrainConfig
@@ -31,6 +59,11 @@ STAGE_PARTS = {"ae": ("encoder", "decoder"), "wam": ("context", "video", "action
 STATE_FILE = "train_state.safetensors"
 STATE_META = "train_state.json"
 LOG_FILE = "log.jsonl"
+CHECKPOINTS = "checkpoints"
+"""The run's sub-folder of step folders and their pointer."""
+LAST = "last.json"
+"""The pointer to the last complete step folder, in `CHECKPOINTS`."""
+_STEP_FOLDER = re.compile(r"(?P<stage>ae|wam)-(?P<step>[0-9]{6,})")
 WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 SAVE_ID = "save_id"
@@ -131,15 +164,96 @@ def make_optimizer(net: TinyWAMNet, stage: str, cfg: TrainConfig) -> torch.optim
     return torch.optim.AdamW(params, lr=lr, weight_decay=cfg.weight_decay)
 
 
-def save_state(
-    state: TrainState, directory: Path, model_cfg: TinyWAMConfig, cfg: TrainConfig
-) -> None:
-    """Write the resumable state (`STATE_FILE` tensors, `STATE_META` JSON) as one unit.
+def checkpoint_name(stage: str, step: int) -> str:
+    """The step folder of the state after `step` steps of `stage`: ``ae-003000``,
+    ``wam-000500``. The stage is in the name because each stage counts its steps from 0 (the
+    state that ends the autoencoder stage and the one that starts the WAM stage are two)."""
+    return f"{stage}-{step:06d}"
 
-    The two files must agree (tensors of step k with the JSON of step k), so `directory` is
-    replaced whole by a copy holding both (`atomic_write_folder`, its other files carried over
-    as hard links): a crash at any point leaves the previous pair or the new one.
+
+def _order(name: str) -> tuple[int, int] | None:
+    """Where a step folder's name sorts in the run (stage, then step); None for other names."""
+    match = _STEP_FOLDER.fullmatch(name)
+    if match is None:
+        return None
+    return list(STAGE_PARTS).index(match["stage"]), int(match["step"])
+
+
+def step_folders(run: Path) -> list[Path]:
+    """The run's step folders, oldest first (the complete ones: see `clean_checkpoints`)."""
+    try:
+        entries = list(os.scandir(run / CHECKPOINTS))
+    except FileNotFoundError:
+        return []
+    named = [(_order(e.name), Path(e.path)) for e in entries if e.is_dir(follow_symlinks=False)]
+    return [path for order, path in sorted((o, p) for o, p in named if o is not None)]
+
+
+def last_checkpoint(run: Path) -> Path | None:
+    """The folder of the run's last complete training state, to pass to `load_state`.
+
+    That is the step folder `checkpoints/last.json` names; for a run saved before step folders
+    existed, the run folder itself when it holds `STATE_META`; None when the run saved no state.
+
+    Raises:
+        ValueError: the pointer is unreadable or names no step folder (edited or damaged by hand:
+            the writers never leave it so).
     """
+    pointer = run / CHECKPOINTS / LAST
+    try:
+        name = json.loads(pointer.read_text())["checkpoint"]
+    except FileNotFoundError:
+        return run if (run / STATE_META).is_file() else None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{pointer} is not a checkpoint pointer ({exc!r})") from None
+    folder = run / CHECKPOINTS / str(name)
+    if _order(str(name)) is None or not folder.is_dir():
+        raise ValueError(f"{pointer} names {name!r}, which is no step folder of {run}")
+    return folder
+
+
+def clean_checkpoints(run: Path) -> list[Path]:
+    """Remove what writers of the run that died left in `checkpoints/`: their temporary
+    folders, and the step folders after the one the pointer names (renamed into place, but the
+    writer died before the pointer named them; without a pointer, every step folder). Call it
+    before a run resumes, while no writer of the run is alive; returns what was removed.
+    """
+    removed = remove_stale_temporaries(run / CHECKPOINTS)
+    last = last_checkpoint(run)
+    folders = step_folders(run)
+    start = folders.index(last) + 1 if last in folders else 0
+    for folder in folders[start:]:
+        shutil.rmtree(folder)
+        removed.append(folder)
+    return removed
+
+
+def save_state(state: TrainState, run: Path, model_cfg: TinyWAMConfig, cfg: TrainConfig) -> Path:
+    """Write the resumable state as the step folder of its stage and step, point the run's
+    pointer at it, then delete the step folders older than the newest `cfg.keep_checkpoints`.
+
+    The two files of a step folder must agree (tensors of step k with the JSON of step k), and
+    the folder appears only once both are complete (module docstring). A step folder that exists
+    already is complete and holds this very state (a resumed run stopped again where it was
+    saved; runs are deterministic), so it is pointed to as it is. Returns the step folder.
+    """
+    if cfg.keep_checkpoints < 1:
+        raise ValueError(f"keep_checkpoints must be at least 1, not {cfg.keep_checkpoints}")
+    folder = run / CHECKPOINTS / checkpoint_name(state.stage, state.step)
+    if not folder.is_dir():
+        atomic_create_folder(folder, functools.partial(_write_state, state, model_cfg, cfg))
+    pointer = {"checkpoint": folder.name, "stage": state.stage, "step": state.step}
+    atomic_write_json(run / CHECKPOINTS / LAST, pointer)
+    folders = step_folders(run)
+    for old in folders[: max(folders.index(folder) + 1 - cfg.keep_checkpoints, 0)]:
+        shutil.rmtree(old)  # older than the pointer's: never read, so its removal may be torn
+    return folder
+
+
+def _write_state(
+    state: TrainState, model_cfg: TinyWAMConfig, cfg: TrainConfig, folder: Path
+) -> None:
+    """Fill a (temporary) step folder with `STATE_FILE` and `STATE_META`."""
     tensors = {
         f"net.{k}": v.detach().clone().contiguous() for k, v in state.net.state_dict().items()
     }
@@ -157,23 +271,19 @@ def save_state(
         "model": to_dict(model_cfg),
         "train": to_dict(cfg),
     }
-
-    def write(folder: Path) -> None:
-        save_file(tensors, str(folder / STATE_FILE))
-        (folder / STATE_META).write_text(json.dumps(meta, indent=1))
-
-    atomic_write_folder(directory, write, keep_other_entries=True)
+    save_file(tensors, str(folder / STATE_FILE))
+    (folder / STATE_META).write_text(json.dumps(meta, indent=1))
 
 
-def append_log(directory: Path, record: dict[str, Any]) -> None:
-    """Append one validation record to the run's log; opened per record because checkpoint
-    writes replace the run folder, so a handle held across them could point at an old copy."""
-    with (directory / LOG_FILE).open("a") as fh:
+def append_log(run: Path, record: dict[str, Any]) -> None:
+    """Append one validation record to the run's log (opened per record: nothing holds the file
+    between validations, and a crash loses at most the line being written)."""
+    with (run / LOG_FILE).open("a") as fh:
         fh.write(json.dumps(record) + "\n")
 
 
 def load_state(directory: Path) -> tuple[TrainState, TinyWAMConfig, TrainConfig]:
-    """Inverse of `save_state`."""
+    """Inverse of `save_state`: the state in `directory`, a step folder (`last_checkpoint`)."""
     meta = json.loads((directory / STATE_META).read_text())
     tensors = load_file(str(directory / STATE_FILE))
     model_cfg = from_dict(TinyWAMConfig, meta["model"])

@@ -30,7 +30,6 @@ from __future__ import annotations
 import copy
 import functools
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -40,7 +39,7 @@ import torch
 from torch import Tensor
 from tqdm.auto import tqdm
 
-from wcd.base.atomic import atomic_write_folder, remove_stale_temporaries
+from wcd.base.atomic import atomic_create_folder, remove_stale_temporaries
 from wcd.base.seeds import derive_seed
 from wcd.config import to_dict
 from wcd.wam.tiny.batches import (
@@ -54,9 +53,10 @@ from wcd.wam.tiny.batches import (
 )
 from wcd.wam.tiny.checkpoint import (
     LOG_FILE,
-    STATE_META,
     TrainState,
     append_log,
+    clean_checkpoints,
+    last_checkpoint,
     load_state,
     make_optimizer,
     save_model,
@@ -167,9 +167,12 @@ def train(
     Args:
         demos: the demonstrations (`load_demos`).
         cfg: the training config.
-        out: the run directory: the resumable state, `log.jsonl` and the final model go there.
+        out: the run folder: the resumable state (`checkpoints/`, see `wcd.wam.tiny.checkpoint`),
+            `log.jsonl`, the snapshots and the final model go there.
         model_cfg: the architecture (default: `TinyWAMConfig` over the demos' tasks).
-        resume: continue from `out`'s last saved state if there is one (its configs win).
+        resume: continue from `out`'s last saved state if there is one (its configs win). A
+            folder that holds a run's state must be resumed: a fresh run there raises a
+            ValueError, since its step folders would mix with the old run's.
         progress: show tqdm progress bars.
         stop_after: stop (after saving the state) once this many steps of the whole run are
             done, counting AE steps then WAM steps: an interruption, for tests.
@@ -180,15 +183,18 @@ def train(
         The trained network (EMA weights), in eval mode.
     """
     out = Path(out)
-    # a checkpoint write that died leaves its temporary folder beside `out` (or, between the
-    # renames of a swap, `out` moved aside): clean up, or put it back, before looking at `out`
-    remove_stale_temporaries(Path(os.path.realpath(out)).parent)
+    saved = last_checkpoint(out)
+    if saved is not None and not resume:
+        raise ValueError(f"{out} already holds a run (state in {saved}): resume it instead")
     out.mkdir(parents=True, exist_ok=True)
+    # what writers that died left: temporary folders, a step folder the pointer never named
+    clean_checkpoints(out)
+    remove_stale_temporaries(out / SNAPSHOTS)
     (out / LOG_FILE).touch()
     torch.set_num_threads(cfg.threads)
     state: TrainState | None = None
-    if resume and (out / STATE_META).exists():
-        state, model_cfg, saved_cfg = load_state(out)
+    if saved is not None:
+        state, model_cfg, saved_cfg = load_state(saved)
         if saved_cfg != cfg:
             changed = [k for k, v in to_dict(cfg).items() if to_dict(saved_cfg)[k] != v]
             print(f"resuming with the saved training config (ignoring changes to {changed})")
@@ -304,12 +310,7 @@ def train(
                 _write_due_snapshots(state, out, cfg, split, meta)
         bar.close()
     net = _ema_model(state)
-    # weights and config as one unit: a reader never loads weights with another run's config
-    atomic_write_folder(
-        out,
-        lambda folder: save_model(net, folder, extra=_model_meta(state, cfg, split, meta)),
-        keep_other_entries=True,
-    )
+    save_model(net, out, extra=_model_meta(state, cfg, split, meta))  # each file atomically
     return net.eval()
 
 
@@ -358,6 +359,6 @@ def _write_due_snapshots(
         folder = snapshot_folder(out, minutes)
         if state.wall >= 60 * minutes and not folder.exists():
             net = _ema_model(state)
-            folder.parent.mkdir(exist_ok=True)
             extra = _model_meta(state, cfg, split, meta)
-            atomic_write_folder(folder, functools.partial(_save_into, net, extra))
+            # the whole folder or none: a snapshot that exists is never written again
+            atomic_create_folder(folder, functools.partial(_save_into, net, extra))

@@ -60,7 +60,12 @@ class TrainConfig:
     val_batches: int = 4
     """Fixed batches per validation."""
     checkpoint_every: int = 500
-    """Write the resumable training state every this many steps."""
+    """Write the resumable training state every this many steps, as a step folder of the run's
+    `checkpoints/` (`wcd.wam.tiny.checkpoint`)."""
+    keep_checkpoints: int = 2
+    """Step folders kept, the newest (at least 1); each holds the weights, EMA weights and
+    optimizer moments, about 4x the model. Two, so that one damaged on the disk after its save
+    still leaves one to resume from."""
     snapshot_minutes: tuple[float, ...] = ()
     """Also export the model (EMA weights) to `snapshots/<m>min` in the run folder when its
     training time first passes each of these minutes (WAM stage only); for a quality-against-time
