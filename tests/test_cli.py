@@ -8,10 +8,12 @@ import pytest
 from wcd.cli import VERBS, main
 from wcd.config import (
     LATER,
+    POSITIONAL,
     add_config_args,
     config_from_args,
     field_docs,
     from_dict,
+    normalize_options,
     stored_dict,
     to_dict,
 )
@@ -127,3 +129,38 @@ def test_version_and_python_dash_m(capsys) -> None:
         [sys.executable, "-m", "wcd", "--version"], capture_output=True, text=True, timeout=60
     )
     assert done.returncode == 0 and done.stdout.strip() == f"wcd {wcd.__version__}"
+
+
+@dataclass(frozen=True)
+class Verb:
+    root: str = field(metadata=POSITIONAL)
+    """A folder."""
+    out: str | None = None
+    """Where to."""
+    no_progress: bool = False
+    """No bar."""
+    cfg: Outer = field(default_factory=Outer)
+    """Nested settings."""
+
+
+@dataclass(frozen=True)
+class Needs:
+    data: str
+    """Required."""
+
+
+def test_a_verbs_own_fields_are_options_without_a_prefix() -> None:
+    parser = argparse.ArgumentParser()
+    add_config_args(parser, Verb)
+    argv = normalize_options(["r", "--no-progress", "--cfg.inner.depth", "2", "--out=x-y"])
+    assert argv == ["r", "--no_progress", "--cfg.inner.depth", "2", "--out=x-y"]
+    built = config_from_args(Verb, parser.parse_args(argv))
+    assert built == Verb(root="r", out="x-y", no_progress=True, cfg=Outer(inner=Inner(2)))
+    args = parser.parse_args(["r", "--no_progress", "false", "--out", "None"])
+    assert config_from_args(Verb, args) == Verb(root="r")
+    needs = argparse.ArgumentParser()
+    add_config_args(needs, Needs)
+    assert "--data STR" in needs.format_help() and "[required]" in needs.format_help()
+    with pytest.raises(SystemExit):
+        needs.parse_args([])
+    assert config_from_args(Needs, needs.parse_args(["--data", "d"])) == Needs("d")

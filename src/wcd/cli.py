@@ -1,9 +1,10 @@
 """The `wcd` command: one entry point with verbs.
 
 Each verb lives in its own module under `wcd.commands` with two functions,
-``add_arguments(parser)`` and ``run(args) -> int``. Modules are imported only when their verb
-runs, so ``wcd --help`` stays fast and a verb's optional dependencies (MuJoCo, websockets) are
-needed only by that verb.
+``add_arguments(parser)`` and ``run(args) -> int``, and its options are the fields of one frozen
+dataclass (`wcd.config`): ``--field`` for its own, ``--prefix.field`` for those of its nested
+configs. Modules are imported only when their verb runs, so ``wcd --help`` stays fast and a
+verb's optional dependencies (MuJoCo, websockets) are needed only by that verb.
 """
 
 from __future__ import annotations
@@ -39,13 +40,16 @@ class UserError(Exception):
     """An error caused by the user's input; printed as one line, without a traceback."""
 
 
-def parsed_config(cls: type[T], args: argparse.Namespace, prefix: str) -> T:
-    """The config `cls` from its ``--prefix.*`` options; a field the config refuses is a
-    `UserError` (one line naming it)."""
+def parsed_config(
+    cls: type[T], args: argparse.Namespace, prefix: str = "", base: T | None = None
+) -> T:
+    """The config `cls` from its ``--prefix.*`` options (a verb's own with the empty prefix),
+    starting from `base` where given; a field the config refuses is a `UserError` (one line
+    naming it)."""
     from wcd.config import config_from_args
 
     try:
-        return config_from_args(cls, args, prefix)
+        return config_from_args(cls, args, prefix, base)
     except (TypeError, ValueError) as exc:
         raise UserError(str(exc)) from None
 
@@ -76,7 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] not in VERBS:  # help, --version, or an unknown verb
         parser.parse_args(argv)  # prints help or the unknown-verb error, then exits
         return 2
-    verb, rest = argv[0], argv[1:]
+    from wcd.config import normalize_options
+
+    verb, rest = argv[0], normalize_options(argv[1:])
     module = importlib.import_module(VERBS[verb][0])
     verb_parser = argparse.ArgumentParser(prog=f"wcd {verb}", description=VERBS[verb][1])
     module.add_arguments(verb_parser)

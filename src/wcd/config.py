@@ -3,7 +3,11 @@
 Every config in WCD is a frozen dataclass whose fields carry an attribute docstring (a string
 literal right below the field). `add_config_args` turns such a class, nested dataclasses
 included, into ``--prefix.field`` options whose help text is that docstring, and
-`config_from_args` builds the instance back from the parsed namespace.
+`config_from_args` builds the instance back from the parsed namespace. Every verb of `wcd` is
+one such class: its own fields are ``--field`` (the empty prefix), its nested configs
+``--prefix.field``. Option names are the field names; ``-`` and ``_`` are the same in them
+(`normalize_options`). Tuples are comma-separated, booleans take true/false or stand alone for
+true, ``None`` sets an optional field to None. docs/configs.md compares this with tyro.
 
 A field added after configs of its class were first stored carries `LATER` as its metadata:
 `stored_dict` leaves it out while it holds its default, so that a config stored before the field
@@ -31,6 +35,26 @@ T = TypeVar("T", bound="DataclassInstance")
 
 LATER: types.MappingProxyType[str, bool] = types.MappingProxyType({"later": True})
 """Field metadata of a field added after configs of its class were stored (see `stored_dict`)."""
+
+POSITIONAL: types.MappingProxyType[str, bool] = types.MappingProxyType({"positional": True})
+"""Field metadata of a verb's field given without its option name (``wcd report RESULTS``)."""
+
+
+def option_name(prefix: str, name: str) -> str:
+    """The option (without ``--``) and the namespace key of field `name` under `prefix`."""
+    return f"{prefix}.{name}" if prefix else name
+
+
+def normalize_options(argv: list[str]) -> list[str]:
+    """`argv` with ``-`` read as ``_`` in option names: ``--no-progress`` is ``--no_progress``,
+    ``--sweep.max-steps`` is ``--sweep.max_steps``. Values and ``-h`` are left as they are."""
+    out = []
+    for token in argv:
+        if token.startswith("--") and len(token) > 2:
+            name, eq, value = token[2:].partition("=")
+            token = "--" + name.replace("-", "_") + eq + value
+        out.append(token)
+    return out
 
 
 @functools.cache
@@ -68,7 +92,7 @@ def _is_dataclass_type(tp: Any) -> typing.TypeGuard[type[DataclassInstance]]:
 
 
 def _scalar_parser(tp: Any) -> tuple[Any, dict[str, Any]]:
-    """The argparse `type` and extra kwargs for a scalar annotation."""
+    """The argparse `type` and extra kwargs (choices, metavar) for a scalar annotation."""
     origin = typing.get_origin(tp)
     if origin is typing.Literal:
         choices = typing.get_args(tp)
@@ -80,13 +104,21 @@ def _scalar_parser(tp: Any) -> tuple[Any, dict[str, Any]]:
         def parse_optional(text: str) -> Any:
             return None if text.lower() == "none" else inner(text)
 
+        parse_optional.__name__ = getattr(inner, "__name__", "value")
         return parse_optional, extra
     if origin is tuple:
         (elem,) = {a for a in typing.get_args(tp) if a is not Ellipsis}
-        return (lambda text: tuple(elem(x) for x in text.split(",") if x)), {}
+        parse_elem, _ = _scalar_parser(elem)
+
+        def parse_tuple(text: str) -> tuple[Any, ...]:
+            return tuple(parse_elem(x.strip()) for x in text.split(",") if x.strip())
+
+        parse_tuple.__name__ = f"comma-separated {getattr(elem, '__name__', 'value')}"
+        name = getattr(elem, "__name__", "X").upper()
+        return parse_tuple, {"metavar": f"{name},..."}
     if tp is bool:
         return _parse_bool, {}
-    return tp, {}
+    return tp, {"metavar": getattr(tp, "__name__", "VALUE").upper()}
 
 
 def _parse_bool(text: str) -> bool:
@@ -99,52 +131,77 @@ def _parse_bool(text: str) -> bool:
 
 
 def add_config_args(
-    parser: argparse.ArgumentParser, cls: type[DataclassInstance], prefix: str
+    parser: argparse.ArgumentParser, cls: type[DataclassInstance], prefix: str = ""
 ) -> None:
-    """Add one ``--{prefix}.{field}`` option per (nested) field of the dataclass `cls`.
+    """Add one ``--{prefix}.{field}`` option per (nested) field of the dataclass `cls`
+    (``--{field}`` where `prefix` is empty).
 
     Defaults are left unset (None) so that only the options given on the command line override
-    the defaults of the dataclass.
+    the defaults of the dataclass; a field without a default is a required option, a
+    `POSITIONAL` one an argument without an option name.
     """
     hints = _resolved_hints(cls)
     docs = field_docs(cls)
-    group = parser.add_argument_group(f"{prefix} ({cls.__name__})")
+    title = f"{prefix} ({cls.__name__})" if prefix else f"options ({cls.__name__})"
+    group = parser.add_argument_group(title)
     for f in dataclasses.fields(cls):
         tp = hints[f.name]
-        name = f"{prefix}.{f.name}"
+        name = option_name(prefix, f.name)
         if _is_dataclass_type(tp):
             add_config_args(parser, tp, name)
             continue
         parse, extra = _scalar_parser(tp)
-        default = f.default if f.default is not dataclasses.MISSING else "(required)"
+        default = _default(f)
+        doc = docs.get(f.name, "")
+        if f.metadata.get("positional"):
+            kwargs: dict[str, Any] = {"nargs": "?"} if default is not dataclasses.MISSING else {}
+            extra = {**extra, "metavar": name.upper()}
+            group.add_argument(name, type=parse, help=_escaped(doc), **kwargs, **extra)
+            continue
+        if tp is bool:  # --flag alone is true; --flag false also works
+            extra = {**extra, "nargs": "?", "const": True, "metavar": "BOOL"}
+        required = default is dataclasses.MISSING
         group.add_argument(
             f"--{name}",
             dest=name,
             type=parse,
             default=None,
-            # argparse formats help with %-interpolation: a literal % in a docstring must be doubled
-            help=f"{docs.get(f.name, '')} [default: {default}]".replace("%", "%%"),
+            required=required,
+            help=_escaped(f"{doc} [{'required' if required else f'default: {_shown(default)}'}]"),
             **extra,
         )
 
 
+def _escaped(text: str) -> str:
+    """argparse formats help with %-interpolation: a literal % must be doubled."""
+    return text.replace("%", "%%")
+
+
+def _shown(value: Any) -> str:
+    """A default as the command line writes it: tuples comma-separated."""
+    if isinstance(value, tuple):
+        return ",".join(map(str, value)) or "(empty)"
+    return str(value)
+
+
 def config_from_args(
-    cls: type[T], args: argparse.Namespace, prefix: str, base: T | None = None
+    cls: type[T], args: argparse.Namespace, prefix: str = "", base: T | None = None
 ) -> T:
     """Build `cls` from parsed options, starting from `base` (or the class defaults)."""
     hints = _resolved_hints(cls)
-    current = base if base is not None else cls()
     changes: dict[str, Any] = {}
     for f in dataclasses.fields(cls):
-        name = f"{prefix}.{f.name}"
+        name = option_name(prefix, f.name)
         tp = hints[f.name]
         if _is_dataclass_type(tp):
-            changes[f.name] = config_from_args(tp, args, name, getattr(current, f.name))
+            inner = getattr(base, f.name) if base is not None else _default(f)
+            inner = None if inner is dataclasses.MISSING else inner
+            changes[f.name] = config_from_args(tp, args, name, inner)
             continue
         value = getattr(args, name, None)
         if value is not None:
             changes[f.name] = value
-    return dataclasses.replace(current, **changes)
+    return dataclasses.replace(base, **changes) if base is not None else cls(**changes)
 
 
 def to_dict(config: Any) -> dict[str, Any]:
