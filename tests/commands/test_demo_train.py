@@ -27,7 +27,7 @@ def test_demo_runs_both_planners_and_writes_a_picture_per_episode(tmp_path, caps
             "wcd,demo-progress",
             "--n",
             "2",
-            "--max-steps",
+            "--max_steps",
             "16",
             "--out",
             str(tmp_path),
@@ -55,7 +55,7 @@ def test_demo_refuses_bad_selectors_before_running(tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     assert "--selectors" in err and "'best'" in err and "reads the simulator" in err
     missing = tmp_path / "none.safetensors"
-    args = ["demo", "--selectors", "demo-progress", "--progress-head", str(missing)]
+    args = ["demo", "--selectors", "demo-progress", "--progress_head", str(missing)]
     assert main([*args, "--out", str(tmp_path)]) == 2
     assert "none.safetensors" in capsys.readouterr().err
     assert not list(tmp_path.glob("*.png"))
@@ -65,6 +65,9 @@ def test_demo_refuses_a_task_the_model_does_not_know(tmp_path, capsys) -> None:
     if not (REFERENCE_DIR / WEIGHTS_FILE).exists():
         pytest.skip("no reference checkpoint")
     assert main(["demo", "--tasks", "assembly", "--out", str(tmp_path)]) == 2
+    assert "not on assembly" in capsys.readouterr().err
+    # a task set, as wcd eval's --sweep.tasks takes it
+    assert main(["demo", "--tasks", "mt50", "--out", str(tmp_path)]) == 2
     assert "not on assembly" in capsys.readouterr().err
 
 

@@ -36,7 +36,7 @@ def test_the_verb_trains_and_writes_a_head_that_loads_on_the_backbone(tmp_path, 
 
     data = tiny_dataset(tmp_path / "ds")
     out = tmp_path / "head.safetensors"
-    argv = ["progress-head", "--data", str(data), "--out", str(out), "--no-progress"]
+    argv = ["progress-head", "--data", str(data), "--out", str(out), "--no_progress"]
     argv += ["--head.steps", "3", "--head.batch", "8", "--head.hidden", "8"]
     assert main([*argv, "--head.validation", "0.5", "--threads", "1"]) == 0
     text = capsys.readouterr().out

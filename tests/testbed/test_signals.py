@@ -95,10 +95,10 @@ def test_the_score_command_takes_a_head_checked_against_the_testbeds_backbone(tm
     save_progress_head(monotone_head(tasks=reference_tasks()), good, ProgressHeadConfig(hidden=8))
     reordered = tuple(reversed(reference_tasks()))
     save_progress_head(monotone_head(tasks=reordered), bad, ProgressHeadConfig(hidden=8))
-    assert main(["testbed", "score", str(root), "--progress-head", str(good)]) == 0
+    assert main(["testbed", "score", str(root), "--progress_head", str(good)]) == 0
     out = capsys.readouterr().out
     assert "demo-progress" in out and "wcd-progress" in out
-    assert main(["testbed", "score", str(root), "--progress-head", str(bad)]) == 2
+    assert main(["testbed", "score", str(root), "--progress_head", str(bad)]) == 2
     assert "in this order" in capsys.readouterr().err
 
 
@@ -111,8 +111,8 @@ def test_the_score_command_scores_wcd_progress_at_each_weight(tmp_path, capsys):
         monotone_head(tasks=reference_tasks()), head_path, ProgressHeadConfig(hidden=8)
     )
     metrics = tmp_path / "metrics.json"
-    args = ["testbed", "score", str(root), "--progress-head", str(head_path)]
-    assert main([*args, "--progress-weights", "0,100", "--json", str(metrics)]) == 0
+    args = ["testbed", "score", str(root), "--progress_head", str(head_path)]
+    assert main([*args, "--progress_weights", "0,100", "--json", str(metrics)]) == 0
     rules = json.loads(metrics.read_text())["rules"]
     # weight 0 is WCD's fused score (candidate 0, a success); a large weight follows the head
     # to candidate 1, the one failing branch
@@ -120,7 +120,9 @@ def test_the_score_command_scores_wcd_progress_at_each_weight(tmp_path, capsys):
     assert rules["wcd"]["gain"]["mean"] == pytest.approx(1 / 3)
     assert rules["wcd-progress@100"]["gain"]["mean"] == pytest.approx(-2 / 3)
     assert "wcd-progress@100" in capsys.readouterr().out
-    assert main([*args[:3], "--progress-weights", "1"]) == 2
-    assert "needs --progress-head" in capsys.readouterr().err
-    assert main([*args, "--progress-weights", "1,x"]) == 2
-    assert main([*args, "--progress-weights", "nan"]) == 2
+    assert main([*args[:3], "--progress_weights", "1"]) == 2
+    assert "needs --progress_head" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # not a number: the parser refuses it
+        main([*args, "--progress_weights", "1,x"])
+    assert exc.value.code == 2
+    assert main([*args, "--progress_weights", "nan"]) == 2

@@ -17,7 +17,6 @@ over `--repeats` cycles after one warm-up cycle each.
                 state
     wcd-pre-fast WCD before warm-up with the cheap surprisal (`CHEAP_SURPRISAL`) and a deferred
                 predictor update
-    wcd-post-ovl WCD after warm-up, the predictor's update overlapped with the next sampling
     wcd-post-dfr WCD after warm-up with a deferred predictor update: it trains after the
                 decision, while the chunk would execute (here: the next cycle's set-up)
 
@@ -39,6 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from wcd.config import add_config_args, config_from_args
 from wcd.online.predictor import PredictorConfig
 from wcd.planner import Planner, PlannerConfig
 from wcd.scores.surprisal import SurprisalConfig
@@ -62,17 +62,26 @@ PARTS = (
 CURVE_NS = (1, 2, 4, 8, 16, 32)
 
 
+@dataclass(frozen=True)
+class LatencyArgs:
+    """Options of ``wcd bench latency``."""
+
+    threads: int = 1
+    """Torch threads."""
+    repeats: int = 20
+    """Timed cycles."""
+    task: str = "drawer-close"
+    """Meta-World task."""
+    checkpoint: str | None = None
+    """TinyWAM folder; None: the shipped reference."""
+    curve: tuple[int, ...] = CURVE_NS
+    """N of the cost curve."""
+    no_lingbot: bool = False
+    """Skip LingBot-VA even if its source is present."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--threads", type=int, default=1, help="torch threads [%(default)s]")
-    parser.add_argument("--repeats", type=int, default=20, help="timed cycles [%(default)s]")
-    parser.add_argument("--task", default="drawer-close", help="Meta-World task [%(default)s]")
-    parser.add_argument("--checkpoint", default=None, help="TinyWAM folder [the reference]")
-    parser.add_argument(
-        "--curve", default=",".join(map(str, CURVE_NS)), help="N of the cost curve [%(default)s]"
-    )
-    parser.add_argument(
-        "--no-lingbot", action="store_true", help="skip LingBot-VA even if its source is present"
-    )
+    add_config_args(parser, LatencyArgs)
 
 
 @dataclass
@@ -290,7 +299,6 @@ def configurations(
             "wcd-pre-fast",
             Planner(wam, wcd(8, warm=False, surprisal=CHEAP_SURPRISAL, update="deferred")),
         ),
-        Config("wcd-post-ovl", Planner(wam, wcd(8, warm=True, update="overlapped"))),
         Config("wcd-post-dfr", Planner(wam, wcd(8, warm=True, update="deferred"))),
     ]
     if hindsight is not None:
@@ -309,7 +317,6 @@ def ratios(medians: dict[str, float], prefix: str = "") -> dict[str, float]:
         "wcd_postwarm_over_bestof8": ("wcd-postwarm", "bestof8"),
         "oracle_over_bestof8": ("oracle", "bestof8"),
         "wcd_prewarm_fast_over_bestof8": ("wcd-pre-fast", "bestof8"),
-        "wcd_postwarm_overlapped_over_bestof8": ("wcd-post-ovl", "bestof8"),
         "wcd_postwarm_deferred_over_bestof8": ("wcd-post-dfr", "bestof8"),
     }
     return {
@@ -319,7 +326,8 @@ def ratios(medians: dict[str, float], prefix: str = "") -> dict[str, float]:
     }
 
 
-def run(args: argparse.Namespace) -> int:
+def run(namespace: argparse.Namespace) -> int:
+    args = config_from_args(LatencyArgs, namespace)
     torch.set_num_threads(args.threads)
     from wcd.rollout.agents import make_env
     from wcd.rollout.branching import BranchHindsight
@@ -341,7 +349,7 @@ def run(args: argparse.Namespace) -> int:
     for name, value in ratios(medians).items():
         print(f"ratio {name} {value:.3f}")
 
-    ns = [int(x) for x in args.curve.split(",") if x]
+    ns = list(args.curve)
     curve = [Config(f"plain N={n}", Planner(wam, plain(n))) for n in ns]
     curve += [Config(f"wcd-post N={n}", Planner(wam, wcd(n, warm=True))) for n in ns]
     for c in curve[len(ns) :]:
@@ -360,5 +368,5 @@ def run(args: argparse.Namespace) -> int:
     if not args.no_lingbot:
         from wcd.bench.lingbot_latency import run_lingbot
 
-        run_lingbot(args)
+        run_lingbot(args.repeats)
     return 0

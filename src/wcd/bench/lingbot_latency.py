@@ -9,8 +9,6 @@ simulator renders for it here. Ratios are printed with a ``lingbot_`` prefix.
 
 from __future__ import annotations
 
-import argparse
-
 import torch
 
 from wcd.bench.latency import (
@@ -27,7 +25,8 @@ from wcd.wam.protocol import Observation
 TASK = "stack the blocks"
 
 
-def run_lingbot(args: argparse.Namespace) -> None:
+def run_lingbot(repeats: int) -> None:
+    """The LingBot-VA cycles, `repeats` // 2 (at least 5) of each."""
     if lingbot_source() is None:
         print("\nlingbot: skipped (LingBot-VA's source is absent; set WCD_LINGBOT_SRC)")
         return
@@ -52,7 +51,7 @@ def run_lingbot(args: argparse.Namespace) -> None:
         executed=None,
     )
     configs = configurations(wam, obs, TASK)
-    repeats = max(5, args.repeats // 2)
+    repeats = max(5, repeats // 2)
     measure(configs, obs, TASK, repeats, "lingbot cycles")
     print(f"\n{wam.spec.name} (tiny random LingBot-VA), {repeats} cycles")
     probe = configs[1].planner

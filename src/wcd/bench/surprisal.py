@@ -17,10 +17,12 @@ import argparse
 import math
 import statistics
 import time
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
+from wcd.config import add_config_args, config_from_args
 from wcd.flow import FlowSchedule
 from wcd.planner import Planner, PlannerConfig
 from wcd.scores import SurprisalAccumulator, SurprisalConfig, draw_probes, replay_surprisal
@@ -28,10 +30,20 @@ from wcd.testing import GaussianFlowWAM, LinearWorld
 from wcd.wam import Observation, propose
 
 
+@dataclass(frozen=True)
+class SurprisalArgs:
+    """Options of ``wcd bench surprisal``."""
+
+    trials: int = 100
+    """Probe draws per spread estimate."""
+    repeats: int = 20
+    """Timed decision steps per variant."""
+    threads: int = 2
+    """Torch threads."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--trials", type=int, default=100, help="probe draws per spread estimate")
-    parser.add_argument("--repeats", type=int, default=20, help="timed decision steps per variant")
-    parser.add_argument("--threads", type=int, default=2, help="torch threads")
+    add_config_args(parser, SurprisalArgs)
 
 
 def _noise(n: int, shape: tuple[int, ...], seed: int) -> Tensor:
@@ -211,7 +223,8 @@ def step_cost(model: GaussianFlowWAM, n: int, repeats: int, probes: int = 1) -> 
     return {name: statistics.median(t) for name, t in times.items()}
 
 
-def run(args: argparse.Namespace) -> int:
+def run(namespace: argparse.Namespace) -> int:
+    args = config_from_args(SurprisalArgs, namespace)
     torch.set_num_threads(args.threads)
     print("1. exact-trace surprisal vs -log p_data of the sample (max relative error, 16 samples)")
     conv = convergence()

@@ -13,51 +13,59 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+from dataclasses import dataclass
+from typing import Literal
 
-from wcd.cli import UserError
+from wcd.cli import UserError, parsed_config
+from wcd.config import add_config_args
+
+
+@dataclass(frozen=True)
+class ClientArgs:
+    """Options of ``wcd client``."""
+
+    host: str = "127.0.0.1"
+    """The server's host."""
+    port: int = 8000
+    """The server's port."""
+    api_key: str | None = None
+    """API key; None: $WCD_API_KEY if set."""
+    task: str = "drawer-close"
+    """The Meta-World task."""
+    scene: Literal["easy", "hard"] = "easy"
+    """The scene: easy or hard."""
+    seeds: tuple[int, ...] = (0,)
+    """Episode seeds, one episode each."""
+    max_steps: int | None = None
+    """Environment step budget of an episode; None: the environment's."""
+    timeout: float = 30.0
+    """Seconds to wait for the server."""
+    dialect: Literal["wcd", "lingbot"] = "wcd"
+    """Our messages, or LingBot-VA's (as its RoboTwin client sends them)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``wcd client``."""
-    parser.add_argument("--host", default="127.0.0.1", help="[default: %(default)s]")
-    parser.add_argument("--port", type=int, default=8000, help="[default: %(default)s]")
-    parser.add_argument("--api-key", default=None, help="API key [default: $WCD_API_KEY if set]")
-    parser.add_argument("--task", default="drawer-close", help="[default: %(default)s]")
-    parser.add_argument("--scene", default="easy", choices=("easy", "hard"))
-    parser.add_argument("--seeds", default="0", help="episode seeds [default: %(default)s]")
-    parser.add_argument(
-        "--max-steps", type=int, default=None, help="environment step budget [default: the env's]"
-    )
-    parser.add_argument(
-        "--timeout", type=float, default=30.0, help="seconds to wait for the server [default: 30]"
-    )
-    parser.add_argument(
-        "--dialect",
-        choices=("wcd", "lingbot"),
-        default="wcd",
-        help="our messages, or LingBot-VA's (as its RoboTwin client sends them) [default: wcd]",
-    )
+    add_config_args(parser, ClientArgs)
 
 
 def run(args: argparse.Namespace) -> int:
     from wcd.serve.client import PolicyClient, ServerError
     from wcd.serve.runtime import run_remote_episode
 
-    try:
-        seeds = [int(s) for s in args.seeds.split(",") if s.strip()]
-    except ValueError:
-        raise UserError(f"--seeds takes comma-separated integers, got {args.seeds!r}") from None
+    opts = parsed_config(ClientArgs, args)
+    seeds = opts.seeds
     from wcd.envs import MetaWorldEnv, UnknownTaskError
 
     try:
-        env = MetaWorldEnv(args.task)
+        env = MetaWorldEnv(opts.task)
     except (UnknownTaskError, ValueError) as exc:
         raise UserError(str(exc)) from None
-    key = args.api_key or os.environ.get("WCD_API_KEY")
+    key = opts.api_key or os.environ.get("WCD_API_KEY")
     try:
-        client = PolicyClient(args.host, args.port, api_key=key, connect_timeout=args.timeout)
+        client = PolicyClient(opts.host, opts.port, api_key=key, connect_timeout=opts.timeout)
     except OSError as exc:
-        raise UserError(f"cannot reach ws://{args.host}:{args.port}: {exc}") from None
+        raise UserError(f"cannot reach ws://{opts.host}:{opts.port}: {exc}") from None
     except Exception as exc:  # e.g. HTTP 401 on a wrong key
         raise UserError(f"the server refused the connection: {exc}") from None
     meta = client.metadata
@@ -67,14 +75,14 @@ def run(args: argparse.Namespace) -> int:
         for seed in seeds:
             try:
                 ep = run_remote_episode(
-                    client, env, seed, args.scene, dialect=args.dialect, max_steps=args.max_steps
+                    client, env, seed, opts.scene, dialect=opts.dialect, max_steps=opts.max_steps
                 )
             except ServerError as exc:
                 raise UserError(f"the server refused a request: {exc}") from None
             wins += ep.success
             rt = statistics.median(ep.round_trip_ms) if ep.round_trip_ms else float("nan")
             print(
-                f"  {args.task} {args.scene} seed {seed}: {'success' if ep.success else 'failure'} "
+                f"  {opts.task} {opts.scene} seed {seed}: {'success' if ep.success else 'failure'} "
                 f"in {ep.steps} steps, chosen {ep.chosen[:12]}{' ...' if len(ep.chosen) > 12 else ''}, "
                 f"median round trip {rt:.1f} ms",
                 flush=True,

@@ -13,40 +13,41 @@ from __future__ import annotations
 
 import argparse
 import os
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
 
 from wcd.cli import UserError
 from wcd.config import add_config_args, config_from_args
+from wcd.data.collection import CollectConfig
 
-if TYPE_CHECKING:
-    from wcd.data.collection import CollectConfig
+
+@dataclass(frozen=True)
+class CollectArgs:
+    """Options of ``wcd collect``."""
+
+    root: str
+    """Dataset folder (created or resumed)."""
+    workers: int = min(2, os.cpu_count() or 1)
+    """Worker processes (0: run in this process)."""
+    no_progress: bool = False
+    """Hide the progress bar."""
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    """What to collect."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``wcd collect``."""
-    from wcd.data.collection import CollectConfig
-
-    parser.add_argument("--root", required=True, help="dataset folder (created or resumed)")
-    parser.add_argument(
-        "--workers",
-        type=int,
-        default=min(2, os.cpu_count() or 1),
-        help="worker processes (0: run in this process) [default: %(default)s]",
-    )
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    add_config_args(parser, CollectConfig, "collect")
+    add_config_args(parser, CollectArgs)
 
 
-def _build_config(args: argparse.Namespace) -> CollectConfig:
-    from wcd.data.collection import CollectConfig
+def _build_config(args: argparse.Namespace) -> CollectArgs:
     from wcd.envs.tasks import UnknownTaskError, resolve_tasks
 
     try:
-        cfg = config_from_args(CollectConfig, args, "collect")
-        resolve_tasks(cfg.tasks)
+        opts = config_from_args(CollectArgs, args)
+        resolve_tasks(opts.collect.tasks)
     except (ValueError, UnknownTaskError) as exc:  # config validation: one clear line
         raise UserError(str(exc)) from None
-    return cfg
+    return opts
 
 
 def run(args: argparse.Namespace) -> int:
@@ -55,11 +56,12 @@ def run(args: argparse.Namespace) -> int:
     from wcd.data.format import DatasetError
     from wcd.envs.gl import RenderBackendError
 
-    cfg = _build_config(args)
-    if args.workers < 0:
-        raise UserError(f"--workers must be >= 0, got {args.workers}")
+    opts = _build_config(args)
+    cfg = opts.collect
+    if opts.workers < 0:
+        raise UserError(f"--workers must be >= 0, got {opts.workers}")
     try:
-        report = collect(cfg, args.root, workers=args.workers, progress=not args.no_progress)
+        report = collect(cfg, opts.root, workers=opts.workers, progress=not opts.no_progress)
     except (DatasetError, RenderBackendError) as exc:
         raise UserError(str(exc)) from None
     except CollectError as exc:
@@ -70,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         return 130
     if report.already_complete:
         print(
-            f"{args.root}: already complete ({len(report.tasks)} tasks x {cfg.episodes} episodes)"
+            f"{opts.root}: already complete ({len(report.tasks)} tasks x {cfg.episodes} episodes)"
         )
         return 0
     summary = report.summary
@@ -86,6 +88,6 @@ def run(args: argparse.Namespace) -> int:
         f"{summary.episodes} episodes, {summary.frames} frames in {report.root} "
         f"({size / 2**20:.1f} MiB); this run: {report.new_episodes} episodes, "
         f"{report.new_frames} frames in {report.seconds:.1f} s ({report.fps:.1f} frames/s, "
-        f"{args.workers} workers)"
+        f"{opts.workers} workers)"
     )
     return 0

@@ -12,7 +12,7 @@ step the last real frame, then per latent frame the executed candidate's imagina
 beside the real frame that arrived, and the candidates' scores with the executed one marked,
 against each candidate's error once the real future was known.
 
-A selector that reads the demonstration progress takes its head from ``--progress-head``, by
+A selector that reads the demonstration progress takes its head from ``--progress_head``, by
 default the ``progress_head.safetensors`` beside the checkpoint's weights (the reference ships
 one).
 """
@@ -22,105 +22,97 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from wcd.cli import UserError
+from wcd.cli import UserError, at_least, parsed_config
+from wcd.config import add_config_args
 
 if TYPE_CHECKING:
     from wcd.rollout.agents import DecisionLog
     from wcd.rollout.loop import Episode
 
 DEFAULT_TASKS = "door-open,button-press-topdown"
-DEFAULT_SELECTORS = "wcd,motion"
+DEFAULT_SELECTORS = ("wcd", "motion")
 """The paper's WCD and the reward-free selector the branch-outcome testbed ranked first
 (docs/results.md)."""
 
 
+@dataclass(frozen=True)
+class DemoArgs:
+    """Options of ``wcd demo``."""
+
+    tasks: str = DEFAULT_TASKS
+    """A task set (mt10, mt50) or comma-separated tasks, as `wcd eval --sweep.tasks`; each must
+    be one the checkpoint was trained on."""
+    scenes: tuple[str, ...] = ("easy", "hard")
+    """Scenes: easy and/or hard."""
+    seeds: tuple[int, ...] = (1000,)
+    """Episode seeds (every planner runs the same episodes)."""
+    selectors: tuple[str, ...] = DEFAULT_SELECTORS
+    """Distinct reward-free selectors run against Base, each with n candidates."""
+    n: int = 8
+    """The selectors' candidates per decision step (Base samples one)."""
+    progress_head: str | None = None
+    """Demonstration-progress head for demo-progress and wcd-progress; None: the checkpoint
+    folder's progress_head.safetensors."""
+    checkpoint: str | None = None
+    """A TinyWAM folder (model.safetensors + config.json); None: the shipped reference."""
+    max_steps: int | None = None
+    """Environment step budget of an episode; None: the environment's."""
+    out: str = "outputs/demo"
+    """Folder for the pictures."""
+    threads: int = 1
+    """Torch threads."""
+    no_pictures: bool = False
+    """Only print the table."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``wcd demo``."""
-    parser.add_argument(
-        "--tasks", default=DEFAULT_TASKS, help="comma-separated tasks [default: %(default)s]"
-    )
-    parser.add_argument("--scenes", default="easy,hard", help="[default: %(default)s]")
-    parser.add_argument("--seeds", default="1000", help="episode seeds [default: %(default)s]")
-    parser.add_argument(
-        "--selectors",
-        default=DEFAULT_SELECTORS,
-        help="comma-separated selectors run against Base, each with --n candidates "
-        "[default: %(default)s]",
-    )
-    parser.add_argument(
-        "--n", type=int, default=8, help="the selectors' candidates [default: %(default)s]"
-    )
-    parser.add_argument(
-        "--progress-head",
-        default=None,
-        help="demonstration-progress head for demo-progress and wcd-progress "
-        "[default: the checkpoint folder's progress_head.safetensors]",
-    )
-    parser.add_argument(
-        "--checkpoint",
-        default=None,
-        help="a TinyWAM folder (model.safetensors + config.json) [default: the reference]",
-    )
-    parser.add_argument(
-        "--max-steps", type=int, default=None, help="environment step budget [default: the env's]"
-    )
-    parser.add_argument(
-        "--out", default="outputs/demo", help="folder for the pictures [default: %(default)s]"
-    )
-    parser.add_argument(
-        "--threads", type=int, default=1, help="torch threads [default: %(default)s]"
-    )
-    parser.add_argument("--no-pictures", action="store_true", help="only print the table")
-
-
-def _split(text: str) -> list[str]:
-    return [t.strip() for t in text.split(",") if t.strip()]
+    add_config_args(parser, DemoArgs)
 
 
 def run(args: argparse.Namespace) -> int:
     import torch
 
     from wcd.decisions import selector_needs
+    from wcd.envs.tasks import UnknownTaskError, resolve_tasks
     from wcd.planner import Planner, PlannerConfig
     from wcd.rollout.agents import PlannerAgent, make_env
     from wcd.rollout.loop import run_episode
     from wcd.select import SELECTORS, SelectorName, make_selector
     from wcd.wam.tiny import load_model
 
-    torch.set_num_threads(max(1, args.threads))
+    opts = parsed_config(DemoArgs, args)
+    torch.set_num_threads(max(1, opts.threads))
     try:
-        wam = load_model(args.checkpoint)
-    except FileNotFoundError as exc:
+        wam = load_model(opts.checkpoint)
+        tasks = resolve_tasks(opts.tasks)
+    except (FileNotFoundError, UnknownTaskError) as exc:
         raise UserError(str(exc)) from None
-    tasks = _split(args.tasks)
     unknown = [t for t in tasks if t.removesuffix("-v3") not in wam.tasks]
     if unknown:
         raise UserError(
             f"the checkpoint was trained on {', '.join(wam.tasks)}; not on {', '.join(unknown)}"
         )
-    scenes = _split(args.scenes)
+    scenes = opts.scenes
     if not scenes or any(s not in ("easy", "hard") for s in scenes):
-        raise UserError(f"--scenes takes easy and/or hard, got {args.scenes!r}")
-    try:
-        seeds = [int(s) for s in _split(args.seeds)]
-    except ValueError:
-        raise UserError(f"--seeds takes comma-separated integers, got {args.seeds!r}") from None
-    if args.n < 1:
-        raise UserError(f"--n must be >= 1, got {args.n}")
-    selectors = _split(args.selectors)
+        raise UserError(f"--scenes takes easy and/or hard, got {','.join(scenes)!r}")
+    seeds = opts.seeds
+    at_least(opts.n, 1, "--n")
+    selectors = opts.selectors
     if not selectors or "base" in selectors or len(set(selectors)) < len(selectors):
         raise UserError(
-            f"--selectors takes distinct selectors to run against Base, got {args.selectors!r}"
+            f"--selectors takes distinct selectors to run against Base, got {','.join(selectors)!r}"
         )
 
-    out = Path(args.out)
-    if not args.no_pictures:
+    out = Path(opts.out)
+    if not opts.no_pictures:
         out.mkdir(parents=True, exist_ok=True)
-    keep = not args.no_pictures
-    head = _progress_head_path(args)
+    keep = not opts.no_pictures
+    head = _progress_head_path(opts)
     agents = {
         "base": PlannerAgent(
             Planner(wam, PlannerConfig(n_candidates=1, selector="random")), keep=keep
@@ -133,21 +125,21 @@ def run(args: argparse.Namespace) -> int:
             selector = cast(SelectorName, name)  # PlannerConfig refuses an unknown name
             reads_head = "demo_progress" in selector_needs(make_selector(name))
             config = PlannerConfig(
-                n_candidates=args.n, selector=selector, progress_head=head if reads_head else None
+                n_candidates=opts.n, selector=selector, progress_head=head if reads_head else None
             )
             agents[name] = PlannerAgent(Planner(wam, config), keep=keep)
         except (ValueError, FileNotFoundError) as exc:
             raise UserError(f"--selectors {name}: {exc}") from None
     rows: list[dict[str, Any]] = []
     t_start = time.perf_counter()
-    print(f"{wam.spec.name}: {', '.join(selectors)} (N = {args.n}) against Base (N = 1)")
+    print(f"{wam.spec.name}: {', '.join(selectors)} (N = {opts.n}) against Base (N = 1)")
     for task in tasks:
         env = make_env(wam, task)
         for scene in scenes:
             for seed in seeds:
                 row: dict[str, Any] = {"task": task, "scene": scene, "seed": seed}
                 for name, agent in agents.items():
-                    episode = run_episode(agent, env, seed, scene, max_steps=args.max_steps)
+                    episode = run_episode(agent, env, seed, scene, max_steps=opts.max_steps)
                     row[name] = (episode, agent.decisions)
                     if keep:
                         path = out / f"{task}-{scene}-{seed}-{name}.png"
@@ -158,20 +150,20 @@ def run(args: argparse.Namespace) -> int:
                 outcomes = "   ".join(f"{name}: {_outcome(row[name])}" for name in agents)
                 print(f"  {task:<22} {scene:<5} seed {seed:<5} {outcomes}", flush=True)
         env.close()
-    _table(rows, list(agents), args.n)
+    _table(rows, list(agents), opts.n)
     print(f"{time.perf_counter() - t_start:.0f} s", end="")
-    print(f"; pictures in {out}/" if not args.no_pictures else "")
+    print(f"; pictures in {out}/" if not opts.no_pictures else "")
     return 0
 
 
-def _progress_head_path(args: argparse.Namespace) -> str | None:
-    """--progress-head, else the checkpoint folder's head where it has one."""
+def _progress_head_path(opts: DemoArgs) -> str | None:
+    """--progress_head, else the checkpoint folder's head where it has one."""
     from wcd.scores.demo_progress import BESIDE_CHECKPOINT
     from wcd.wam.tiny import REFERENCE_DIR
 
-    if args.progress_head is not None:
-        return str(args.progress_head)
-    beside = Path(args.checkpoint or REFERENCE_DIR) / BESIDE_CHECKPOINT
+    if opts.progress_head is not None:
+        return str(opts.progress_head)
+    beside = Path(opts.checkpoint or REFERENCE_DIR) / BESIDE_CHECKPOINT
     return str(beside) if beside.exists() else None
 
 

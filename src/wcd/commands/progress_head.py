@@ -9,7 +9,7 @@ demonstration a latent frame lies (no environment reward), over the latents of t
 ``--checkpoint`` (default: the shipped reference) and with its task order. It is written as
 FILE and FILE's ``.json`` beside it, which hold the held-out accuracy. The selectors
 demo-progress and wcd-progress read it: ``wcd eval --sweep.planner.progress_head FILE``,
-``wcd serve --planner.progress_head FILE``, and ``wcd testbed score ROOT --progress-head FILE``
+``wcd serve --planner.progress_head FILE``, and ``wcd testbed score ROOT --progress_head FILE``
 measures it offline. Every ``--head.*`` option is a field of
 `wcd.scores.demo_progress.ProgressHeadConfig`, every ``--dataset.*`` one of `wcd.data.DataConfig`.
 """
@@ -18,53 +18,58 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass, field
 
 from wcd.cli import UserError, parsed_config
 from wcd.config import add_config_args
+from wcd.data.config import DataConfig
+from wcd.scores.demo_progress import ProgressHeadConfig
+
+
+@dataclass(frozen=True)
+class ProgressHeadArgs:
+    """Options of ``wcd progress-head``."""
+
+    data: str
+    """A LeRobot v3.0 dataset folder of demonstrations."""
+    out: str
+    """The head file, NAME.safetensors (NAME.json goes beside it)."""
+    checkpoint: str | None = None
+    """A TinyWAM folder; None: the shipped reference."""
+    threads: int | None = None
+    """Torch threads; None: torch's choice."""
+    no_progress: bool = False
+    """Hide the progress bars."""
+    head: ProgressHeadConfig = field(default_factory=ProgressHeadConfig)
+    """The head and its training."""
+    dataset: DataConfig = field(default_factory=DataConfig)
+    """Which features of the dataset are the image, state and action."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``wcd progress-head``."""
-    from wcd.data.config import DataConfig
-    from wcd.scores.demo_progress import ProgressHeadConfig
-
-    parser.add_argument(
-        "--data", required=True, help="a LeRobot v3.0 dataset folder of demonstrations"
-    )
-    parser.add_argument(
-        "--checkpoint", default=None, help="a TinyWAM folder [default: the reference checkpoint]"
-    )
-    parser.add_argument(
-        "--out", required=True, help="the head file, NAME.safetensors (NAME.json goes beside it)"
-    )
-    parser.add_argument(
-        "--threads", type=int, default=None, help="torch threads [default: torch's choice]"
-    )
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    add_config_args(parser, ProgressHeadConfig, "head")
-    add_config_args(parser, DataConfig, "dataset")
+    add_config_args(parser, ProgressHeadArgs)
 
 
 def run(args: argparse.Namespace) -> int:
     """Train and save the head; prints its held-out accuracy and where it is."""
     import torch
 
-    from wcd.data.config import DataConfig
-    from wcd.scores.demo_progress import ProgressHeadConfig, head_files, save_progress_head
+    from wcd.scores.demo_progress import head_files, save_progress_head
     from wcd.scores.demo_progress_train import train_progress_head
     from wcd.wam.tiny import load_model
     from wcd.wam.tiny.batches import load_demos
 
-    cfg = parsed_config(ProgressHeadConfig, args, "head")
-    data_cfg = parsed_config(DataConfig, args, "dataset")
+    opts = parsed_config(ProgressHeadArgs, args)
+    cfg, data_cfg = opts.head, opts.dataset
     try:
-        weights, meta = head_files(args.out)
+        weights, meta = head_files(opts.out)
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    if args.threads is not None:
-        torch.set_num_threads(max(1, args.threads))
+    if opts.threads is not None:
+        torch.set_num_threads(max(1, opts.threads))
     try:
-        wam = load_model(args.checkpoint)
+        wam = load_model(opts.checkpoint)
     except FileNotFoundError as exc:
         raise UserError(str(exc)) from None
     t0 = time.perf_counter()
@@ -72,22 +77,22 @@ def run(args: argparse.Namespace) -> int:
         from wcd.data import DemoDataset
 
         demos = load_demos(
-            DemoDataset(args.data, config=data_cfg),
+            DemoDataset(opts.data, config=data_cfg),
             wam.tasks,
-            progress=not args.no_progress,
+            progress=not opts.no_progress,
             image_size=wam.spec.frame_shape[0],
         )
     except Exception as exc:  # a missing or malformed folder: one line, not a traceback
-        raise UserError(f"cannot read the dataset {args.data}: {exc}") from None
+        raise UserError(f"cannot read the dataset {opts.data}: {exc}") from None
     print(
         f"loaded {demos.n_episodes} episodes, {len(demos.frames)} frames "
         f"in {time.perf_counter() - t0:.0f} s"
     )
-    head, accuracy = train_progress_head(wam, demos, cfg, progress=not args.no_progress)
+    head, accuracy = train_progress_head(wam, demos, cfg, progress=not opts.no_progress)
     extra = {
         "backbone": wam.spec.name,
-        "checkpoint": args.checkpoint,
-        "dataset": str(args.data),
+        "checkpoint": opts.checkpoint,
+        "dataset": str(opts.data),
         "episodes": demos.n_episodes,
     }
     save_progress_head(head, weights, cfg, accuracy, extra)

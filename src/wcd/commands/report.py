@@ -13,21 +13,33 @@ it holds every number.
 from __future__ import annotations
 
 import argparse
+from dataclasses import dataclass, field
 
-from wcd.cli import UserError
+from wcd.cli import UserError, parsed_config
+from wcd.config import POSITIONAL, add_config_args
+
+
+@dataclass(frozen=True)
+class ReportArgs:
+    """Options of ``wcd report``."""
+
+    results: str = field(metadata=POSITIONAL)
+    """A results folder written by wcd eval."""
+    out: str | None = None
+    """Report folder; None: RESULTS/report."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``wcd report``."""
-    parser.add_argument("results", help="a results folder written by wcd eval")
-    parser.add_argument("--out", default=None, help="report folder [default: RESULTS/report]")
+    add_config_args(parser, ReportArgs)
 
 
 def run(args: argparse.Namespace) -> int:
     from wcd.report import build_report
 
+    opts = parsed_config(ReportArgs, args)
     try:
-        path = build_report(args.results, args.out)
+        path = build_report(opts.results, opts.out)
     except FileNotFoundError as exc:
         raise UserError(str(exc)) from None
     print(path)

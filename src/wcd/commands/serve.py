@@ -4,7 +4,7 @@
     wcd serve --server.port 9000 --server.state_dir runs/state --planner.n_candidates 8
     WCD_API_KEY=... wcd serve --server.host 0.0.0.0    # exposed: require a key
     wcd serve --server.host 0.0.0.0 --server.api_key_file /etc/wcd/api-key
-    WCD_LINGBOT_SRC=~/lingbot-va wcd serve --backbone lingbot --lingbot-checkpoint ckpt/ \\
+    WCD_LINGBOT_SRC=~/lingbot-va wcd serve --backbone lingbot --lingbot_checkpoint ckpt/ \\
         --lingbot.guidance_scale 5
 
 Every connection gets its own planner session; what the predictor learns about a task is shared
@@ -22,13 +22,17 @@ import logging
 import os
 import signal
 from collections.abc import Mapping
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Literal
 
-from wcd.cli import UserError
+from wcd.cli import UserError, parsed_config
 from wcd.config import add_config_args, config_from_args
+from wcd.planner import PlannerConfig
+from wcd.serve.server import ServerConfig
+from wcd.wam.lingbot import LingBotConfig
 
 if TYPE_CHECKING:
-    from wcd.serve.server import PolicyServer, ServerConfig
+    from wcd.serve.server import PolicyServer
 
 API_KEY_ENV = "WCD_API_KEY"
 """Environment variable read for the API key when no ``--server.api_key(_file)`` is given."""
@@ -36,64 +40,54 @@ STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT)
 """Signals that stop the server gracefully (systemd and container runtimes send SIGTERM)."""
 
 
+@dataclass(frozen=True)
+class ServeArgs:
+    """Options of ``wcd serve``."""
+
+    backbone: Literal["tiny", "lingbot"] = "tiny"
+    """The built-in WAM or LingBot-VA (needs $WCD_LINGBOT_SRC)."""
+    checkpoint: str | None = None
+    """A TinyWAM folder; None: the shipped reference."""
+    lingbot_checkpoint: str | None = None
+    """A LingBot-VA checkpoint folder (--backbone lingbot)."""
+    device: str = "cuda"
+    """Device of the LingBot-VA model."""
+    threads: int | None = None
+    """Torch threads; None: torch's choice."""
+    server: ServerConfig = field(default_factory=ServerConfig)
+    """The server: address, API key, sessions, saved state."""
+    planner: PlannerConfig = field(default_factory=PlannerConfig)
+    """The planner every session runs."""
+    lingbot: LingBotConfig = field(default_factory=LingBotConfig)
+    """LingBot-VA's sampling (--backbone lingbot)."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``wcd serve``."""
-    from wcd.planner import PlannerConfig
-    from wcd.serve.server import ServerConfig
-    from wcd.wam.lingbot import LingBotConfig
-
-    parser.add_argument(
-        "--backbone",
-        choices=("tiny", "lingbot"),
-        default="tiny",
-        help="the built-in WAM or LingBot-VA (needs $WCD_LINGBOT_SRC) [default: %(default)s]",
-    )
-    parser.add_argument(
-        "--checkpoint", default=None, help="a TinyWAM folder [default: the reference checkpoint]"
-    )
-    parser.add_argument(
-        "--lingbot-checkpoint",
-        default=None,
-        help="a LingBot-VA checkpoint folder (--backbone lingbot)",
-    )
-    parser.add_argument(
-        "--device", default="cuda", help="device of the LingBot-VA model [default: %(default)s]"
-    )
-    parser.add_argument(
-        "--threads", type=int, default=None, help="torch threads [default: torch's choice]"
-    )
-    add_config_args(parser, ServerConfig, "server")
-    add_config_args(parser, PlannerConfig, "planner")
-    add_config_args(parser, LingBotConfig, "lingbot")
+    add_config_args(parser, ServeArgs)
 
 
-def load_backbone(args: argparse.Namespace) -> object:
+def load_backbone(opts: ServeArgs) -> object:
     """The backbone named on the command line."""
-    if args.backbone == "tiny":
+    if opts.backbone == "tiny":
         from wcd.wam.tiny import load_model
 
         try:
-            return load_model(args.checkpoint)
+            return load_model(opts.checkpoint)
         except FileNotFoundError as exc:
             raise UserError(str(exc)) from None
-    from wcd.wam.lingbot import LingBotConfig, lingbot_source, load_lingbot
+    from wcd.wam.lingbot import lingbot_source, load_lingbot
 
     if lingbot_source() is None:
         raise UserError("set WCD_LINGBOT_SRC to a checkout of github.com/Robbyant/lingbot-va")
-    if not args.lingbot_checkpoint:
-        raise UserError("--backbone lingbot needs --lingbot-checkpoint")
-    try:
-        cfg = config_from_args(LingBotConfig, args, "lingbot")
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
-    return load_lingbot(args.lingbot_checkpoint, cfg, device=args.device)
+    if not opts.lingbot_checkpoint:
+        raise UserError("--backbone lingbot needs --lingbot_checkpoint")
+    return load_lingbot(opts.lingbot_checkpoint, opts.lingbot, device=opts.device)
 
 
 def server_config(args: argparse.Namespace, environ: Mapping[str, str]) -> ServerConfig:
     """The ``--server.*`` options, with the API key from `environ` when no option names one."""
     from dataclasses import replace
-
-    from wcd.serve.server import ServerConfig
 
     try:
         cfg = config_from_args(ServerConfig, args, "server")
@@ -134,18 +128,15 @@ async def serve_until_signalled(server: PolicyServer) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from wcd.planner import PlannerConfig
     from wcd.serve.server import PolicyServer
 
-    if args.threads is not None:
-        torch.set_num_threads(max(1, args.threads))
+    opts = parsed_config(ServeArgs, args)
+    if opts.threads is not None:
+        torch.set_num_threads(max(1, opts.threads))
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     server_cfg = server_config(args, os.environ)
-    try:
-        planner_cfg = config_from_args(PlannerConfig, args, "planner")
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
-    model = load_backbone(args)
+    planner_cfg = opts.planner
+    model = load_backbone(opts)
     try:
         server = PolicyServer(model, server_cfg, planner_cfg)  # type: ignore[arg-type]
     except (ValueError, FileNotFoundError) as exc:  # e.g. an unreadable API key file, no head

@@ -4,10 +4,10 @@
     wcd testbed build --out runs/testbed-quick --testbed.tasks drawer-close,reach \\
         --testbed.episodes 1 --testbed.steps 1,3 --testbed.scenes hard
     wcd testbed score runs/testbed                 # every rule, in seconds
-    wcd testbed score runs/testbed --progress-head runs/progress-head.safetensors
+    wcd testbed score runs/testbed --progress_head runs/progress-head.safetensors
 
 Running the same build again finishes an interrupted one (group by group). Every
-``--testbed.*`` option is a field of `wcd.testbed.config.TestbedConfig`. ``--progress-head``
+``--testbed.*`` option is a field of `wcd.testbed.config.TestbedConfig`. ``--progress_head``
 (a head of ``wcd progress-head``, trained on the testbed's backbone) adds the demonstration
 progress of the stored imagined latents, and with it the demo-progress and wcd-progress rules.
 """
@@ -16,40 +16,54 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 from wcd.cli import UserError, at_least, parsed_config
-from wcd.config import add_config_args
+from wcd.config import POSITIONAL, add_config_args
+from wcd.testbed.config import TestbedConfig
 
 if TYPE_CHECKING:
     from wcd.scores.demo_progress import ProgressHead
 
 
+@dataclass(frozen=True)
+class BuildArgs:
+    """Options of ``wcd testbed build``."""
+
+    out: str
+    """Testbed folder (created or finished)."""
+    workers: int = 1
+    """Worker processes."""
+    no_progress: bool = False
+    """No progress bar."""
+    testbed: TestbedConfig = field(default_factory=TestbedConfig)
+    """What the testbed holds."""
+
+
+@dataclass(frozen=True)
+class ScoreArgs:
+    """Options of ``wcd testbed score``."""
+
+    root: str = field(metadata=POSITIONAL)
+    """Testbed folder."""
+    json: str | None = None
+    """Also write the metrics to this file."""
+    progress_head: str | None = None
+    """A demonstration-progress head (wcd progress-head) to score the stored latents with."""
+    progress_weights: tuple[float, ...] = ()
+    """Weights at which wcd-progress is also scored, as rules wcd-progress@W (needs
+    progress_head)."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``wcd testbed``."""
-    from wcd.testbed.config import TestbedConfig
-
     sub = parser.add_subparsers(dest="action", metavar="ACTION")
     sub.required = True
     build = sub.add_parser("build", help="run the base policy and branch every candidate")
-    build.add_argument("--out", required=True, help="testbed folder (created or finished)")
-    build.add_argument("--workers", type=int, default=1, help="[default: %(default)s]")
-    build.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_config_args(build, TestbedConfig, "testbed")
+    add_config_args(build, BuildArgs)
     score = sub.add_parser("score", help="score every selection rule on a built testbed")
-    score.add_argument("root", help="testbed folder")
-    score.add_argument("--json", default=None, help="also write the metrics to this file")
-    score.add_argument(
-        "--progress-head",
-        default=None,
-        help="a demonstration-progress head (wcd progress-head) to score the stored latents with",
-    )
-    score.add_argument(
-        "--progress-weights",
-        default="",
-        help="comma-separated weights at which wcd-progress is also scored, as rules "
-        "wcd-progress@W (needs --progress-head) [default: none]",
-    )
+    add_config_args(score, ScoreArgs)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,20 +72,19 @@ def run(args: argparse.Namespace) -> int:
 
 def _build(args: argparse.Namespace) -> int:
     from wcd.testbed.build import build_testbed
-    from wcd.testbed.config import TestbedConfig
 
-    config = parsed_config(TestbedConfig, args, "testbed")
+    opts = parsed_config(BuildArgs, args)
     t0 = time.perf_counter()
     try:
-        workers = at_least(args.workers, 1, "--workers")
-        summary = build_testbed(config, args.out, workers, progress=not args.no_progress)
+        workers = at_least(opts.workers, 1, "--workers")
+        summary = build_testbed(opts.testbed, opts.out, workers, progress=not opts.no_progress)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     built = sum(summary["built"].values())
     print(
         f"{built} decision states in {len(summary['built'])} new groups "
         f"({summary['groups']} in all) in {time.perf_counter() - t0:.0f} s; "
-        f"wcd testbed score {args.out}"
+        f"wcd testbed score {opts.out}"
     )
     return 0
 
@@ -82,17 +95,18 @@ def _score(args: argparse.Namespace) -> int:
     from wcd.testbed.score import score_lines, score_states
     from wcd.testbed.store import load_states
 
+    opts = parsed_config(ScoreArgs, args)
     t0 = time.perf_counter()
     try:
-        states = load_states(args.root)
+        states = load_states(opts.root)
     except FileNotFoundError as exc:
         raise UserError(str(exc)) from None
     if not states:
-        raise UserError(f"{args.root} holds no decision states yet")
-    weights = _weights(args.progress_weights)
-    if weights and not args.progress_head:
-        raise UserError("--progress-weights needs --progress-head (wcd-progress reads its scores)")
-    head = _progress_head(args.root, args.progress_head) if args.progress_head else None
+        raise UserError(f"{opts.root} holds no decision states yet")
+    weights = list(opts.progress_weights)
+    if weights and not opts.progress_head:
+        raise UserError("--progress_weights needs --progress_head (wcd-progress reads its scores)")
+    head = _progress_head(opts.root, opts.progress_head) if opts.progress_head else None
     try:
         result = score_states(states, head, weights)
     except ValueError as exc:
@@ -100,16 +114,9 @@ def _score(args: argparse.Namespace) -> int:
     for line in score_lines(result):
         print(line)
     print(f"scored in {time.perf_counter() - t0:.1f} s")
-    if args.json:
-        atomic_write_json(args.json, jsonable(result))
+    if opts.json:
+        atomic_write_json(opts.json, jsonable(result))
     return 0
-
-
-def _weights(text: str) -> list[float]:
-    try:
-        return [float(w) for w in text.split(",") if w.strip()]
-    except ValueError:
-        raise UserError(f"--progress-weights takes comma-separated numbers, got {text!r}") from None
 
 
 def _progress_head(root: str, path: str) -> ProgressHead:

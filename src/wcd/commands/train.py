@@ -26,73 +26,77 @@ import argparse
 import dataclasses
 import shutil
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from wcd.cli import UserError
 from wcd.config import add_config_args, config_from_args
+from wcd.data.config import DataConfig
+from wcd.wam.tiny.model import TinyWAMConfig
+from wcd.wam.tiny.train import TrainConfig
+
+
+@dataclass(frozen=True)
+class TrainArgs:
+    """Options of ``wcd train``."""
+
+    data: str
+    """A LeRobot v3.0 dataset folder (e.g. from `wcd collect`)."""
+    out: str = "runs/tiny-wam"
+    """Run folder."""
+    resume: bool = False
+    """Continue from the run folder's last saved state."""
+    export: str | None = None
+    """Also copy the final model (weights and config only) into this folder."""
+    no_progress: bool = False
+    """Hide the progress bars."""
+    dataset: DataConfig = field(default_factory=DataConfig)
+    """Which features of the dataset are the image, state and action."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """The training run."""
+    model: TinyWAMConfig = field(default_factory=TinyWAMConfig)
+    """The model."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``wcd train``."""
-    from wcd.data.config import DataConfig
-    from wcd.wam.tiny.model import TinyWAMConfig
-    from wcd.wam.tiny.train import TrainConfig
-
-    parser.add_argument(
-        "--data", required=True, help="a LeRobot v3.0 dataset folder (e.g. from `wcd collect`)"
-    )
-    parser.add_argument("--out", default="runs/tiny-wam", help="run folder [default: %(default)s]")
-    parser.add_argument(
-        "--resume", action="store_true", help="continue from the run folder's last saved state"
-    )
-    parser.add_argument(
-        "--export",
-        default=None,
-        help="also copy the final model (weights and config only) into this folder",
-    )
-    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    add_config_args(parser, DataConfig, "dataset")
-    add_config_args(parser, TrainConfig, "train")
-    add_config_args(parser, TinyWAMConfig, "model")
+    add_config_args(parser, TrainArgs)
 
 
 def run(args: argparse.Namespace) -> int:
     """Train; prints the final validation losses and where the model is."""
     import torch
 
-    from wcd.data.config import DataConfig
     from wcd.wam.tiny.batches import load_demos
     from wcd.wam.tiny.checkpoint import CONFIG_FILE, WEIGHTS_FILE, last_checkpoint
-    from wcd.wam.tiny.model import TinyWAMConfig
-    from wcd.wam.tiny.train import TrainConfig, train
+    from wcd.wam.tiny.train import train
 
     try:
-        cfg = config_from_args(TrainConfig, args, "train")
-        model_cfg = config_from_args(TinyWAMConfig, args, "model")
-        data_cfg = config_from_args(DataConfig, args, "dataset")
+        opts = config_from_args(TrainArgs, args)
     except (TypeError, ValueError) as exc:
         raise UserError(str(exc)) from None
+    cfg, model_cfg, data_cfg = opts.train, opts.model, opts.dataset
     torch.set_num_threads(cfg.threads)
-    out = Path(args.out)
-    if not args.resume and last_checkpoint(out) is not None:
+    out = Path(opts.out)
+    if not opts.resume and last_checkpoint(out) is not None:
         raise UserError(
             f"{out} already holds a run: pass --resume to continue it, or another --out"
         )
     try:
         from wcd.data import DemoDataset
 
-        dataset = DemoDataset(args.data, config=data_cfg)
+        dataset = DemoDataset(opts.data, config=data_cfg)
         tasks = model_cfg.tasks if getattr(args, "model.tasks", None) is not None else None
         t0 = time.perf_counter()
         demos = load_demos(
             dataset,
             tasks,
             cfg.action_target,
-            progress=not args.no_progress,
+            progress=not opts.no_progress,
             image_size=model_cfg.image_size,
         )
     except Exception as exc:  # a missing or malformed folder: one line, not a traceback
-        raise UserError(f"cannot read the dataset {args.data}: {exc}") from None
+        raise UserError(f"cannot read the dataset {opts.data}: {exc}") from None
     print(
         f"loaded {demos.n_episodes} episodes ({int(demos.hard.sum())} hard), "
         f"{len(demos.frames)} frames, tasks: {', '.join(demos.tasks)} "
@@ -106,21 +110,21 @@ def run(args: argparse.Namespace) -> int:
         action_dim=int(demos.actions[0].shape[1]),
     )
     try:
-        meta = {"dataset": {"root": str(args.data), **dataset.wcd}}
+        meta = {"dataset": {"root": str(opts.data), **dataset.wcd}}
         train(
             demos,
             cfg,
             out,
             model_cfg,
-            resume=args.resume,
-            progress=not args.no_progress,
+            resume=opts.resume,
+            progress=not opts.no_progress,
             meta=meta,
         )
     except ValueError as exc:
         raise UserError(str(exc)) from None
     print(f"model written to {out / WEIGHTS_FILE} and {out / CONFIG_FILE}")
-    if args.export:
-        dest = Path(args.export)
+    if opts.export:
+        dest = Path(opts.export)
         dest.mkdir(parents=True, exist_ok=True)
         for name in (WEIGHTS_FILE, CONFIG_FILE):
             shutil.copyfile(out / name, dest / name)
