@@ -1,0 +1,135 @@
+"""Named sweeps: the runs of docs/results.md, docs/evaluation.md and docs/model-card.md.
+
+``wcd eval --config NAME --out DIR`` runs one; further ``--sweep.*`` options override its
+fields. Each is the `SweepConfig` of the command line it replaced, with the same fingerprint,
+so the results folders of those command lines resume under the name
+(tests/eval/test_experiments.py checks every one).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+from wcd.eval.config import SweepConfig
+from wcd.planner import PlannerConfig
+
+REFERENCE_HEAD = "src/wcd/wam/tiny/reference/progress_head.safetensors"
+"""The shipped demonstration-progress head, as the sweeps of docs/results.md named it (relative
+to the repository root: the path enters the fingerprint as written)."""
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """A named sweep."""
+
+    description: str
+    """One line: what it measures and where its numbers are."""
+    sweep: SweepConfig
+    """The sweep it runs."""
+
+
+_LEAN = {"hindsight_all": False, "score_all": False, "pilot_seeds": 0}
+"""The settings of the selection sweeps on v1 and v2: only the oracles branch, only the
+selector's scores are computed, no pilot."""
+
+
+def _sweep(**fields: object) -> SweepConfig:
+    return SweepConfig(**fields)  # type: ignore[arg-type]
+
+
+def _magnitude(variants: tuple[str, ...], episodes: int) -> SweepConfig:
+    return _sweep(
+        tasks="mt10", scenes=("hard",), variants=variants, n=(8,), episodes=episodes, **_LEAN
+    )
+
+
+_V2_HARD = _sweep(
+    tasks="mt10",
+    scenes=("hard",),
+    variants=(
+        "base",
+        "random",
+        "wcd",
+        "demo-progress",
+        "wcd-progress",
+        "motion",
+        "oracle",
+        "oracle-progress",
+    ),
+    n=(8,),
+    episodes=20,
+    planner=PlannerConfig(progress_head=REFERENCE_HEAD),
+    **_LEAN,
+)
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "mt10-hard": Experiment(
+        "v1's main sweep: MT10 Hard, every default variant, N = 8, 20 episodes (results.md)",
+        _sweep(tasks="mt10", scenes=("hard",), episodes=20, n=(8,), hindsight_all=False),
+    ),
+    "scaling-hard": Experiment(
+        "N = 2 and 4 of Random-N and WCD on the two tasks with headroom, Hard (results.md)",
+        _sweep(
+            tasks="button-press-topdown,door-open",
+            scenes=("hard",),
+            episodes=8,
+            n=(2, 4),
+            variants=("base", "random", "wcd"),
+            hindsight_all=False,
+            pilot_seeds=0,
+        ),
+    ),
+    "mt10-scaling": Experiment(
+        "N-scaling over MT10 Hard, N = 2, 4, 6, 8 (paper Figure 6; not run yet, results.md)",
+        _sweep(n=(2, 4, 6, 8), variants=("base", "random", "action", "predictor", "wcd")),
+    ),
+    "quick": Experiment(
+        "a quick look: 2 tasks, Hard, 3 episodes, N = 2 and 4, 60-step episodes (evaluation.md)",
+        _sweep(tasks="drawer-close,reach", episodes=3, n=(2, 4), max_steps=60),
+    ),
+    "magnitude": Experiment(
+        "Action-magnitude against Random-N and Progress-Oracle-N, MT10 Hard, 4 episodes",
+        _magnitude(("base", "random", "magnitude", "oracle-progress"), 4),
+    ),
+    "magnitude-confirm": Experiment(
+        "the confirmation run of Action-magnitude, MT10 Hard, 10 episodes (results.md)",
+        _magnitude(("base", "random", "magnitude"), 10),
+    ),
+    "mt10-hard-100": Experiment(
+        "WCD, Action-magnitude and Progress-Oracle-N, MT10 Hard, 10 episodes (started, results.md)",
+        _magnitude(("base", "random", "wcd", "magnitude", "oracle-progress"), 10),
+    ),
+    "oracles-v2": Experiment(
+        "selection headroom on v2: both oracles against Base, MT10 Hard, 8 episodes (model-card.md)",
+        _magnitude(("base", "oracle", "oracle-progress"), 8),
+    ),
+    "v2-hard": Experiment(
+        "the reward-free selectors on v2 with the shipped head, MT10 Hard, 20 episodes (results.md)",
+        _V2_HARD,
+    ),
+    "v2-easy": Experiment(
+        "the Easy-scene check of v2-hard: WCD, motion, Progress-Oracle-N, 10 episodes (results.md)",
+        dataclasses.replace(
+            _V2_HARD,
+            scenes=("easy",),
+            variants=("base", "random", "wcd", "motion", "oracle-progress"),
+            episodes=10,
+        ),
+    ),
+    "reward-free": Experiment(
+        "the reward-free selectors with the default sweep's settings and the shipped head "
+        "(evaluation.md)",
+        _sweep(
+            variants=("base", "random", "demo-progress", "wcd-progress", "coherence"),
+            planner=PlannerConfig(progress_head=REFERENCE_HEAD),
+        ),
+    ),
+}
+"""Every named sweep, by name."""
+
+
+def experiment_lines() -> list[str]:
+    """One line per named sweep: its name and description (``wcd eval --list_configs``)."""
+    width = max(map(len, EXPERIMENTS))
+    return [f"{name:<{width}}  {e.description}" for name, e in EXPERIMENTS.items()]

@@ -1,0 +1,96 @@
+"""Named sweeps: each is the command line of the docs it replaced, fingerprint and all."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+
+import pytest
+
+from wcd.cli import main
+from wcd.commands.eval import EvalArgs, add_arguments, eval_args
+from wcd.config import normalize_options
+from wcd.eval.experiments import EXPERIMENTS, REFERENCE_HEAD
+
+LEAN = "--sweep.hindsight_all false --sweep.score_all false --sweep.pilot_seeds 0"
+MT10_HARD = "--sweep.tasks mt10 --sweep.scenes hard"
+
+# name -> the command line's --sweep options as docs/results.md, evaluation.md and
+# model-card.md gave them before the name replaced them
+REPLACED = {
+    "mt10-hard": f"{MT10_HARD} --sweep.episodes 20 --sweep.n 8 --sweep.hindsight_all false",
+    "scaling-hard": "--sweep.tasks button-press-topdown,door-open --sweep.scenes hard "
+    "--sweep.episodes 8 --sweep.n 2,4 --sweep.variants base,random,wcd "
+    "--sweep.hindsight_all false --sweep.pilot_seeds 0",
+    "mt10-scaling": "--sweep.n 2,4,6,8 --sweep.variants base,random,action,predictor,wcd",
+    "quick": "--sweep.tasks drawer-close,reach --sweep.episodes 3 --sweep.n 2,4 "
+    "--sweep.max_steps 60",
+    "magnitude": f"{MT10_HARD} --sweep.variants base,random,magnitude,oracle-progress "
+    f"--sweep.n 8 --sweep.episodes 4 {LEAN}",
+    "magnitude-confirm": f"{MT10_HARD} --sweep.variants base,random,magnitude --sweep.n 8 "
+    f"--sweep.episodes 10 {LEAN}",
+    "mt10-hard-100": f"{MT10_HARD} --sweep.variants base,random,wcd,magnitude,oracle-progress "
+    f"--sweep.n 8 --sweep.episodes 10 {LEAN}",
+    "oracles-v2": f"{MT10_HARD} --sweep.variants base,oracle,oracle-progress --sweep.n 8 "
+    f"--sweep.episodes 8 {LEAN}",
+    "v2-hard": f"{MT10_HARD} --sweep.variants base,random,wcd,demo-progress,wcd-progress,motion,"
+    f"oracle,oracle-progress --sweep.n 8 --sweep.episodes 20 {LEAN} "
+    f"--sweep.planner.progress_head {REFERENCE_HEAD}",
+    "v2-easy": f"--sweep.tasks mt10 --sweep.scenes easy --sweep.variants "
+    f"base,random,wcd,motion,oracle-progress --sweep.n 8 --sweep.episodes 10 {LEAN} "
+    f"--sweep.planner.progress_head {REFERENCE_HEAD}",
+    "reward-free": "--sweep.variants base,random,demo-progress,wcd-progress,coherence "
+    f"--sweep.planner.progress_head {REFERENCE_HEAD}",
+}
+
+FINGERPRINTS = {
+    "mt10-hard": "c7c4312416a3b5a9",
+    "scaling-hard": "a8754eff49382006",
+    "mt10-scaling": "e5a1729c3d98a8a7",
+    "quick": "52da678c8984bb04",
+    "magnitude": "b0474ca3df55775d",
+    "magnitude-confirm": "7f1bf441063e16e5",
+    "mt10-hard-100": "6a5aba4ba21b226b",
+    "oracles-v2": "a0448bf87b448f4e",
+    "v2-hard": "5524ea23a05b92f1",
+    "v2-easy": "a61ff132d4f61509",
+    "reward-free": "c2ea2b14724d5c6e",
+}
+"""The fingerprints those command lines gave when the names replaced them: their results folders
+resume under the names as long as these hold."""
+
+
+def parsed(line: str) -> EvalArgs:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return eval_args(parser.parse_args(normalize_options(["--out", "runs/x", *shlex.split(line)])))
+
+
+def test_every_named_sweep_is_recorded_here() -> None:
+    assert set(EXPERIMENTS) == set(REPLACED) == set(FINGERPRINTS)
+
+
+@pytest.mark.parametrize("name", sorted(REPLACED))
+def test_a_named_sweep_has_the_fingerprint_of_the_command_line_it_replaced(name) -> None:
+    named = parsed(f"--config {name}").sweep
+    assert named == EXPERIMENTS[name].sweep
+    assert named.fingerprint() == parsed(REPLACED[name]).sweep.fingerprint()
+    assert named.fingerprint() == FINGERPRINTS[name]
+
+
+def test_options_override_a_named_sweep() -> None:
+    sweep = parsed("--config v2-hard --sweep.episodes 2 --sweep.planner.lambda_base 0.3").sweep
+    base = EXPERIMENTS["v2-hard"].sweep
+    assert sweep.episodes == 2 and sweep.planner.lambda_base == 0.3
+    assert sweep.variants == base.variants and sweep.planner.progress_head == REFERENCE_HEAD
+
+
+def test_list_configs_and_an_unknown_name(capsys) -> None:
+    assert main(["eval", "--list_configs"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == list(EXPERIMENTS)
+    assert all(len(line.split(maxsplit=1)) == 2 for line in lines)  # each with a description
+    assert main(["eval", "--config", "nope", "--out", "runs/x"]) == 2
+    assert "no named sweep 'nope'" in capsys.readouterr().err
+    assert main(["eval", "--config", "quick"]) == 2
+    assert "--out is required" in capsys.readouterr().err
