@@ -52,3 +52,157 @@ def test_the_reward_free_variants_run_only_when_named_and_need_their_head() -> N
         ):
             SweepConfig(variants=("base", variant))
         SweepConfig(variants=(variant,), planner=PlannerConfig(progress_head="h.safetensors"))
+
+
+# Every field, at every level, that enters a sweep's fingerprint without the LATER marker: the
+# names as they were when the sweeps of docs/results.md ran. A field added to one of these
+# configs changes the fingerprint of every sweep, and with it every results folder's, unless it
+# carries `metadata=LATER` (wcd.config.LATER).
+RECORDED_FIELDS: dict[str, tuple[str, ...]] = {
+    "SweepConfig": (
+        "tasks",
+        "scenes",
+        "variants",
+        "n",
+        "episodes",
+        "seed_groups",
+        "seed",
+        "max_steps",
+        "checkpoint",
+        "score_all",
+        "hindsight_all",
+        "pilot_seeds",
+        "pilot_prefixes",
+        "pilot_n",
+        "expert_episodes",
+        "threads",
+        "planner",
+    ),
+    "PlannerConfig": (
+        "n_candidates",
+        "selector",
+        "lambda_base",
+        "z_eps",
+        "backward_eps",
+        "effort_eps",
+        "exploration",
+        "score_all",
+        "train_predictor",
+        "predictor_update",
+        "seed",
+        "surprisal",
+        "predictor",
+    ),
+    "SurprisalConfig": (
+        "mode",
+        "probes",
+        "probe",
+        "common_probes",
+        "difference_step",
+        "probe_every",
+        "probe_steps",
+    ),
+    "PredictorConfig": (
+        "hidden",
+        "lr",
+        "weight_decay",
+        "batch_size",
+        "train_steps",
+        "warmup",
+        "capacity",
+        "label_all_candidates",
+    ),
+}
+
+HOW_TO_ADD_A_FIELD = """
+{cls}: {what}.
+Every field of {cls} enters the fingerprint of every sweep (SweepConfig.fingerprint), so a new
+field would give every existing results folder another fingerprint, and none of them would
+resume. Declare a new field as
+
+    name: type = field(default=..., metadata=LATER)   # from wcd.config import LATER
+
+with a default that is the behaviour before the field existed: stored_dict leaves it out while
+it holds that default, and the fingerprints stay. Only a change meant to make every stored sweep
+a different one edits RECORDED_FIELDS and the PINNED fingerprints in tests/eval/test_config.py.
+"""
+
+
+def fingerprinted_configs(cls: type, seen: dict[str, type] | None = None) -> dict[str, type]:
+    """`cls` and every dataclass nested in it, by class name."""
+    import typing
+
+    seen = {} if seen is None else seen
+    seen[cls.__name__] = cls
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if dataclasses.is_dataclass(hints[f.name]) and hints[f.name].__name__ not in seen:
+            fingerprinted_configs(hints[f.name], seen)
+    return seen
+
+
+def unmarked_field_problems(classes: dict[str, type], recorded: dict[str, tuple[str, ...]]):
+    """What a contributor must fix: one message per config whose unmarked fields differ."""
+    problems = []
+    for name in sorted(set(classes) - set(recorded)):
+        problems.append(
+            HOW_TO_ADD_A_FIELD.format(
+                cls=name, what="a new config nested in a sweep; mark the field that holds it LATER"
+            )
+        )
+    for name, cls in classes.items():
+        if name not in recorded:
+            continue
+        fields = dataclasses.fields(cls)
+        unmarked = {f.name for f in fields if not f.metadata.get("later")}
+        added, removed = unmarked - set(recorded[name]), set(recorded[name]) - unmarked
+        if added:
+            problems.append(
+                HOW_TO_ADD_A_FIELD.format(cls=name, what=f"fields without LATER: {sorted(added)}")
+            )
+        if removed:
+            problems.append(
+                f"\n{name}: fields {sorted(removed)} are gone or were marked LATER afterwards: "
+                "the fingerprints of the sweeps stored with them change. Keep them (unmarked)."
+            )
+        defaultless = [
+            f.name
+            for f in fields
+            if f.metadata.get("later")
+            and f.default is dataclasses.MISSING
+            and f.default_factory is dataclasses.MISSING
+        ]
+        if defaultless:
+            problems.append(f"\n{name}: LATER fields need a default, {defaultless} have none.")
+    return problems
+
+
+def test_every_fingerprinted_field_is_recorded_or_marked_later() -> None:
+    problems = unmarked_field_problems(fingerprinted_configs(SweepConfig), RECORDED_FIELDS)
+    assert not problems, "".join(problems)
+
+
+def test_the_field_check_catches_an_unmarked_field() -> None:
+    from wcd.config import LATER
+
+    @dataclasses.dataclass(frozen=True)
+    class Marked(PlannerConfig):
+        marked: int = dataclasses.field(default=0, metadata=LATER)
+        """Added the right way."""
+
+    @dataclasses.dataclass(frozen=True)
+    class Grown(Marked):
+        unmarked: int = 0
+        """Added without LATER."""
+
+    assert not unmarked_field_problems(
+        {**fingerprinted_configs(SweepConfig), "PlannerConfig": Marked}, RECORDED_FIELDS
+    )
+
+    classes = {**fingerprinted_configs(SweepConfig), "PlannerConfig": Grown}
+    (problem,) = unmarked_field_problems(classes, RECORDED_FIELDS)
+    assert "PlannerConfig: fields without LATER: ['unmarked']" in problem
+    assert "metadata=LATER" in problem
+    # the marked field leaves the fingerprint of a sweep at its defaults alone, the other not
+    assert SweepConfig(planner=Marked()).fingerprint() == SweepConfig().fingerprint()
+    assert SweepConfig(planner=Grown()).fingerprint() != SweepConfig().fingerprint()
