@@ -13,12 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from wcd.base import atomic
 from wcd.base.atomic import (
     atomic_create_folder,
-    atomic_open,
     atomic_write,
-    atomic_write_folder,
     atomic_write_json,
     atomic_write_with,
     remove_stale_temporaries,
@@ -28,23 +25,6 @@ from wcd.base.atomic import (
 def _tree(folder: Path) -> dict[str, bytes]:
     """Relative path -> content of every file under `folder`."""
     return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
-
-
-def _old_folder(path: Path) -> dict[str, bytes]:
-    path.mkdir()
-    (path / "a.bin").write_bytes(b"old a")
-    (path / "b.bin").write_bytes(b"old b" * 1000)
-    (path / "sub").mkdir()
-    (path / "sub" / "c.txt").write_text("old c")
-    return _tree(path)
-
-
-@pytest.fixture(params=["exchange", "two renames"])
-def swap(request, monkeypatch) -> str:
-    """Run folder tests with the atomic exchange and with the two-rename fallback."""
-    if request.param == "two renames":
-        monkeypatch.setattr(atomic, "_exchange", lambda a, b: False)
-    return request.param
 
 
 # ---------------------------------------------------------------------------------- round trips
@@ -60,16 +40,10 @@ def test_bytes_text_and_json_round_trip(tmp_path: Path) -> None:
     assert text.endswith("}\n") and '\n  "a"' in text  # indented, newline-terminated
     back = json.loads(text)
     assert math.isnan(back.pop("nan")) and back == {"a": [1, 2.5, None], "b": {"c": "d"}}
-    with atomic_open(tmp_path / "w.txt", "w") as fh:
-        fh.write("via a file object")
-    with atomic_open(tmp_path / "wb.bin") as fh:
-        fh.write(b"binary")
-    assert (tmp_path / "w.txt").read_text() == "via a file object"
-    assert (tmp_path / "wb.bin").read_bytes() == b"binary"
     atomic_write_with(tmp_path / "cb.bin", lambda tmp: tmp.write_bytes(b"callback"))
     assert (tmp_path / "cb.bin").read_bytes() == b"callback"
     names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["cb.bin", "new", "o.json", "t.txt", "w.txt", "wb.bin"]  # no temporaries
+    assert names == ["cb.bin", "new", "o.json", "t.txt"]  # no temporaries
 
 
 def test_a_rewrite_keeps_permissions_and_follows_links(tmp_path: Path) -> None:
@@ -92,94 +66,29 @@ def _failing_file_writers():
 
         atomic_write_with(path, writer)
 
-    def via_open(path: Path) -> None:
-        with atomic_open(path) as fh:
-            fh.write(b"half")
-            raise RuntimeError("boom")
+    def via_streaming_json(path: Path) -> None:
+        def writer(tmp: Path) -> None:  # json.dump writes part of the file, then fails
+            with open(tmp, "w") as fh:
+                json.dump({"a": "x" * 100_000, "b": object()}, fh)
 
-    return [via_callback, via_open]
+        atomic_write_with(path, writer)
+
+    return [via_callback, via_streaming_json]
 
 
-@pytest.mark.parametrize("write", _failing_file_writers(), ids=["callback", "open"])
+@pytest.mark.parametrize("write", _failing_file_writers(), ids=["callback", "streaming json"])
 @pytest.mark.parametrize("existed", [True, False])
 def test_an_exception_leaves_the_old_file_and_no_temporary(tmp_path, write, existed) -> None:
     path = tmp_path / "f.bin"
     if existed:
         path.write_bytes(b"old")
-    with pytest.raises(RuntimeError, match="boom"):
+    with pytest.raises((RuntimeError, TypeError)):
         write(path)
     assert path.read_bytes() == b"old" if existed else not path.exists()
     assert [p.name for p in tmp_path.iterdir()] == (["f.bin"] if existed else [])
 
 
-def test_an_exception_leaves_the_old_folder_and_no_temporary(tmp_path: Path, swap: str) -> None:
-    old = _old_folder(tmp_path / "ck")
-
-    def writer(folder: Path) -> None:
-        (folder / "a.bin").write_bytes(b"new a")
-        raise RuntimeError("boom")
-
-    with pytest.raises(RuntimeError, match="boom"):
-        atomic_write_folder(tmp_path / "ck", writer)
-    assert _tree(tmp_path / "ck") == old
-    assert [p.name for p in tmp_path.iterdir()] == ["ck"]
-
-
 # ---------------------------------------------------------------------------------- folders
-def test_the_folder_form_swaps_the_whole_folder(tmp_path: Path, swap: str) -> None:
-    target = tmp_path / "ck"
-
-    def first(folder: Path) -> None:
-        (folder / "model.bin").write_bytes(b"v1")
-        (folder / "config.json").write_text("{}")
-
-    atomic_write_folder(target, first)
-    assert _tree(target) == {"model.bin": b"v1", "config.json": b"{}"}
-
-    def second(folder: Path) -> None:
-        (folder / "model.bin").write_bytes(b"v2")
-
-    atomic_write_folder(target, second)
-    assert _tree(target) == {"model.bin": b"v2"}  # nothing of the old version survives
-    assert [p.name for p in tmp_path.iterdir()] == ["ck"]
-
-
-def test_the_folder_form_can_keep_the_other_entries(tmp_path: Path, swap: str) -> None:
-    target = tmp_path / "run"
-    old = _old_folder(target)
-    log = (target / "log.jsonl").open("a")
-    log.write("line 1\n")
-    log.flush()
-    atomic_write_folder(
-        target, lambda f: (f / "a.bin").write_bytes(b"new a"), keep_other_entries=True
-    )
-    assert _tree(target) == {**old, "a.bin": b"new a", "log.jsonl": b"line 1\n"}
-    # carried over as a hard link: a handle opened before the swap writes into the new folder
-    log.write("line 2\n")
-    log.close()
-    assert (target / "log.jsonl").read_text() == "line 1\nline 2\n"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
-
-
-def test_the_working_folder_follows_the_swap(tmp_path: Path, monkeypatch) -> None:
-    target = tmp_path / "ck"
-    _old_folder(target)
-    monkeypatch.chdir(target)
-    atomic_write_folder(target, lambda f: (f / "new.bin").write_bytes(b"n"))
-    assert sorted(os.listdir(".")) == ["new.bin"]
-
-
-def test_the_exchange_is_used_where_the_system_has_it(tmp_path: Path) -> None:
-    if atomic._renameat2() is None:
-        pytest.skip("no renameat2 here")
-    a, b = tmp_path / "a", tmp_path / "b"
-    a.mkdir()
-    b.mkdir()
-    (a / "x").write_text("in a")
-    assert atomic._exchange(a, b)
-    assert (b / "x").read_text() == "in a" and not (a / "x").exists()
-
-
 def test_a_new_folder_appears_whole_and_is_never_replaced(tmp_path: Path) -> None:
     target = tmp_path / "steps" / "000004"
 
@@ -210,7 +119,7 @@ SLOW_WRITER = textwrap.dedent(
     """
     import sys, time
     from pathlib import Path
-    from wcd.base.atomic import atomic_create_folder, atomic_write_folder, atomic_write_with
+    from wcd.base.atomic import atomic_create_folder, atomic_write_with
 
     form, target = sys.argv[1], Path(sys.argv[2])
 
@@ -229,10 +138,8 @@ SLOW_WRITER = textwrap.dedent(
 
     if form == "file":
         atomic_write_with(target, slow_file)
-    elif form == "new folder":
-        atomic_create_folder(target, slow_folder)
     else:
-        atomic_write_folder(target, slow_folder)
+        atomic_create_folder(target, slow_folder)
     """
 )
 
@@ -281,61 +188,9 @@ def test_a_writer_killed_mid_write_leaves_the_old_file(tmp_path: Path, existed: 
     assert {p.name for p in tmp_path.iterdir()} == decoys | ({"big.bin"} if existed else set())
 
 
-@pytest.mark.parametrize("existed", [True, False])
-def test_a_writer_killed_mid_write_leaves_the_old_folder(tmp_path: Path, existed: bool) -> None:
-    target = tmp_path / "ck"
-    old = _old_folder(target) if existed else None
-    pid = _kill_mid_write("folder", target)
-    if existed:
-        assert _tree(target) == old
-    else:
-        assert not target.exists()
-    (debris,) = [p for p in tmp_path.iterdir() if p.name.startswith(".ck.")]
-    assert debris.name.startswith(f".ck.{pid}.") and (debris / "a.bin").exists()
-    decoys = _decoys(tmp_path)
-    assert remove_stale_temporaries(tmp_path) == [debris]
-    assert {p.name for p in tmp_path.iterdir()} == decoys | ({"ck"} if existed else set())
-
-
-DIES_BETWEEN_RENAMES = textwrap.dedent(
-    """
-    import os, signal, sys
-    from pathlib import Path
-    import wcd.base.atomic as atomic
-
-    atomic._exchange = lambda a, b: False  # the two-rename fallback
-    rename = os.rename
-
-    def rename_then_die(src, dst):
-        rename(src, dst)
-        if str(dst).endswith(".old"):  # the old version is aside, the new one not yet in
-            os.kill(os.getpid(), signal.SIGKILL)
-
-    os.rename = rename_then_die
-    atomic.atomic_write_folder(sys.argv[1], lambda f: (f / "a.bin").write_bytes(b"new a"))
-    """
-)
-
-
-def test_a_swap_that_dies_between_its_renames_is_repaired(tmp_path: Path) -> None:
-    target = tmp_path / "ck"
-    old = _old_folder(target)
-    proc = subprocess.run(
-        [sys.executable, "-c", DIES_BETWEEN_RENAMES, str(target)], capture_output=True, text=True
-    )
-    assert proc.returncode == -signal.SIGKILL, proc.stderr
-    assert not target.exists()
-    kinds = sorted(p.name.rsplit(".", 1)[1] for p in tmp_path.iterdir())
-    assert kinds == ["old", "tmp"]
-    (new,) = tmp_path.glob(".ck.*.tmp")
-    assert remove_stale_temporaries(tmp_path) == [new]
-    assert _tree(target) == old
-    assert [p.name for p in tmp_path.iterdir()] == ["ck"]
-
-
 def test_a_new_folder_whose_writer_is_killed_is_absent_and_its_debris_removed(tmp_path) -> None:
     target = tmp_path / "ck"
-    pid = _kill_mid_write("new folder", target)
+    pid = _kill_mid_write("folder", target)
     assert not target.exists()
     (debris,) = tmp_path.iterdir()
     assert debris.name.startswith(f".ck.{pid}.") and (debris / "a.bin").exists()
