@@ -23,19 +23,12 @@ import numpy as np
 
 from wcd.serve.core import SessionCore
 from wcd.serve.errors import ProtocolError
-from wcd.serve.inputs import InputReader, as_array, parse_seed, parse_task
+from wcd.serve.inputs import InputReader, as_array, parse_flag, parse_seed, parse_task
 from wcd.wam.protocol import Observation
 
 CAPTURES_PER_LATENT = 4
 """Key frames LingBot-VA's clients capture per latent frame (one every N_per / 4 actions, as its
 VAE compresses 4 frames into each latent frame)."""
-
-
-def is_true(value: Any) -> bool:
-    """A flag set as LingBot-VA's clients set it: True, or the integer 1."""
-    return value is True or (
-        isinstance(value, int | np.integer) and not isinstance(value, bool) and value == 1
-    )
 
 
 @dataclass
@@ -78,13 +71,14 @@ class LingBotDialect:
     @staticmethod
     def accepts(msg: dict[str, Any]) -> bool:
         """Whether `msg` is one of LingBot-VA's messages."""
-        return is_true(msg.get("reset")) or is_true(msg.get("compute_kv_cache")) or "obs" in msg
+        # a flag of the wrong type is refused here, not read as another message
+        return parse_flag(msg, "reset") or parse_flag(msg, "compute_kv_cache") or "obs" in msg
 
     def handle(self, msg: dict[str, Any]) -> dict[str, Any]:
         """Answer a map that `accepts` took."""
-        if is_true(msg.get("reset")):
+        if parse_flag(msg, "reset"):
             return self.reset(msg)
-        if is_true(msg.get("compute_kv_cache")):
+        if parse_flag(msg, "compute_kv_cache"):
             return self.feedback(msg)
         return self.infer(msg)
 

@@ -36,9 +36,9 @@ from __future__ import annotations
 from typing import Any
 
 from wcd.serve.core import SessionCore
-from wcd.serve.dialect_lingbot import FramePadding, is_true
+from wcd.serve.dialect_lingbot import FramePadding
 from wcd.serve.errors import ProtocolError
-from wcd.serve.inputs import InputReader, parse_seed
+from wcd.serve.inputs import InputReader, parse_flag, parse_seed
 from wcd.wam.protocol import Observation
 
 # the fields of an openpi message that are not observation keys and not ignored
@@ -71,14 +71,14 @@ class OpenPiDialect:
 
     def accepts(self, msg: dict[str, Any]) -> bool:
         """Whether `msg` is one of openpi's observations (not LingBot-VA's ``obs`` message)."""
-        if "obs" in msg or is_true(msg.get("compute_kv_cache")):
+        if "obs" in msg or parse_flag(msg, "compute_kv_cache"):
             return False
         return bool(observation_keys(msg)) or any(k in msg for k in self.image_keys)
 
     @staticmethod
     def accepts_reset(msg: dict[str, Any]) -> bool:
         """Whether `msg` is the bare ``{"reset": True}`` (no prompt: LingBot-VA's reset has one)."""
-        return is_true(msg.get("reset")) and not any(
+        return parse_flag(msg, "reset") and not any(
             k in msg for k in ("prompt", "task", "obs", "compute_kv_cache")
         )
 
@@ -105,7 +105,7 @@ class OpenPiDialect:
         options = core.reply_options(msg)
         source = {k: v for k, v in msg.items() if k not in CONTROL_FIELDS}
         new_episode = (
-            self.restart or is_true(msg.get("reset")) or core.task is None or task != core.task
+            self.restart or parse_flag(msg, "reset") or core.task is None or task != core.task
         )
         if new_episode:
             # the whole message is checked before the running episode is given up

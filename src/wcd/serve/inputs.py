@@ -56,8 +56,14 @@ def parse_seed(value: Any) -> int | None:
     return int(value)
 
 
-def parse_flag(msg: dict[str, Any], name: str, default: bool) -> bool:
-    """An optional boolean field (`default` when absent or None)."""
+def parse_flag(msg: dict[str, Any], name: str, default: bool = False) -> bool:
+    """An optional boolean field (`default` when absent or None).
+
+    The one rule for every flag of every dialect (``return_candidates``, LingBot-VA's ``reset``
+    and ``compute_kv_cache``, openpi's ``reset``): true or false, as msgpack's booleans or numpy
+    bools. An integer (``1``), text (``"true"``) or anything else is refused, never read as a
+    truth value: a message means what it says or it is answered with what was wrong.
+    """
     value = msg.get(name)
     if value is None:
         return default
@@ -67,24 +73,47 @@ def parse_flag(msg: dict[str, Any], name: str, default: bool) -> bool:
 
 
 # -- numeric arrays ------------------------------------------------------------------------------
+NUMBER_KINDS = "iuf"
+"""The numpy dtype kinds a numeric field may hold, as an array or as a list: signed and
+unsigned integers and floats. Booleans are no numbers here: a state or an action of true and
+false is a client's mistake, whether it arrives as a bool array or as a list."""
+
+
+def _holds_bool(value: list[Any]) -> bool:
+    """Whether a nested list holds a boolean anywhere (numpy would turn [1, True] into ints)."""
+    stack = [value]
+    while stack:
+        for item in stack.pop():
+            if isinstance(item, list):
+                stack.append(item)
+            elif isinstance(item, bool | np.bool_):
+                return True
+    return False
+
+
 def as_array(value: Any, name: str) -> np.ndarray:
     """A numeric array from a decoded field: an array of integers or floats, or a nested list
-    of numbers. Text (numbers sent as strings), None, booleans in a list and ragged lists are
-    refused."""
+    of numbers (`NUMBER_KINDS`, the same rule for both). Text (numbers sent as strings), None,
+    booleans (a bool array, or any bool in a list) and ragged lists are refused."""
     if isinstance(value, list):
         try:
             arr = np.asarray(value)
         except (TypeError, ValueError, OverflowError):
             raise ProtocolError("bad_request", f"'{name}' must be a numeric array") from None
-        if arr.dtype.kind not in "iuf":  # 'U' for text, 'O' for None or mixed, 'b' for bools
+        # 'U' for text, 'O' for None or mixed, 'b' for bools; a bool among numbers is cast
+        if arr.dtype.kind not in NUMBER_KINDS or _holds_bool(value):
+            kind = "b" if arr.dtype.kind in NUMBER_KINDS else arr.dtype.kind
             raise ProtocolError(
-                "bad_request", f"'{name}' must hold numbers, got a list of {arr.dtype.kind!r} kind"
+                "bad_request", f"'{name}' must hold numbers, got a list of {kind!r} kind"
             )
         return arr
     if not isinstance(value, np.ndarray):
         raise ProtocolError("bad_request", f"'{name}' must be an array, got {type(value).__name__}")
-    if value.dtype.kind not in "biuf":
-        raise ProtocolError("bad_request", f"'{name}' must be numeric, got dtype {value.dtype}")
+    if value.dtype.kind not in NUMBER_KINDS:
+        raise ProtocolError(
+            "bad_request",
+            f"'{name}' must hold numbers (integers or floats), got dtype {value.dtype}",
+        )
     return value
 
 

@@ -32,7 +32,7 @@ from wcd.scores.demo_progress import ProgressHead
 from wcd.serve.config import SessionConfig
 from wcd.serve.core import SessionCore
 from wcd.serve.dialect_lingbot import FramePadding, LingBotDialect
-from wcd.serve.dialect_openpi import OpenPiDialect
+from wcd.serve.dialect_openpi import OpenPiDialect, observation_keys
 from wcd.serve.dialect_wcd import WcdDialect
 from wcd.serve.errors import ERROR_CODES, ProtocolError, brief
 from wcd.serve.inputs import InputReader
@@ -149,6 +149,14 @@ class Session:
             f"[{', '.join(brief(k, 40) for k in sorted(msg)[:8])}]",
         )
 
+    def _openpi_form(self, msg: dict[str, Any]) -> bool:
+        """Whether `msg` has openpi's form; one with a flag of the wrong type (``reset: 1``,
+        refused by `handle`) by its keys alone: flat observation keys and no ``obs``."""
+        try:
+            return self.openpi.accepts_reset(msg) or self.openpi.accepts(msg)
+        except ProtocolError:
+            return "obs" not in msg and bool(observation_keys(msg))
+
     def text_errors(self, msg: Any) -> bool:
         """Whether a refusal of `msg` is sent as a text frame, as openpi's server sends its
         failures: openpi's client raises on a text reply, where a map would reach its caller as
@@ -161,7 +169,7 @@ class Session:
             isinstance(msg, dict)
             and "type" not in msg
             and all(isinstance(k, str) for k in msg)
-            and (self.openpi.accepts_reset(msg) or self.openpi.accepts(msg))
+            and self._openpi_form(msg)
         )
         if self.first_dialect is None and isinstance(msg, dict):
             self.first_dialect = "openpi" if openpi else "other"
