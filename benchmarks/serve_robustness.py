@@ -78,8 +78,11 @@ STATUS_KEYS = ("task", "episodes", "buffer", "added", "updates", "predictor_chec
 
 
 def Server(extra: list[str], n: int = 2) -> ServeProcess:
-    """`wcd serve` started on 127.0.0.1, port 0, with N = `n` and `extra` arguments."""
-    args = ["--planner.n_candidates", str(n), *extra]
+    """`wcd serve` started on 127.0.0.1, port 0, with N = `n` and `extra` arguments.
+
+    Every session and probe of the soak comes from the one loopback address, so the per-peer
+    slots are lifted (the connection cap still holds)."""
+    args = ["--planner.n_candidates", str(n), "--server.max_connections_per_peer", "0", *extra]
     return ServeProcess(args).start()
 
 

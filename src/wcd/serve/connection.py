@@ -130,6 +130,17 @@ class TimedConnection(ServerConnection):
             on_lost(self)
 
 
+def peer_host(ws: ServerConnection) -> str:
+    """The peer's IP address without its port: what the per-peer slots count."""
+    try:
+        addr = ws.remote_address
+    except Exception:  # the transport is already gone
+        return "client"
+    if isinstance(addr, tuple) and addr:
+        return str(addr[0])
+    return str(addr)
+
+
 def peer(ws: ServerConnection) -> str:
     try:
         addr = ws.remote_address

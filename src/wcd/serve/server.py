@@ -35,8 +35,6 @@ import asyncio
 import concurrent.futures
 import contextlib
 import functools
-import hmac
-import http
 import logging
 import threading
 import time
@@ -48,17 +46,17 @@ from typing import Any, TypeVar
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.frames import CloseCode
-from websockets.http11 import Request, Response
 
 from wcd.decisions import progress_head_for
 from wcd.online.state import CorruptStateError, read_header
-from wcd.online.store import TaskStateStore
 from wcd.planner import PlannerConfig
 from wcd.scores.features import feature_dims
+from wcd.serve.admission import Admission, quiet_websockets_logger
 from wcd.serve.connection import TimedConnection, peer
 from wcd.serve.errors import ProtocolError
 from wcd.serve.server_config import ServerConfig, read_api_key_file
 from wcd.serve.session import Session
+from wcd.serve.task_budget import BudgetedTaskStore
 from wcd.serve.wire import WireError, packb, unpackb
 from wcd.wam.protocol import WorldActionModel
 
@@ -114,14 +112,18 @@ class PolicyServer:
         self.planner_config = planner or PlannerConfig()
         # loaded and checked once, before any connection: shared by every session's planner
         self.progress_head = progress_head_for(model, self.planner_config)
-        self._api_key = self.config.api_key
+        api_key = self.config.api_key
         if self.config.api_key_file is not None:
-            self._api_key = read_api_key_file(self.config.api_key_file)
-        self.store = TaskStateStore(
+            api_key = read_api_key_file(self.config.api_key_file)
+        self.admission = Admission(self.config, api_key)
+        """Health checks, the API key and the connection caps of every handshake."""
+        self.store = BudgetedTaskStore(
             self.planner_config.predictor,
             feature_dims(model.spec),
             directory=self.config.state_dir,
             seed=self.planner_config.seed,
+            max_files=self.config.max_task_files,
+            max_bytes=self.config.max_task_bytes,
         )
         self.restored: list[str] = []
         """Tasks whose saved state was found at start (loaded when first used)."""
@@ -143,12 +145,13 @@ class PolicyServer:
         self._task_locks: dict[str, threading.Lock] = {}
         self._task_locks_guard = threading.Lock()
         self._server: Server | None = None
-        self._admitted: set[TimedConnection] = set()
+        self._admitted = self.admission.admitted
+        self.refusals = self.admission.refusals
+        """Refused handshakes by reason, logged at a bounded rate (`wcd.serve.admission`)."""
+        self._summaries: asyncio.Task[None] | None = None
         self._stopping = False
         self.connections = 0
         """Websocket connections served so far."""
-        self.refused = 0
-        """Handshakes refused because `ServerConfig.max_connections` were open."""
         self.errors = 0
         """Error replies sent so far (all connections)."""
         self.crashes = 0
@@ -186,15 +189,23 @@ class PolicyServer:
             compression=None,
             max_size=cfg.max_message_bytes,
             max_queue=MAX_QUEUED_FRAMES,
-            process_request=self._process_request,
-            process_response=self._process_response,
+            process_request=self.admission.process_request,
+            process_response=self.admission.process_response,
             # websockets spells "no limit" None; our configs spell it 0 (settable on a command line)
             open_timeout=cfg.handshake_timeout or None,
             ping_interval=cfg.ping_interval or None,
             ping_timeout=cfg.ping_timeout or None,
             create_connection=TimedConnection,
+            logger=quiet_websockets_logger(),
         )
+        self._summaries = asyncio.get_running_loop().create_task(self._summarize_refusals())
         log.info("wcd serve: listening on ws://%s:%d", cfg.host, self.port)
+
+    async def _summarize_refusals(self) -> None:
+        """One summary line of the refusals not logged, per `refusal_log_interval`."""
+        while True:
+            await asyncio.sleep(self.config.refusal_log_interval)
+            self.refusals.flush()
 
     @property
     def port(self) -> int:
@@ -202,6 +213,12 @@ class PolicyServer:
         if self._server is None:
             return self.config.port
         return int(next(iter(self._server.sockets)).getsockname()[1])
+
+    @property
+    def refused(self) -> int:
+        """Handshakes refused because `ServerConfig.max_connections` were open, or
+        `max_connections_per_peer` from the same address."""
+        return self.admission.refused
 
     @property
     def open_connections(self) -> int:
@@ -238,6 +255,10 @@ class PolicyServer:
                     conn.transport.abort()
                 await server.wait_closed()  # the handlers return once the worker is done
             self._server = None
+        if self._summaries is not None:
+            self._summaries.cancel()
+            self._summaries = None
+            self.refusals.flush()
         await self._on(self._executor, self.store.save)
 
     async def __aenter__(self) -> PolicyServer:
@@ -262,61 +283,6 @@ class PolicyServer:
         """Release the worker threads (after `stop`)."""
         for pool in (self._executor, self._codec, self._control):
             pool.shutdown(wait=True)
-
-    # -- HTTP: health, authentication, the connection cap --------------------------------------
-    def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
-        if request.path == "/healthz":
-            return connection.respond(http.HTTPStatus.OK, "OK\n")
-        key = self._api_key
-        if key is None:
-            return None
-        authorization = request.headers.get_all("Authorization")
-        api_key = request.headers.get_all("Api-Key")
-        if len(authorization) > 1 or len(api_key) > 1:
-            log.info(
-                "wcd serve: %s: refused a handshake with repeated key headers", peer(connection)
-            )
-            return connection.respond(
-                http.HTTPStatus.BAD_REQUEST, "send the Authorization or Api-Key header once\n"
-            )
-        given = None
-        if authorization and authorization[0].startswith("Api-Key "):
-            given = authorization[0][len("Api-Key ") :]
-        elif api_key:
-            given = api_key[0]
-        if given is None or not hmac.compare_digest(
-            given.encode("utf-8", "surrogateescape"), key.encode()
-        ):
-            return connection.respond(http.HTTPStatus.UNAUTHORIZED, "missing or wrong API key\n")
-        return None
-
-    def _process_response(
-        self, connection: ServerConnection, request: Request, response: Response
-    ) -> Response | None:
-        if response.status_code != http.HTTPStatus.SWITCHING_PROTOCOLS:
-            return None  # /healthz, a refused key, a request that is no websocket handshake
-        assert isinstance(connection, TimedConnection)
-        cap = self.config.max_connections
-        if len(self._admitted) >= cap:
-            self.refused += 1
-            log.info(
-                "wcd serve: %s: refused, %d connections open (max_connections)",
-                peer(connection),
-                cap,
-            )
-            refusal = connection.respond(
-                http.HTTPStatus.SERVICE_UNAVAILABLE,
-                f"too many connections: {cap} are open, retry later\n",
-            )
-            refusal.headers["Retry-After"] = "5"
-            return refusal
-        # counted from here, not from the handler's start, so that handshakes racing each other
-        # cannot overshoot the cap; the slot is freed when the TCP connection is gone
-        self._admitted.add(connection)
-        connection.on_lost = self._admitted.discard
-        connection.idle_timeout = self.config.idle_timeout or None
-        connection.read_timeout = self.config.read_timeout or None
-        return None
 
     # -- websocket ------------------------------------------------------------------------------
     async def _on(self, pool: concurrent.futures.Executor, fn: Callable[..., T], *args: Any) -> T:
@@ -351,7 +317,11 @@ class PolicyServer:
             try:
                 await ws.send(packb(client.session.metadata()))
             except ConnectionClosed:
-                log.info("wcd serve: %s closed before the metadata was sent", peer(ws))
+                self.refusals.refused(
+                    "closed_before_metadata",
+                    "wcd serve: %s closed before the metadata was sent",
+                    peer(ws),
+                )
                 return
             prev_total: float | None = None
             while not self._stopping:

@@ -30,6 +30,23 @@ class ServerConfig:
     code 1009 before buffering more than this."""
     max_connections: int = 32
     """Most websocket connections open at once; a handshake beyond them gets HTTP 503."""
+    max_connections_per_peer: int = 8
+    """Most connections open at once from one IP address (0: no per-peer bound); a handshake
+    beyond them gets HTTP 503, so that one host cannot hold every slot of `max_connections`."""
+    refusal_log_burst: int = 10
+    """Refused handshakes (connection cap, per-peer cap, API key) and connections closed before
+    the metadata logged one by one per `refusal_log_interval`; the rest are counted and
+    summed up in one line per interval, so that a flood of connections cannot flood the log."""
+    refusal_log_interval: float = 60.0
+    """Seconds of one window of `refusal_log_burst`, and between the summary lines."""
+    max_task_files: int = 1024
+    """Most task-state files in `state_dir` (task names are free text, so any new prompt is a
+    new file): a reset to a new task beyond it is refused with ``bad_request`` naming this
+    option; the tasks already there keep working (0: no bound)."""
+    max_task_bytes: int = 2**30
+    """Most bytes of task-state files in `state_dir` (1 GiB): a reset to a new task is refused
+    once the files hold this much; the tasks already there keep working, and their files can
+    still grow by their buffers' rows (0: no bound)."""
     ping_interval: float = 20.0
     """Seconds between keepalive pings (0: no pings). Clients' websocket libraries answer pings
     on their own, also while the robot executes a chunk."""
@@ -64,6 +81,13 @@ class ServerConfig:
             raise ValueError(f"max_connections must be >= 1, got {self.max_connections}")
         if self.save_every < 0:
             raise ValueError("save_every must be >= 0")
+        for name in ("max_connections_per_peer", "refusal_log_burst", "max_task_files"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.max_task_bytes < 0:
+            raise ValueError(f"max_task_bytes must be >= 0, got {self.max_task_bytes}")
+        if not self.refusal_log_interval > 0:
+            raise ValueError(f"refusal_log_interval must be > 0, got {self.refusal_log_interval}")
         if self.api_key is not None and not self.api_key:
             raise ValueError("api_key must be non-empty when set")
         if self.api_key is not None and self.api_key_file is not None:
