@@ -3,10 +3,9 @@
     python benchmarks/update_modes.py [--episodes 8] [--warmup 4]
 
 The same WCD episodes (N = 8, Hard scenes, MT10 tasks in turn, seeds 0, 1, ...) run with
-`--planner.predictor_update` inline, overlapped and deferred, one planner per mode whose task
-states carry over from episode to episode (a short warm-up, so that most decisions score with
-the predictor). Overlapped must give inline's records exactly; deferred scores each decision
-with a predictor one label behind. Prints, for each mode, the share of decisions that chose as
+`--planner.predictor_update` inline and deferred, one planner per mode whose task states carry
+over from episode to episode (a short warm-up, so that most decisions score with the
+predictor). Deferred scores each decision with a predictor one label behind. Prints, for each mode, the share of decisions that chose as
 inline did until the episodes parted, how many episodes chose identically throughout, and the
 successes.
 """
@@ -37,7 +36,7 @@ def main() -> None:
     base = PlannerConfig(
         n_candidates=8, selector="wcd", predictor=PredictorConfig(warmup=args.warmup)
     )
-    modes = ("inline", "overlapped", "deferred")
+    modes = ("inline", "deferred")
     agents = {m: PlannerAgent(Planner(wam, replace(base, predictor_update=m))) for m in modes}
     chosen: dict[str, list[list[int]]] = {m: [] for m in modes}
     wins = dict.fromkeys(modes, 0)

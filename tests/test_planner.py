@@ -278,10 +278,9 @@ def test_a_withdrawn_act_leaves_the_episode_as_if_it_never_ran():
         planner.withdraw(before)
 
 
-def test_background_training_gives_the_records_of_training_inside_observe(monkeypatch):
-    """The predictor trains in a thread after observe; the next decision waits for it only where
-    it scores with the predictor. Trainings are slowed down here so that a decision which did
-    not wait would read a stale predictor and choose differently."""
+def _slow_training(monkeypatch) -> None:
+    """Trainings slowed down, so that a decision which did not wait for one would read a stale
+    predictor and choose differently."""
     from wcd.online.predictor import OnlinePredictor
 
     train = OnlinePredictor.train
@@ -291,24 +290,6 @@ def test_background_training_gives_the_records_of_training_inside_observe(monkey
         return train(self, buffer, steps)
 
     monkeypatch.setattr(OnlinePredictor, "train", slow_train)
-    runs = {}
-    for background in (False, True):
-        model, cfg = make(predictor_update="overlapped" if background else "inline")
-        planner = Planner(model, cfg)
-        world = LinearWorld(model, noise=0.05, seed=1)
-        episodes = [run_episode(planner, world, seed=s) for s in (0, 1, 2)]
-        planner.settle()
-        runs[background] = (
-            json.dumps([[r.to_dict() | {"timings": None} for r in ep] for ep in episodes]),
-            planner.state.predictor.model.state_dict(),
-        )
-    (sync_records, sync_weights), (bg_records, bg_weights) = runs[False], runs[True]
-    assert sync_records == bg_records
-    records = [r for ep in json.loads(bg_records) for r in ep]
-    assert any(r["phase"] == "post-warm" for r in records)
-    assert all(isinstance(r["train_loss"], float) for r in records)
-    for k, v in sync_weights.items():
-        assert torch.equal(v, bg_weights[k]), k
 
 
 def test_an_error_in_background_training_is_raised_by_the_next_reader(monkeypatch):
@@ -318,15 +299,17 @@ def test_an_error_in_background_training_is_raised_by_the_next_reader(monkeypatc
         raise RuntimeError("training failed")
 
     monkeypatch.setattr(OnlinePredictor, "train", broken)
-    model, cfg = make(predictor_update="overlapped")
+    model, cfg = make(predictor_update="deferred")
     planner = Planner(model, cfg)
     world = LinearWorld(model, seed=0)
     planner.reset("t", seed=0)
     decision = planner.act(Observation(frames=world.initial_frames()))
-    planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
+    record = planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
+    planner.act()  # releases the owed training, which fails in its thread
     with pytest.raises(RuntimeError, match="training failed"):
         planner.settle()
     planner.settle()  # raised once; the planner goes on
+    assert record.train_loss is None
 
 
 def test_a_deferred_update_trains_after_the_next_decision_has_scored():
@@ -341,12 +324,13 @@ def test_a_deferred_update_trains_after_the_next_decision_has_scored():
             Observation(frames=world.execute(torch.as_tensor(decision.actions)))
         )
         # the label is in the buffer, its training owed: the predictor is t labels in
-        assert planner.state.owed == 1 and len(planner.state.buffer) == t + 1
+        assert planner._updater.owed == 1 and len(planner.state.buffer) == t + 1
         assert planner.state.predictor.updates == t * steps and record.train_loss is None
         decision = planner.act()
         planner.settle()
-        assert planner.state.owed == 0 and planner.state.predictor.updates == (t + 1) * steps
-        assert isinstance(record.train_loss, float)
+        assert planner._updater.owed == 0 and planner.state.predictor.updates == (t + 1) * steps
+        assert isinstance(record.train_loss, float) and record.timings["predictor_train"] > 0
+        assert planner.trained() == [record] and planner.trained() == []  # each reported once
     planner._pending = None
     planner.finish_episode()
 
@@ -354,27 +338,13 @@ def test_a_deferred_update_trains_after_the_next_decision_has_scored():
 def test_deferred_updates_in_a_thread_give_the_records_of_running_them_in_place(monkeypatch):
     """Slowed-down trainings in a thread against the same trainings run in place (the order of
     a deferred update, done synchronously): the same choices, scores and losses."""
-    from concurrent.futures import Future
+    from wcd.online.updater import PredictorUpdater
 
-    import wcd.online.state as st
-    from wcd.online.predictor import OnlinePredictor
-
-    train = OnlinePredictor.train
-
-    def slow_train(self, buffer, steps=None):
-        time.sleep(0.02)
-        return train(self, buffer, steps)
-
-    def in_place(fn):
-        done: Future[float] = Future()
-        done.set_result(fn())
-        return done
-
-    monkeypatch.setattr(OnlinePredictor, "train", slow_train)
+    _slow_training(monkeypatch)
     runs = []
     for threaded in (True, False):
-        if not threaded:
-            monkeypatch.setattr(st, "in_background", in_place)
+        if not threaded:  # each release runs its trainings at once, in the planner's thread
+            monkeypatch.setattr(PredictorUpdater, "release", PredictorUpdater.flush)
         model, cfg = make(predictor_update="deferred")
         planner = Planner(model, cfg)
         world = LinearWorld(model, noise=0.05, seed=1)
@@ -389,19 +359,25 @@ def test_deferred_updates_in_a_thread_give_the_records_of_running_them_in_place(
     assert all(isinstance(r["train_loss"], float) for r in records)
 
 
-def test_an_owed_training_survives_a_save_and_runs_after_loading(tmp_path):
-    model, cfg = make(predictor_update="deferred")
-    dims = Planner(model, cfg).dims
-    planner = Planner(model, cfg, store=TaskStateStore(cfg.predictor, dims, tmp_path))
-    world = LinearWorld(model, seed=0)
-    planner.reset("t", seed=0)
-    decision = planner.act(Observation(frames=world.initial_frames()))
-    planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
-    planner.save_state()
-    fresh = Planner(model, cfg, store=TaskStateStore(cfg.predictor, dims, tmp_path))
-    fresh.reset("t", seed=1)  # the saved owed training starts with the episode
-    fresh.settle()
-    assert fresh.state.owed == 0 and fresh.state.predictor.updates == cfg.predictor.train_steps
+def test_a_deferred_update_scores_one_label_behind_inline(monkeypatch):
+    """The same episodes inline and deferred: the first post-warm decision of deferred scores
+    with a predictor that has one training fewer, so some predictor score differs, while the
+    pre-warm decisions are the same."""
+    runs = {}
+    for mode in ("inline", "deferred"):
+        model, cfg = make(predictor_update=mode)
+        planner = Planner(model, cfg)
+        world = LinearWorld(model, noise=0.05, seed=1)
+        runs[mode] = [run_episode(planner, world, seed=s) for s in (0, 1)]
+        planner.finish_episode()
+    inline = [r for ep in runs["inline"] for r in ep]
+    deferred = [r for ep in runs["deferred"] for r in ep]
+    warm = [i for i, r in enumerate(inline) if r.phase == "post-warm"]
+    assert warm and [r.phase for r in inline] == [r.phase for r in deferred]
+    assert [r.scores["surprisal"] for r in inline[: warm[0]]] == [
+        r.scores["surprisal"] for r in deferred[: warm[0]]
+    ]
+    assert any(inline[i].scores["predictor"] != deferred[i].scores["predictor"] for i in warm)
 
 
 def test_a_selector_that_reads_demo_progress_needs_a_head_that_fits(tmp_path):

@@ -87,13 +87,13 @@ def test_step_scores_are_the_recorded_selector_inputs():
         s = r.step_scores()
         assert s.n == r.n == 4 and r.warm == (r.phase == "post-warm")
         for name in ("surprisal", "effort", "predictor", "hindsight"):
-            values, tensor = r.scores[name], getattr(s, name)
+            values, tensor = r.scores[name], s.find(name)
             if values is None:
                 assert tensor is None
             else:
                 assert tensor.dtype == torch.float64 and tensor.tolist() == values
         # the predictor scores only once it is warm
-        assert (s.predictor is None) != r.warm
+        assert (s.find("predictor") is None) != r.warm
         assert all(math.isfinite(x) for x in r.scores["hindsight"])
 
 
@@ -119,8 +119,8 @@ def test_the_reward_free_scores_round_trip_and_are_the_selectors_inputs(tmp_path
         assert _same(back, r)
         s = back.step_scores()
         assert s.first == (r.step == 0)
-        assert s.demo_progress.tolist() == r.scores["demo_progress"]
-        assert s.coherence.tolist() == r.scores["coherence"]
+        assert s.get("demo_progress").tolist() == r.scores["demo_progress"]
+        assert s.get("coherence").tolist() == r.scores["coherence"]
         # the live choice again from the record
         again = make_selector("wcd-progress").choose(s, back.lam, back.warm, torch.Generator())
         assert again.index == r.chosen

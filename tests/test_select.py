@@ -101,7 +101,7 @@ def test_wcd_progress_adds_the_weighted_demo_progress_to_wcds_fused_score():
         assert same.index == wcd.index and torch.equal(same.fused, wcd.fused)
         assert make_selector("wcd-progress", 100.0).choose(s, 0.5, warm, g()).index == 1
         c = make_selector("wcd-progress").choose(s, 0.5, warm, g())  # weight 1 by default
-        expected = wcd.fused + zscore(s.demo_progress)
+        expected = wcd.fused + zscore(s.get("demo_progress"))
         assert torch.allclose(c.fused, expected) and c.index == int(torch.argmin(expected))
         assert c.video_score == wcd.video_score
     # the sum can pick what neither part does: surprisal alone (lambda = 1) picks 0, the

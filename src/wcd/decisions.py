@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Literal, get_args
+from typing import Any
 
 import numpy as np
 import torch
@@ -19,6 +19,7 @@ from torch import Tensor
 
 from wcd.config import LATER
 from wcd.online.predictor import PredictorConfig
+from wcd.online.updater import UPDATE_MODES, UpdateMode
 from wcd.record import StepRecord
 from wcd.scores.demo_progress import ProgressHead, check_progress_head, load_progress_head
 from wcd.scores.surprisal import SurprisalConfig
@@ -35,8 +36,6 @@ class PrivilegedScores:
     progress: Tensor | None = None
     """[N] the task progress each candidate's chunk made (higher: more)."""
 
-
-PredictorUpdate = Literal["inline", "overlapped", "deferred"]
 
 HindsightFn = Callable[[Candidates], "Tensor | PrivilegedScores"]
 """Privileged hook, e.g. by branching a simulator: every candidate's hindsight error ([N]), or
@@ -90,14 +89,12 @@ class PlannerConfig:
     train_predictor: bool = True
     """Train the online predictor on every audited step. Off: the predictor is neither trained
     nor read (plain best-of-N keeps only the audit); selectors that read it refuse this."""
-    predictor_update: PredictorUpdate = "inline"
+    predictor_update: UpdateMode = "inline"
     """When the predictor trains on a step's label: inline (inside `observe`, the paper's
-    order), overlapped (the same trainings in a background thread, overlapped with the next
-    decision's sampling: the same results as inline, faster where the backbone's sampling runs
-    in large operators, slower where Python's lock is contended), or deferred (after the next
-    decision has scored its candidates, in a background thread, overlapped with that chunk's
-    execution: each decision uses a predictor one label behind inline's, and waits for
-    nothing). docs/latency.md measures all three."""
+    order; sweeps use it) or deferred (after the next decision has scored its candidates, in a
+    background thread, while that chunk executes: each decision uses a predictor one label
+    behind inline's, and a robot waits for nothing; `wcd serve` uses it).
+    `wcd.online.updater` has the schedule, docs/latency.md the measurements."""
     seed: int = 0
     """Seeds episodes whose seed is not given to `reset`, and the predictor's initial weights."""
     surprisal: SurprisalConfig = field(default_factory=SurprisalConfig)
@@ -122,9 +119,9 @@ class PlannerConfig:
             raise ValueError(f"exploration must be in [0, 1], got {self.exploration}")
         if not 0.0 <= self.lambda_base <= 1.0:
             raise ValueError(f"lambda_base must be in [0, 1], got {self.lambda_base}")
-        if self.predictor_update not in get_args(PredictorUpdate):
+        if self.predictor_update not in UPDATE_MODES:
             raise ValueError(
-                f"predictor_update must be one of {', '.join(get_args(PredictorUpdate))}, "
+                f"predictor_update must be one of {', '.join(UPDATE_MODES)}, "
                 f"got {self.predictor_update!r}"
             )
         if self.coherence_actions < 1:

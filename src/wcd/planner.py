@@ -27,6 +27,7 @@ N = 1 run are candidate 0 of every N > 1 run with the same episode seed.
 from __future__ import annotations
 
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,14 +48,12 @@ from wcd.decisions import (
 from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.state import TaskState
 from wcd.online.store import TaskStateStore
+from wcd.online.updater import PredictorUpdater, Trained
 from wcd.record import StepRecord
-from wcd.scores.coherence import backward_coherence
-from wcd.scores.demo_progress import ProgressHead, demo_progress
-from wcd.scores.effort import path_effort
+from wcd.scores.demo_progress import ProgressHead
 from wcd.scores.features import Features, candidate_features, feature_dims
-from wcd.scores.magnitude import action_magnitude
-from wcd.scores.motion import imagined_motion
 from wcd.scores.proposal import sample_candidates
+from wcd.scores.registry import SCORES, DecisionContext
 from wcd.select import (
     PRIVILEGED_SCORES,
     Choice,
@@ -124,6 +123,11 @@ class Planner:
         self._generator = torch.Generator()
         self._fusion = FusionWeight(self.config.lambda_base, self.config.backward_eps)
         self._pending: _Pending | None = None
+        self._updater = PredictorUpdater(self.config.predictor_update)
+        self._training: list[tuple[StepRecord, Future[Trained]]] = []
+        """Observed steps of the episode whose training result is not in their record yet."""
+        self._trained: list[StepRecord] = []
+        """Steps of the episode whose training finished and that `trained` has not returned."""
 
     # -- episode ----------------------------------------------------------------------------
     def reset(self, task: str, seed: int | None = None) -> None:
@@ -135,12 +139,10 @@ class Planner:
         if self._reads_head:
             assert self.progress_head is not None
             self.progress_head.task_index(task)  # refuses a task the head does not know
-        if self.state is not None:  # a deferred update's last training starts now
-            self.state.pay(background=True)
-        self.settle()  # the last episode's records are complete once a new one starts
+        self.finish_episode()  # the last episode's records are complete once a new one starts
         state = self.store.get(task)  # may refuse the task: then nothing here changes
-        state.pay(background=True)  # owed by a saved state, or by another session
         self.task, self.state = task, state
+        self._trained = []
         self.state.episodes += 1
         self.episodes += 1
         self._episode_seed = (
@@ -277,13 +279,7 @@ class Planner:
         warm = self.state.warm
         needs: set[Score] = set(self.selector.needs(warm))
         if cfg.score_all:
-            needs |= {"surprisal", "effort", "magnitude", "coherence", "motion"}
-            if self.progress_head is not None:
-                needs.add("demo_progress")
-            if warm:
-                needs.add("predictor")
-            if hindsight is not None:
-                needs.add("hindsight")
+            needs |= self._computable(warm, hindsight is not None)
         if needs & PRIVILEGED_SCORES and hindsight is None:
             raise ValueError(f"selector {cfg.selector!r} needs the privileged hindsight hook")
 
@@ -327,16 +323,8 @@ class Planner:
             chosen=choice.index,
             explored=explored,
             scores={
-                "surprisal": _list(scores.surprisal),
+                **{name: _list(scores.find(name)) for name in SCORES},
                 "surprisal_stderr": _list(surprisal.stderr) if surprisal is not None else None,
-                "effort": _list(scores.effort),
-                "predictor": _list(scores.predictor),
-                "hindsight": _list(scores.hindsight),
-                "progress": _list(scores.progress),
-                "magnitude": _list(scores.magnitude),
-                "demo_progress": _list(scores.demo_progress),
-                "coherence": _list(scores.coherence),
-                "motion": _list(scores.motion),
                 "fused": _list(choice.fused),
             },
             timings=timings,
@@ -344,9 +332,22 @@ class Planner:
         self._pending = _Pending(record=record, candidates=candidates, features=features)
         # a deferred update trains on the last label now that this step has scored: while the
         # chunk executes
-        self.state.pay(background=True)
+        self._updater.release()
         actions = candidates.actions[choice.index].detach().to(torch.float32).numpy()
         return Decision(actions=actions, record=record, candidates=candidates)
+
+    def _computable(self, warm: bool, hook: bool) -> set[Score]:
+        """The scores `score_all` computes at this step: every registered one it can."""
+        out = set()
+        for name, spec in SCORES.items():
+            if not spec.score_all or (spec.needs_head and self.progress_head is None):
+                continue
+            if (spec.source == "predictor" and not warm) or (
+                spec.source == "privileged" and not hook
+            ):
+                continue
+            out.add(name)
+        return out
 
     def _score(
         self,
@@ -357,39 +358,40 @@ class Planner:
         timings: dict[str, float],
     ) -> Features:
         """Fill in the scores beyond surprisal that the step needs; returns the features phi."""
-        assert self.state is not None
-        if "effort" in needs:
-            t0 = time.perf_counter()
-            scores.effort = path_effort(candidates.action_trace, self.config.effort_eps)
-            timings["effort"] = time.perf_counter() - t0
-        if "magnitude" in needs:
-            scores.magnitude = action_magnitude(candidates.actions)
-        if "coherence" in needs:
-            scores.coherence = backward_coherence(
-                candidates.actions, self._last_action, self.config.coherence_actions
-            )
-        if "motion" in needs:
-            assert self._last_real is not None  # committed before every act
-            scores.motion = imagined_motion(candidates.video, self._last_real)
-        if "demo_progress" in needs:
-            assert self.progress_head is not None and self.task is not None
-            t0 = time.perf_counter()
-            scores.demo_progress = demo_progress(self.progress_head, candidates.video, self.task)
-            timings["demo_progress"] = time.perf_counter() - t0
+        assert self.state is not None and self.task is not None
+        assert self._last_real is not None  # committed before every act
+        context = DecisionContext(
+            candidates=candidates,
+            task=self.task,
+            last_real=self._last_real,
+            last_action=self._last_action,
+            progress_head=self.progress_head,
+            effort_eps=self.config.effort_eps,
+            coherence_actions=self.config.coherence_actions,
+        )
+        for name, spec in SCORES.items():
+            if name in needs and spec.compute is not None:
+                t0 = time.perf_counter()
+                scores.set(name, spec.compute(context))
+                if spec.timed:
+                    timings[name] = time.perf_counter() - t0
         t0 = time.perf_counter()
         features = candidate_features(candidates, self._last_real)
         timings["features"] = time.perf_counter() - t0
         if "predictor" in needs:
-            # the previous step's training, overlapped with this step's sampling, ends here
-            timings["predictor_wait"] = self.state.settle()
+            # a deferred update's training, run while the last chunk executed, ends here
+            timings["predictor_wait"] = self._updater.wait()
+            self._collect()
             t0 = time.perf_counter()
-            scores.predictor = self.state.predictor.score(features)
+            scores.set("predictor", self.state.score(features))
             timings["predictor_score"] = time.perf_counter() - t0
         if needs & PRIVILEGED_SCORES and hindsight is not None:
             t0 = time.perf_counter()
             out = privileged_scores(hindsight, candidates, scores.n)
-            scores.hindsight, scores.progress = out.hindsight, out.progress
-            missing = sorted(n for n in needs & PRIVILEGED_SCORES if getattr(scores, n) is None)
+            for name, value in (("hindsight", out.hindsight), ("progress", out.progress)):
+                if value is not None:
+                    scores.set(name, value)
+            missing = sorted(n for n in needs & PRIVILEGED_SCORES if scores.find(n) is None)
             if missing:
                 raise ValueError(f"the hindsight hook gave no {', '.join(missing)} scores")
             timings["hindsight"] = time.perf_counter() - t0
@@ -450,21 +452,9 @@ class Planner:
         else:
             labelled, labels = pending.features.select(record.chosen), mine.unsqueeze(0)
 
-        def trained(loss: float, seconds: float) -> None:
-            timings["predictor_train"] = seconds
-            record.train_loss = loss  # last: a set loss tells readers the time is there
-
-        update = self.config.predictor_update
-        if not self.config.train_predictor:
-            pass
-        elif update == "overlapped":
-            self.state.learn_in_background(labelled, labels, trained)
-        elif update == "deferred":
-            self.state.learn_later(labelled, labels, trained)
-        else:
-            t0 = time.perf_counter()
-            record.train_loss = self.state.learn(labelled, labels)
-            timings["predictor_train"] = time.perf_counter() - t0
+        if self.config.train_predictor:  # inline: trained here; deferred: after the next act
+            self._training.append((record, self._updater.label(self.state, labelled, labels)))
+            self._collect()
 
         self._commit_latents(latents, cache, observation, executed)
         self._pending = None
@@ -476,19 +466,46 @@ class Planner:
         return record
 
     def settle(self) -> None:
-        """Wait for the predictor's training in the background (`PlannerConfig.
-        predictor_update`), so that the records `observe` returned hold their training loss and
-        time (with a deferred update, all but the last step's: see `finish_episode`)."""
-        if self.state is not None:
-            self.state.settle()
+        """Wait for the predictor's trainings in the background (a deferred update), so that the
+        records `observe` returned hold their training loss and time (all but those still owed:
+        see `finish_episode`)."""
+        try:
+            self._updater.wait()
+        finally:
+            self._collect()
 
     def finish_episode(self) -> None:
-        """The episode is over: run the training a deferred update still owes, and wait for
+        """The episode is over: run the trainings a deferred update still owes, and wait for
         every training, so that all its records are complete. (The next `reset` does the same;
         nothing is decided in between, so the choices do not depend on whether this is called.)"""
-        if self.state is not None:
-            self.state.pay(background=False)
-            self.state.settle()
+        try:
+            self._updater.flush()
+        finally:
+            self._collect()
+
+    def trained(self, wait: bool = False) -> list[StepRecord]:
+        """The records of this episode whose training has finished since the last call, each
+        once (with `wait`: after `finish_episode`, so every one)."""
+        if wait:
+            self.finish_episode()
+        else:
+            self._collect()
+        done, self._trained = self._trained, []
+        return done
+
+    def _collect(self) -> None:
+        """Write the results of finished trainings into their records, on the planner's thread.
+        A failed training's record keeps no loss (its error is raised by `settle` or `act`)."""
+        waiting = []
+        for record, result in self._training:
+            if not result.done():
+                waiting.append((record, result))
+            elif result.exception() is None:
+                trained = result.result()
+                record.timings["predictor_train"] = trained.seconds
+                record.train_loss = trained.loss
+                self._trained.append(record)
+        self._training = waiting
 
     def save_state(self) -> None:
         """Persist the online state of every task this planner's store holds (if it has a directory)."""

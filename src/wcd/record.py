@@ -11,16 +11,16 @@ deterministic selector given `step_scores()` picks what it picked live.
 from __future__ import annotations
 
 import dataclasses
-import typing
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import torch
 
-from wcd.select import Score, StepScores
+from wcd.scores.registry import SCORES
+from wcd.select import StepScores
 
-SELECTOR_SCORES: tuple[str, ...] = typing.get_args(Score)
+SELECTOR_SCORES: tuple[str, ...] = tuple(SCORES)
 """The recorded scores that are selector inputs (the others, stderr and fused, are outputs)."""
 
 
@@ -37,9 +37,9 @@ class StepRecord:
     chosen: int
     explored: bool
     scores: dict[str, list[float] | None]
-    """Raw scores per candidate: surprisal, surprisal_stderr, effort, predictor, hindsight,
-    progress, magnitude, demo_progress, coherence, motion, fused (records written before a score
-    existed lack its key)."""
+    """Raw scores per candidate: every registered score (`wcd.scores.registry.SCORES`, None where
+    it was not computed), surprisal_stderr and fused (records written before a score existed
+    lack its key)."""
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
     """Seconds spent per phase of the step (left out of lines compared across runs)."""
     frame_errors: list[float] | None = None

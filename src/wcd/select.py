@@ -41,6 +41,7 @@ import torch
 from torch import Tensor
 
 from wcd.scores.normalize import argmin_choice, fuse, zscore
+from wcd.scores.registry import SCORES, Score, privileged_scores
 
 SelectorName = Literal[
     "random",
@@ -57,51 +58,42 @@ SelectorName = Literal[
     "coherence",
     "motion",
 ]
-Score = Literal[
-    "surprisal",
-    "effort",
-    "predictor",
-    "hindsight",
-    "progress",
-    "magnitude",
-    "demo_progress",
-    "coherence",
-    "motion",
-]
-PRIVILEGED_SCORES: frozenset[Score] = frozenset({"hindsight", "progress"})
+PRIVILEGED_SCORES: frozenset[Score] = privileged_scores()
 """Scores only a simulator that executed every candidate can give (`wcd.planner.HindsightFn`)."""
 
 
-@dataclass
 class StepScores:
-    """Raw scores of the N candidates of one step, [N] each; None if not computed. Lower is
-    better for all but `progress`."""
+    """Raw scores of the N candidates of one step, [N] each, by their names in `SCORES`; a score
+    that was not computed is absent. Lower is better for all but ``progress``.
 
-    n: int
-    surprisal: Tensor | None = None
-    effort: Tensor | None = None
-    predictor: Tensor | None = None
-    hindsight: Tensor | None = None
-    progress: Tensor | None = None
-    """Task progress each candidate's chunk made when executed (higher is better)."""
-    magnitude: Tensor | None = None
-    """Minus each candidate's mean absolute action (`wcd.scores.magnitude`)."""
-    demo_progress: Tensor | None = None
-    """Minus the demonstration progress a learned head reads in each candidate's last imagined
-    frame (`wcd.scores.demo_progress`)."""
-    coherence: Tensor | None = None
-    """How far each candidate's first actions are from the last executed action
-    (`wcd.scores.coherence`); 0 for all at an episode's first step."""
-    motion: Tensor | None = None
-    """Minus how much each candidate imagines the scene to change (`wcd.scores.motion`)."""
-    first: bool = False
-    """Whether this is the episode's first decision: no chunk has been executed before it."""
+    Args:
+        n: the number of candidates.
+        first: whether this is the episode's first decision (no chunk executed before it).
+        values: {score name: [N] tensor or None (not computed)}.
+    """
+
+    def __init__(self, n: int, first: bool = False, **values: Tensor | None) -> None:
+        unknown = sorted(set(values) - set(SCORES))
+        if unknown:
+            raise ValueError(f"unknown scores {unknown}; the registered ones are {list(SCORES)}")
+        self.n = n
+        self.first = first
+        self.values: dict[str, Tensor] = {k: v for k, v in values.items() if v is not None}
 
     def get(self, name: Score) -> Tensor:
-        value = getattr(self, name)
+        value = self.values.get(name)
         if value is None:
             raise ValueError(f"the selector needs the {name} score, which was not computed")
         return value
+
+    def find(self, name: Score) -> Tensor | None:
+        """The score, or None where it was not computed."""
+        return self.values.get(name)
+
+    def set(self, name: Score, value: Tensor) -> None:
+        if name not in SCORES:
+            raise ValueError(f"unknown score {name!r}; the registered ones are {list(SCORES)}")
+        self.values[name] = value
 
 
 @dataclass

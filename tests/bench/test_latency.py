@@ -39,7 +39,6 @@ def test_the_benchmark_prints_every_ratio(capsys) -> None:
         "wcd_postwarm_over_bestof8",
         "oracle_over_bestof8",
         "wcd_prewarm_fast_over_bestof8",
-        "wcd_postwarm_overlapped_over_bestof8",
         "wcd_postwarm_deferred_over_bestof8",
         "plain_n1_over_n1",
         "plain_n2_over_n1",

@@ -3,7 +3,6 @@ bounded memory and unusable files."""
 
 import logging
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -12,10 +11,19 @@ import textwrap
 import pytest
 import torch
 
-import wcd.online.state as st
+import wcd.online.persist as persist
+import wcd.online.store as store_module
 from tests.online.test_predictor import synthetic
 from wcd.base.seeds import derive_seed
-from wcd.online import PredictorConfig, TaskState, TaskStateStore, task_filename
+from wcd.online import (
+    PredictorConfig,
+    TaskState,
+    TaskStateStore,
+    load_state,
+    save_state,
+    task_filename,
+)
+from wcd.online.state import MAX_TASK_NAME_LENGTH
 
 DIMS = (10, 8, 2)
 
@@ -31,8 +39,8 @@ def trained_state(task="reach", rows=80, seed=0) -> TaskState:
 def test_round_trip_preserves_predictions_buffer_and_counters(tmp_path):
     state = trained_state()
     state.episodes = 3
-    state.save(tmp_path / "s.safetensors")
-    loaded = TaskState.load(tmp_path / "s.safetensors", expected_dims=DIMS)
+    save_state(state, tmp_path / "s.safetensors")
+    loaded = load_state(tmp_path / "s.safetensors", expected_dims=DIMS)
     f, _ = synthetic(16, seed=9)
     assert torch.equal(state.predictor.predict(f), loaded.predictor.predict(f))
     for name, t in state.buffer.tensors().items():
@@ -49,7 +57,7 @@ def test_round_trip_preserves_predictions_buffer_and_counters(tmp_path):
 def test_a_restart_continues_exactly_where_it_stopped(tmp_path):
     """Training after save -> load gives bitwise the weights of training straight through."""
     straight = trained_state()
-    restarted = TaskState.load(_saved(straight, tmp_path), expected_dims=DIMS)
+    restarted = load_state(_saved(straight, tmp_path), expected_dims=DIMS)
     f, e = synthetic(16, seed=5)
     straight.learn(f, e)
     restarted.learn(f, e)
@@ -59,7 +67,7 @@ def test_a_restart_continues_exactly_where_it_stopped(tmp_path):
 
 def _saved(state, tmp_path):
     path = tmp_path / "state.safetensors"
-    state.save(path)
+    save_state(state, path)
     return path
 
 
@@ -89,19 +97,19 @@ def test_corrupt_files_raise_a_clear_error(tmp_path):
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"\x10\x00\x00\x00\x00\x00\x00\x00{not json}")
     with pytest.raises(ValueError, match="not a readable WCD task state"):
-        TaskState.load(bad)
+        load_state(bad)
     path = _saved(trained_state(), tmp_path)
     truncated = tmp_path / "truncated.safetensors"
     truncated.write_bytes(path.read_bytes()[:-100])
     with pytest.raises(ValueError, match="not a readable WCD task state"):
-        TaskState.load(truncated)
+        load_state(truncated)
 
 
 DYING_WRITER = textwrap.dedent(
     """
     import os, signal, sys
     import safetensors.torch
-    import wcd.online.state as st
+    import wcd.online.persist as persist
     from tests.online.test_state import trained_state
 
     def write_half_then_die(tensors, filename, metadata=None):
@@ -112,8 +120,8 @@ DYING_WRITER = textwrap.dedent(
             os.fsync(fh.fileno())
         os.kill(os.getpid(), signal.SIGKILL)  # the process dies in the middle of the write
 
-    st.save_file = write_half_then_die
-    trained_state(rows=40, seed=1).save(sys.argv[1])
+    persist.save_file = write_half_then_die
+    persist.save_state(trained_state(rows=40, seed=1), sys.argv[1])
     """
 )
 
@@ -122,12 +130,12 @@ def test_a_crash_mid_save_never_leaves_a_corrupt_state(tmp_path):
     """A process killed halfway through writing the state file leaves the previous state whole."""
     path = tmp_path / "state.safetensors"
     old = trained_state(rows=80, seed=0)
-    old.save(path)
+    save_state(old, path)
     proc = subprocess.run(
         [sys.executable, "-c", DYING_WRITER, str(path)], cwd=str(_repo_root()), capture_output=True
     )
     assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()[-500:]
-    loaded = TaskState.load(path, expected_dims=DIMS)
+    loaded = load_state(path, expected_dims=DIMS)
     assert len(loaded.buffer) == 80
     probe, _ = synthetic(8, seed=3)
     assert torch.equal(loaded.predictor.predict(probe), old.predictor.predict(probe))
@@ -147,14 +155,7 @@ def _repo_root():
 
 # -- free-text task names, bounded memory, unusable files ------------------------------------------
 COLLIDING = ("pick: =cube", "pick=:$!cube")
-"""Two prompts whose files shared one name under a 32-bit hash (found by a short search)."""
-
-
-def _old_filename(task: str) -> str:
-    """The file name the earlier scheme gave a task (80 safe characters, a 32-bit hash)."""
-    return (
-        f"{re.sub(r'[^A-Za-z0-9_.-]+', '_', task)[:80]}-{derive_seed(task) % 16**8:08x}.safetensors"
-    )
+"""Two prompts whose 32-bit hashes collide (found by a short search): their files must differ."""
 
 
 def _rows(store, task, n, seed):
@@ -163,7 +164,7 @@ def _rows(store, task, n, seed):
 
 def test_colliding_task_names_keep_separate_state_across_a_restart(tmp_path):
     a, b = COLLIDING
-    assert _old_filename(a) == _old_filename(b)  # the collision the file names must survive
+    assert derive_seed(a) % 16**8 == derive_seed(b) % 16**8  # the collision names must survive
     store = TaskStateStore(PredictorConfig(warmup=10), DIMS, directory=tmp_path)
     _rows(store, a, 5, seed=0)
     _rows(store, b, 7, seed=1)
@@ -180,7 +181,7 @@ def test_an_over_long_task_name_is_refused_before_anything_is_created(tmp_path):
         store.get("é" * 100_000)  # far over the header size safetensors writes
     assert store.tasks() == [] and list(tmp_path.iterdir()) == []
     # the longest accepted name, in the characters that take most header bytes, round-trips
-    longest = "\U0001f600" * st.MAX_TASK_NAME_LENGTH
+    longest = "\U0001f600" * MAX_TASK_NAME_LENGTH
     _rows(store, longest, 3, seed=0)
     store.save()
     assert len(task_filename(longest)) < 255  # one path component on every common file system
@@ -191,17 +192,17 @@ def test_save_saves_every_task_it_can_and_names_those_it_could_not(tmp_path, mon
     store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
     for i, task in enumerate(["alpha", "broken", "gamma"]):
         _rows(store, task, 3 + i, seed=i)
-    real_save = TaskState.save
+    real_save = persist.save_state
 
-    def save(self, path):
-        if self.task == "broken":
+    def save(state, path):
+        if state.task == "broken":
             raise OSError(28, "No space left on device")
-        real_save(self, path)
+        real_save(state, path)
 
-    monkeypatch.setattr(TaskState, "save", save)
+    monkeypatch.setattr(store_module, "save_state", save)
     with pytest.raises(Exception, match="'broken'") as info:
         store.save()
-    assert isinstance(info.value, st.StateSaveError) and set(info.value.failures) == {"broken"}
+    assert isinstance(info.value, persist.StateSaveError) and set(info.value.failures) == {"broken"}
     again = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
     assert len(again.get("alpha").buffer) == 3 and len(again.get("gamma").buffer) == 5
     assert not store.path("broken").exists()
@@ -223,21 +224,10 @@ def test_a_corrupt_task_file_is_moved_aside_logged_and_the_task_starts_afresh(tm
     store.save()
     path.write_bytes(path.read_bytes()[:-100])
     other = TaskState("push", PredictorConfig(), *DIMS)
-    other.save(store.path("door"))
+    save_state(other, store.path("door"))
     fresh = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
     assert len(fresh.get("reach").buffer) == 0 and fresh.get("door").task == "door"
     assert len(list(tmp_path.glob("*.corrupt-*"))) == 3
-
-
-def test_a_corrupt_file_of_the_old_naming_is_moved_aside_when_the_store_opens(tmp_path, caplog):
-    (tmp_path / "drawer-close-00000000.safetensors").write_bytes(b"not a state file")
-    with caplog.at_level(logging.WARNING):
-        store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
-    assert [p.name.split(".corrupt-")[0] for p in tmp_path.iterdir()] == [
-        "drawer-close-00000000.safetensors"
-    ]
-    assert "not a readable WCD task state" in caplog.text
-    assert len(store.get("drawer-close").buffer) == 0
 
 
 def test_least_recently_used_tasks_are_saved_and_unloaded_and_keep_their_rows(tmp_path):
@@ -262,31 +252,19 @@ def test_least_recently_used_tasks_are_saved_and_unloaded_and_keep_their_rows(tm
     assert memory.tasks() == ["a"]
 
 
-def test_files_of_the_old_naming_load_and_are_renamed(tmp_path):
-    old = trained_state("reach", rows=24)
-    old.save(tmp_path / _old_filename("reach"))
-    # the two colliding prompts shared one old file: it holds the one saved last
-    trained_state(COLLIDING[1], rows=16, seed=1).save(tmp_path / _old_filename(COLLIDING[1]))
-    store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
-        [task_filename("reach"), task_filename(COLLIDING[1])]
-    )
-    probe, _ = synthetic(8, seed=3)
-    assert torch.equal(store.get("reach").predictor.predict(probe), old.predictor.predict(probe))
-    assert len(store.get(COLLIDING[1]).buffer) == 16 and len(store.get(COLLIDING[0]).buffer) == 0
-
-
 def test_opening_a_store_reads_no_task_file(tmp_path, monkeypatch):
     for i in range(5):
-        TaskState(f"task-{i}", PredictorConfig(), *DIMS).save(tmp_path / task_filename(f"task-{i}"))
+        save_state(
+            TaskState(f"task-{i}", PredictorConfig(), *DIMS), tmp_path / task_filename(f"task-{i}")
+        )
     opened = []
-    real_open = st.safe_open
+    real_open = persist.safe_open
 
     def counting_open(*args, **kwargs):
         opened.append(args[0])
         return real_open(*args, **kwargs)
 
-    monkeypatch.setattr(st, "safe_open", counting_open)
+    monkeypatch.setattr(persist, "safe_open", counting_open)
     store = TaskStateStore(PredictorConfig(), DIMS, directory=tmp_path)
     assert opened == [] and store.tasks() == []
     store.get("task-3")

@@ -382,7 +382,7 @@ def test_wcd_serve_saves_every_acknowledged_feedback_on_a_stop_signal(
 ) -> None:
     """`wcd serve` as systemd or a container runtime runs it: with ``save_every 0`` nothing is
     saved along the way, so every acknowledged row on disk was written by the graceful stop."""
-    from wcd.online.state import TaskState
+    from wcd.online.persist import load_state
 
     state_dir = tmp_path / "state"
     args = ["--server.state_dir", str(state_dir), "--server.save_every", "0"]
@@ -397,7 +397,7 @@ def test_wcd_serve_saves_every_acknowledged_feedback_on_a_stop_signal(
         client.close()
     output = srv.output()
     (saved,) = state_dir.glob("*.safetensors")
-    state = TaskState.load(saved)
+    state = load_state(saved)
     assert state.task == TASK and len(state.buffer) == acknowledged, output
     assert state.episodes == 1
     assert "Traceback" not in output
@@ -409,12 +409,13 @@ def test_the_server_trains_in_the_background_and_reports_every_loss(
 ) -> None:
     """A feedback is answered before the predictor's training ends (the training is slowed
     down here, so that it cannot finish first); its loss arrives later, and the episode's
-    records end up with the losses of a planner that trains inside observe."""
+    records end up with the losses of the same deferred update run in process."""
     from dataclasses import replace
 
     from wcd.online.predictor import OnlinePredictor
 
-    sync = PlannerAgent(Planner(wam, replace(planner_config(4), predictor_update="inline")))
+    deferred = replace(planner_config(4), predictor_update="deferred")
+    sync = PlannerAgent(Planner(wam, deferred))
     run_episode(sync, env, seed=3, max_steps=STEPS)
     want = [d.record.train_loss for d in sync.decisions]
 
@@ -431,8 +432,7 @@ def test_the_server_trains_in_the_background_and_reports_every_loss(
         return reply
 
     monkeypatch.setattr(PolicyClient, "request", spy)
-    overlapped = replace(planner_config(4), predictor_update="overlapped")
-    with BackgroundServer(wam, ServerConfig(port=0), overlapped) as srv:  # noqa: SIM117
+    with BackgroundServer(wam, ServerConfig(port=0), deferred) as srv:  # noqa: SIM117
         with PolicyClient(port=srv.port) as client:
             remote = run_remote_episode(client, env, seed=3, max_steps=STEPS, dialect=dialect)
     fed_back = [r["record"] for r in replies if "record" in r]
@@ -440,7 +440,7 @@ def test_the_server_trains_in_the_background_and_reports_every_loss(
     assert all(r["training"] == "background" and r["train_loss"] is None for r in fed_back)
     assert [r["train_loss"] for r in remote.records] == pytest.approx(want, rel=1e-6)
     assert all("training" not in r for r in remote.records)
-    # post-warm infers wait for the training, so their replies carry the last step's loss
+    # later replies carry the losses of the trainings that have finished since
     assert any("trained" in r for r in replies)
 
 

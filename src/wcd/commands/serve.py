@@ -56,8 +56,11 @@ class ServeArgs:
     """Torch threads; None: torch's choice."""
     server: ServerConfig = field(default_factory=ServerConfig)
     """The server: address, API key, sessions, saved state."""
-    planner: PlannerConfig = field(default_factory=PlannerConfig)
-    """The planner every session runs."""
+    planner: PlannerConfig = field(
+        default_factory=lambda: PlannerConfig(predictor_update="deferred")
+    )
+    """The planner every session runs. Its predictor update is deferred by default: a robot
+    waits on every decision, and a deferred update trains while the chunk executes."""
     lingbot: LingBotConfig = field(default_factory=LingBotConfig)
     """LingBot-VA's sampling (--backbone lingbot)."""
 
@@ -151,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         + (f", state in {server_cfg.state_dir}" if server_cfg.state_dir else ""),
         flush=True,
     )
-    from wcd.online.state import StateSaveError
+    from wcd.online.persist import StateSaveError
 
     try:
         asyncio.run(serve_until_signalled(server))

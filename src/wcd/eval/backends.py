@@ -25,7 +25,7 @@ from wcd.config import from_dict
 from wcd.eval.config import Group, SweepConfig
 from wcd.eval.runner import GroupRunner, run_pilot
 from wcd.eval.store import ResultsStore, append_line
-from wcd.online.state import task_filename
+from wcd.online.persist import task_filename
 
 BACKENDS = ("local", "ray")
 

@@ -127,10 +127,10 @@ class GroupRunner:
 
     def save_state(self, directory: str | Path) -> None:
         """Save the group's online state (after the episodes run so far) into `directory`."""
-        from wcd.online.state import task_filename
+        from wcd.online.persist import save_state, task_filename
 
         state = self.planner.store.get(self.group.task)
-        state.save(Path(directory) / task_filename(self.group.task))
+        save_state(state, Path(directory) / task_filename(self.group.task))
 
     def close(self) -> None:
         self.env.close()

@@ -143,7 +143,7 @@ def _recorded_choice(
     """`selector`'s pick on `scores` at `record`'s phase and lambda; None as in `rule_choice`."""
     warm = record.warm
     if selector.uniform(warm, scores.first) or any(
-        getattr(scores, s) is None for s in selector.needs(warm)
+        scores.find(s) is None for s in selector.needs(warm)
     ):
         return None
     # deterministic at this phase: the generator is never drawn from
@@ -153,7 +153,7 @@ def _recorded_choice(
 def _finite(scores: StepScores, names: Iterable[Score]) -> bool:
     """Whether every named score was recorded and is finite for every candidate."""
     return all(
-        getattr(scores, s) is not None and bool(torch.isfinite(scores.get(s)).all()) for s in names
+        scores.find(s) is not None and bool(torch.isfinite(scores.get(s)).all()) for s in names
     )
 
 

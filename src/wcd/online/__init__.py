@@ -2,8 +2,9 @@
 
 from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.buffer import ReplayBuffer
+from wcd.online.persist import atomic_save_safetensors, load_state, save_state, task_filename
 from wcd.online.predictor import ErrorPredictor, OnlinePredictor, PredictorConfig
-from wcd.online.state import TaskState, atomic_save_safetensors, task_filename
+from wcd.online.state import TaskState
 from wcd.online.store import TaskStateStore
 
 __all__ = [
@@ -16,5 +17,7 @@ __all__ = [
     "TaskStateStore",
     "atomic_save_safetensors",
     "frame_errors",
+    "load_state",
+    "save_state",
     "task_filename",
 ]

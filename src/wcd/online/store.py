@@ -1,21 +1,17 @@
 """The store of every task's online state: loaded on first use, saved back, bounded in memory.
 
 Task names are free text (a backbone such as LingBot-VA takes any prompt as its task), and
-each task's state is one file (`wcd.online.state`), named by `task_filename`:
-
-- Files of the earlier naming (``<prefix>-<32-bit hash>.safetensors``, same content) are renamed
-  to the current names when a store is opened on their folder (only their headers are read).
-- A file that cannot be read back (truncated, not safetensors, a broken header, the header of
-  another task) is renamed to ``<file>.corrupt-<UTC time>`` with one logged warning, and the task
-  starts afresh. A file written for other feature sizes or by a newer format is left alone and the
-  task is refused with a ValueError (it belongs to another backbone or version, not to the bin).
+each task's state is one file (`wcd.online.persist`), named by `task_filename`. A file that
+cannot be read back (truncated, not safetensors, a broken header, the header of another task) is
+renamed to ``<file>.corrupt-<UTC time>`` with one logged warning, and the task starts afresh. A
+file written for other feature sizes or by a newer format is left alone and the task is refused
+with a ValueError (it belongs to another backbone or version, not to the bin).
 """
 
 from __future__ import annotations
 
 import logging
 import os
-import re
 import sys
 import threading
 import time
@@ -23,16 +19,15 @@ from collections import OrderedDict
 from pathlib import Path
 
 from wcd.base.atomic import fsync_folder, remove_stale_temporaries
-from wcd.online.predictor import PredictorConfig
-from wcd.online.state import (
+from wcd.online.persist import (
     CorruptStateError,
     StateSaveError,
-    TaskState,
-    _short,
-    check_task_name,
-    read_header,
+    load_state,
+    save_state,
     task_filename,
 )
+from wcd.online.predictor import PredictorConfig
+from wcd.online.state import TaskState, check_task_name, short_task
 
 log = logging.getLogger(__name__)
 
@@ -41,18 +36,13 @@ DEFAULT_MAX_TASKS = 256
 optimizer and a replay buffer, so its size grows with the buffer's rows (up to
 `PredictorConfig.capacity`) and the backbone's feature sizes."""
 
-_LEGACY_NAME = re.compile(r"[A-Za-z0-9_.-]{0,80}-[0-9a-f]{8}\.safetensors")
-"""File names of the earlier scheme (`legacy_task_filename`); never a current name, since a
-current name has a hex digit, not a dash, nine characters before its suffix."""
-
 
 class TaskStateStore:
     """Task states keyed by task, shared by every planner (or server session) that uses it.
 
     With a directory, a task's state is loaded from `<directory>/<task file>` on first use and
     written back by `save`; without one, states live in memory only. Nothing is read when the
-    store is opened (beyond renaming files of the earlier naming scheme), so a folder of
-    thousands of tasks opens at once.
+    store is opened, so a folder of thousands of tasks opens at once.
 
     At most `max_tasks` states stay in memory. With a directory, going over it saves the least
     recently used states to their files and drops them from memory; a later `get` loads them
@@ -92,7 +82,6 @@ class TaskStateStore:
         if self.directory is not None and self.directory.is_dir():
             # the temporaries of saves whose writer died (a live writer's are kept)
             remove_stale_temporaries(self.directory)
-            self._rename_legacy_files()
 
     def path(self, task: str) -> Path:
         if self.directory is None:
@@ -145,7 +134,7 @@ class TaskStateStore:
             if state is None:
                 continue
             try:
-                state.save(self.path(name))
+                save_state(state, self.path(name))
             except Exception as exc:  # a full disk, a permission: the other tasks still get saved
                 failures[name] = exc
         if failures:
@@ -163,12 +152,12 @@ class TaskStateStore:
         if not path.exists():
             return None
         try:
-            state = TaskState.load(path, expected_dims=self.dims)
+            state = load_state(path, expected_dims=self.dims)
         except CorruptStateError as exc:
             self._move_aside(path, "corrupt", str(exc))
             return None
         if state.task != task:  # a copied or renamed file: the header decides
-            self._move_aside(path, "corrupt", f"{path} holds task {_short(state.task)}")
+            self._move_aside(path, "corrupt", f"{path} holds task {short_task(state.task)}")
             return None
         return state
 
@@ -182,11 +171,11 @@ class TaskStateStore:
             if name == keep or self._in_use(name):
                 continue
             try:
-                self._states[name].save(self.path(name))
+                save_state(self._states[name], self.path(name))
             except Exception as exc:  # keep it in memory rather than lose its rows
                 log.warning(
                     "wcd state: could not save task %s to unload it (%s: %s); it stays in memory",
-                    _short(name),
+                    short_task(name),
                     type(exc).__name__,
                     exc,
                 )
@@ -219,29 +208,3 @@ class TaskStateStore:
             )
             return
         log.warning("wcd state: %s; moved it to %s, the task starts afresh", why, target.name)
-
-    def _rename_legacy_files(self) -> None:
-        """Rename files of the earlier naming scheme to `task_filename` of the task in their
-        header (the content is the same format). Only the headers of those files are read."""
-        assert self.directory is not None
-        renamed = 0
-        for path in sorted(self.directory.iterdir()):
-            if not _LEGACY_NAME.fullmatch(path.name) or not path.is_file():
-                continue
-            try:
-                task = read_header(path).get("task")
-                if not isinstance(task, str):
-                    raise CorruptStateError(f"{path}: not a readable WCD task state (no task)")
-                check_task_name(task)
-            except ValueError as exc:  # CorruptStateError, or a name over the limit
-                self._move_aside(path, "corrupt", str(exc))
-                continue
-            target = self.path(task)
-            if target.exists():  # the task was saved under its current name since
-                self._move_aside(path, "superseded", f"{path} is older than {target.name}")
-                continue
-            os.replace(path, target)
-            renamed += 1
-        if renamed:
-            fsync_folder(self.directory)
-            log.info("wcd state: renamed %d task file(s) to the current naming", renamed)

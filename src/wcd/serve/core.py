@@ -18,7 +18,6 @@ import torch
 
 from wcd.base.jsonable import jsonable
 from wcd.planner import Decision, Planner, PlannerConfig
-from wcd.record import StepRecord
 from wcd.scores.demo_progress import ProgressHead
 from wcd.serve.config import SessionConfig
 from wcd.serve.errors import ProtocolError, brief
@@ -82,8 +81,6 @@ class SessionCore:
         self.step = 0
         self.pending = False
         """An infer was answered and waits for its feedback."""
-        self._training: list[StepRecord] = []
-        """Audited steps whose training result has not been reported (`trained`)."""
         self.episodes = 0
         self._on_start: list[Callable[[], None]] = []
 
@@ -105,7 +102,6 @@ class SessionCore:
         except ValueError as exc:  # e.g. an unreadable saved state of this task
             raise ProtocolError("bad_request", str(exc)) from None
         self.task, self.step, self.pending = task, 0, False
-        self._training = []
         self.seed = self.planner.episode_seed
         self.episodes += 1
         for callback in self._on_start:
@@ -191,10 +187,8 @@ class SessionCore:
         self.pending = False
         self.step += 1
         out = jsonable(record.to_dict())
-        cfg = self.planner.config
-        if cfg.train_predictor and cfg.predictor_update != "inline":
-            # the reply goes out while the predictor trains; its loss follows in a later reply
-            self._training.append(record)
+        if self.planner.config.train_predictor and record.train_loss is None:
+            # a deferred update: the predictor trains later; its loss follows in a later reply
             out["training"] = "background"
         return out
 
@@ -202,11 +196,6 @@ class SessionCore:
         """The training results of audited steps not reported yet, for the steps whose
         background training has finished (all of them with `wait`): step, train_loss and
         predictor_train seconds. Each is reported once; an episode's start drops the rest."""
-        if wait:  # the episode's end, as the client sees it
-            self.planner.finish_episode()
-        # the training thread sets train_loss last, after the time
-        done = [r for r in self._training if r.train_loss is not None]
-        self._training = [r for r in self._training if r.train_loss is None]
         return [
             jsonable(
                 {
@@ -215,7 +204,7 @@ class SessionCore:
                     "predictor_train": r.timings.get("predictor_train"),
                 }
             )
-            for r in done
+            for r in self.planner.trained(wait)  # wait: the episode's end, as the client sees it
         ]
 
     def summary(self, decision: Decision, options: tuple[bool, bool]) -> dict[str, Any]:
@@ -247,7 +236,8 @@ class SessionCore:
         if not known:  # never create state for a task nobody has run
             raise ProtocolError("bad_request", f"no state for task {brief(task)} yet")
         state = store.get(task)
-        weights = torch.cat([p.detach().flatten() for p in state.predictor.model.parameters()])
+        with state.lock:  # not halfway through a training in the background
+            weights = torch.cat([p.detach().flatten() for p in state.predictor.model.parameters()])
         return {
             "task": task,
             "episodes": state.episodes,

@@ -48,7 +48,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.frames import CloseCode
 
 from wcd.decisions import progress_head_for
-from wcd.online.state import CorruptStateError, read_header
+from wcd.online.persist import CorruptStateError, read_header
 from wcd.planner import PlannerConfig
 from wcd.scores.features import feature_dims
 from wcd.serve.admission import Admission, quiet_websockets_logger

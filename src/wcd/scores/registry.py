@@ -1,0 +1,161 @@
+"""The one registry of candidate scores: what a decision can rate its N candidates by.
+
+A score is a name, a docstring and where its values come from. Most are a function of the
+decision's context (`DecisionContext`: the candidates, the last real frame and action, the
+task, the progress head) registered here with `@score(...)`; four come from elsewhere in the
+planner: ``surprisal`` from the video sampling, ``predictor`` from the task's online predictor,
+``hindsight`` and ``progress`` from the privileged hook of a simulator that executed every
+candidate. Selectors name the scores they need (`wcd.select`), `StepScores` holds them, the
+planner computes those asked for and `StepRecord` records every registered score, all from this
+table. Adding a score is one function here, and its test:
+
+    @score("smoothness", "Mean squared change between consecutive actions of each chunk.")
+    def _smoothness(ctx: DecisionContext) -> Tensor:
+        return ctx.candidates.actions.diff(dim=1).pow(2).mean(dim=(1, 2)).to(torch.float64)
+
+Every score is [N] float64 and lower is better, except ``progress``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Literal
+
+from torch import Tensor
+
+from wcd.scores.coherence import backward_coherence
+from wcd.scores.demo_progress import ProgressHead, demo_progress
+from wcd.scores.effort import path_effort
+from wcd.scores.magnitude import action_magnitude
+from wcd.scores.motion import imagined_motion
+from wcd.wam.protocol import Candidates
+
+Score = str
+"""A name in `SCORES`."""
+
+Source = Literal["context", "sampling", "predictor", "privileged"]
+
+
+@dataclass(frozen=True)
+class DecisionContext:
+    """What a score may read of one decision: its candidates and where the episode stands."""
+
+    candidates: Candidates
+    task: str
+    last_real: Tensor
+    """[C, H, W] the last real latent frame committed."""
+    last_action: Tensor | None
+    """[A] the last action executed (None at the episode's first decision)."""
+    progress_head: ProgressHead | None
+    effort_eps: float
+    """`PlannerConfig.effort_eps`."""
+    coherence_actions: int
+    """`PlannerConfig.coherence_actions`."""
+
+
+@dataclass(frozen=True)
+class ScoreSpec:
+    """One registered score."""
+
+    name: str
+    doc: str
+    source: Source = "context"
+    """context: `compute` of the decision's context; sampling (surprisal), predictor and
+    privileged (hindsight, progress): supplied by the planner."""
+    compute: Callable[[DecisionContext], Tensor] | None = None
+    needs_head: bool = False
+    """Computable only with a demonstration-progress head."""
+    score_all: bool = True
+    """Computed by `PlannerConfig.score_all` wherever it can be (the predictor once warm, the
+    privileged ones where a hook is given, those needing a head where there is one)."""
+    timed: bool = False
+    """Its seconds go into the record's timings under its name."""
+
+
+SCORES: dict[str, ScoreSpec] = {}
+"""Every score by name, in the order records list them."""
+
+
+def register(spec: ScoreSpec) -> ScoreSpec:
+    if spec.name in SCORES:
+        raise ValueError(f"a score named {spec.name!r} is already registered")
+    SCORES[spec.name] = spec
+    return spec
+
+
+def score(
+    name: str, doc: str, *, needs_head: bool = False, score_all: bool = True, timed: bool = False
+) -> Callable[[Callable[[DecisionContext], Tensor]], Callable[[DecisionContext], Tensor]]:
+    """Register a score computed from the decision's context."""
+
+    def add(fn: Callable[[DecisionContext], Tensor]) -> Callable[[DecisionContext], Tensor]:
+        register(ScoreSpec(name, doc, "context", fn, needs_head, score_all, timed))
+        return fn
+
+    return add
+
+
+def privileged_scores() -> frozenset[str]:
+    """Scores only a simulator that executed every candidate can give."""
+    return frozenset(n for n, s in SCORES.items() if s.source == "privileged")
+
+
+register(ScoreSpec("surprisal", "Video flow surprisal of each imagined future.", "sampling"))
+
+
+@score("effort", "Path effort of each candidate's action denoising.", timed=True)
+def _effort(ctx: DecisionContext) -> Tensor:
+    return path_effort(ctx.candidates.action_trace, ctx.effort_eps)
+
+
+register(ScoreSpec("predictor", "The online predictor's backward error.", "predictor"))
+register(
+    ScoreSpec(
+        "hindsight",
+        "Each imagined chunk against the real frames it produced (privileged).",
+        "privileged",
+    )
+)
+register(
+    ScoreSpec(
+        "progress",
+        "Task progress of each candidate's chunk when executed (privileged; higher is better).",
+        "privileged",
+        score_all=False,
+    )
+)
+
+
+@score("magnitude", "Minus each candidate's mean absolute action (`wcd.scores.magnitude`).")
+def _magnitude(ctx: DecisionContext) -> Tensor:
+    return action_magnitude(ctx.candidates.actions)
+
+
+@score(
+    "demo_progress",
+    "Minus the demonstration progress a learned head reads in each candidate's last imagined "
+    "frame (`wcd.scores.demo_progress`).",
+    needs_head=True,
+    timed=True,
+)
+def _demo_progress(ctx: DecisionContext) -> Tensor:
+    assert ctx.progress_head is not None  # the planner asks only where there is a head
+    return demo_progress(ctx.progress_head, ctx.candidates.video, ctx.task)
+
+
+@score(
+    "coherence",
+    "How far each candidate's first actions are from the last executed action "
+    "(`wcd.scores.coherence`); 0 for all at an episode's first step.",
+)
+def _coherence(ctx: DecisionContext) -> Tensor:
+    return backward_coherence(ctx.candidates.actions, ctx.last_action, ctx.coherence_actions)
+
+
+@score(
+    "motion",
+    "Minus how much each candidate imagines the scene to change (`wcd.scores.motion`).",
+)
+def _motion(ctx: DecisionContext) -> Tensor:
+    return imagined_motion(ctx.candidates.video, ctx.last_real)
