@@ -447,7 +447,7 @@ def test_the_server_trains_in_the_background_and_reports_every_loss(
 def test_the_server_loads_the_progress_head_once_and_refuses_a_selector_without_one(
     wam, tmp_path, monkeypatch
 ) -> None:
-    import wcd.decisions
+    import wcd.planner.config
     from tests.scores.test_demo_progress import monotone_head
     from wcd.planner import PlannerConfig
     from wcd.scores.demo_progress import ProgressHeadConfig, save_progress_head
@@ -460,8 +460,8 @@ def test_the_server_loads_the_progress_head_once_and_refuses_a_selector_without_
         monotone_head(wam.spec.latent_shape[1:], wam.tasks), path, ProgressHeadConfig(hidden=8)
     )
     loads = []
-    load = wcd.decisions.load_progress_head
-    monkeypatch.setattr(wcd.decisions, "load_progress_head", lambda *a: loads.append(a) or load(*a))
+    load = wcd.planner.config.load_progress_head
+    monkeypatch.setattr(wcd.planner.config, "load_progress_head", lambda *a: loads.append(a) or load(*a))
     cfg = PlannerConfig(n_candidates=3, selector="demo-progress", progress_head=str(path))
     frame = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
     with BackgroundServer(wam, ServerConfig(port=0), cfg) as srv:

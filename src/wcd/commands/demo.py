@@ -77,9 +77,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from wcd.decisions import selector_needs
     from wcd.envs.tasks import UnknownTaskError, resolve_tasks
-    from wcd.planner import Planner, PlannerConfig
+    from wcd.planner import Planner, PlannerConfig, selector_needs
     from wcd.rollout.agents import PlannerAgent, make_env
     from wcd.rollout.loop import run_episode
     from wcd.select import SELECTORS, SelectorName, make_selector

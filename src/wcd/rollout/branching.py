@@ -20,8 +20,8 @@ from typing import TYPE_CHECKING, Any
 import torch
 from torch import Tensor
 
-from wcd.decisions import PrivilegedScores
 from wcd.online.audit import frame_errors
+from wcd.planner import PrivilegedScores
 from wcd.rollout.agents import BaseAgent, chunk_geometry
 from wcd.rollout.loop import (
     Agent,

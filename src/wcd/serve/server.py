@@ -47,7 +47,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.frames import CloseCode
 
-from wcd.decisions import progress_head_for
+from wcd.planner import progress_head_for
 from wcd.online.persist import CorruptStateError, read_header
 from wcd.planner import PlannerConfig
 from wcd.scores.features import feature_dims

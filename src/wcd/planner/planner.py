@@ -1,28 +1,4 @@
-"""The WCD planner: propose -> score -> select -> execute -> audit -> learn.
-
-    planner = Planner(model, PlannerConfig(n_candidates=8, selector="wcd"))
-    planner.reset("drawer-close", seed=0)
-    decision = planner.act(Observation(frames=first_frame[None]))
-    while not done:
-        key_frames = execute(decision.actions)            # the robot or simulator
-        record = planner.observe(Observation(frames=key_frames))
-        decision = planner.act()
-
-`act` samples N candidates from the frozen backbone, computes the scores the selector needs,
-and returns the chosen action chunk with a `StepRecord` of the decision. `observe` takes the K
-real key frames observed while the chunk ran, audits the chosen imagination (per-frame backward
-error), updates the episode's fusion weight, adds the label to the task's replay buffer, trains
-the predictor, and commits the real frames and executed actions to the backbone cache.
-
-Scores beyond the paper's: demonstration progress needs a head trained on demonstrations
-(`PlannerConfig.progress_head`, or `progress_head=` here; a selector that reads it is refused at
-construction without one), and backward coherence compares each candidate with the last action
-executed, which the planner keeps from `observe` to the next `act`.
-
-Seeds: an episode seed fixes everything random in the episode (candidate noise, probes,
-exploration, random choices). Candidate n is drawn from its own seed, so the candidates of an
-N = 1 run are candidate 0 of every N > 1 run with the same episode seed.
-"""
+"""The `Planner`: WCD over any backbone (the package's docstring shows its use)."""
 
 from __future__ import annotations
 
@@ -36,19 +12,12 @@ import torch
 from torch import Tensor
 
 from wcd.base.seeds import derive_seed
-from wcd.decisions import (
-    Decision,
-    HindsightFn,
-    PlannerConfig,
-    PlannerPosition,
-    privileged_scores,
-    progress_head_for,
-    selector_needs,
-)
 from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.state import TaskState
 from wcd.online.store import TaskStateStore
 from wcd.online.updater import PredictorUpdater, Trained
+from wcd.planner.config import PlannerConfig, progress_head_for, selector_needs
+from wcd.planner.decision import Decision, HindsightFn, PlannerPosition, privileged_scores
 from wcd.record import StepRecord
 from wcd.scores.demo_progress import ProgressHead
 from wcd.scores.features import Features, candidate_features, feature_dims
@@ -185,6 +154,11 @@ class Planner:
     def cache(self) -> Any:
         """The backbone's cache: the real frames and actions committed in this episode."""
         return self._cache
+
+    @property
+    def pending(self) -> bool:
+        """A decision was made and waits for its outcome (`observe`)."""
+        return self._pending is not None
 
     @property
     def episode_seed(self) -> int:
