@@ -76,12 +76,6 @@ class SessionCore:
         self.from_robot: Callable[[np.ndarray], np.ndarray] = _identity
         if isinstance(model, RobotActionTransform):
             self.to_robot, self.from_robot = model.to_robot_actions, model.from_robot_actions
-        self.task: str | None = None
-        self.seed: int | None = None
-        self.step = 0
-        self.pending = False
-        """An infer was answered and waits for its feedback."""
-        self.episodes = 0
         self._on_start: list[Callable[[], None]] = []
 
     def on_start(self, callback: Callable[[], None]) -> None:
@@ -101,11 +95,34 @@ class SessionCore:
             self.planner.reset(task, seed=seed)
         except ValueError as exc:  # e.g. an unreadable saved state of this task
             raise ProtocolError("bad_request", str(exc)) from None
-        self.task, self.step, self.pending = task, 0, False
-        self.seed = self.planner.episode_seed
-        self.episodes += 1
         for callback in self._on_start:
             callback()
+
+    # the episode is the planner's: the session only reads it
+    @property
+    def task(self) -> str | None:
+        """The running episode's task (None before the first episode)."""
+        return self.planner.task
+
+    @property
+    def seed(self) -> int | None:
+        """The running episode's seed (None before the first episode)."""
+        return None if self.planner.task is None else self.planner.episode_seed
+
+    @property
+    def step(self) -> int:
+        """Chunks of the episode fed back so far."""
+        return self.planner.step
+
+    @property
+    def pending(self) -> bool:
+        """An infer was answered and waits for its feedback."""
+        return self.planner.pending
+
+    @property
+    def episodes(self) -> int:
+        """Episodes this session has started."""
+        return self.planner.episodes
 
     def check_infer(self) -> None:
         """Refuse an infer out of order: before any episode (without a default task), or while
@@ -170,7 +187,6 @@ class SessionCore:
         except ProtocolError:
             self.planner.withdraw(before)  # no chunk pending, the first observation not committed
             raise
-        self.pending = True
         return actions, summary
 
     def observe(
@@ -184,8 +200,6 @@ class SessionCore:
             record = self.planner.observe(observation, executed_actions=executed, trailing=trailing)
         except (ValueError, RuntimeError) as exc:
             raise ProtocolError("bad_request", str(exc)) from None
-        self.pending = False
-        self.step += 1
         out = jsonable(record.to_dict())
         if self.planner.config.train_predictor and record.train_loss is None:
             # a deferred update: the predictor trains later; its loss follows in a later reply
