@@ -1,5 +1,6 @@
-"""Every third-party module the package imports is either installed by the dev extra or told to
-the type checker as untyped.
+"""What CI installs: every third-party module the package imports is either installed by the dev
+extra or told to the type checker as untyped, and every package the dev extra installs is
+pinned in constraints/ci.txt.
 
 `python3 -m mypy` runs after `scripts/install.sh --dev` on a fresh machine. A module the dev
 extra does not install (LingBot-VA's diffusers, say) makes mypy fail there with
@@ -112,4 +113,19 @@ def test_every_import_the_dev_extra_does_not_install_is_ignored_by_mypy() -> Non
         "modules that `scripts/install.sh --dev` does not install, so mypy cannot find them on a "
         "fresh machine; add them to [[tool.mypy.overrides]] ignore_missing_imports in "
         f"pyproject.toml, or to the dev extra: {', '.join(missing)}"
+    )
+
+
+def test_every_package_the_dev_extra_installs_is_pinned_for_ci() -> None:
+    pins = {}
+    for line in (ROOT / "constraints" / "ci.txt").read_text().splitlines():
+        line = line.split("#")[0].strip()
+        if "==" in line:
+            name, version = line.split("==", 1)
+            pins[_canonical(name)] = version
+    local = {"wcd", "wcd-client"}  # installed from this repository
+    unpinned = sorted(d for d in dev_closure() - local if d not in pins)
+    assert not unpinned, (
+        "packages the dev install brings in without a pin in constraints/ci.txt, so a new "
+        f"release changes CI unannounced: {', '.join(unpinned)}"
     )
