@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from wcd.bench.latency import split
+from wcd.bench.cycle import split
 from wcd.cli import main
 from wcd.wam.tiny import REFERENCE_DIR
 

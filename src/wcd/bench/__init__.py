@@ -1,6 +1,8 @@
 """Benchmarks run by `wcd bench NAME`: each prints ratios measured within one run.
 
-A benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> int``.
+A benchmark module exposes ``add_arguments(parser)`` and ``run(args) -> int``. `wcd bench
+latency` has two parts, `latency` (TinyWAM) and `lingbot_latency` (LingBot-VA), over the cycle
+of `cycle`; `wcd.commands.bench` runs the second after the first.
 """
 
 BENCHMARKS: dict[str, tuple[str, str]] = {

@@ -1,5 +1,8 @@
 """The decision cycles of `wcd bench latency` on LingBot-VA's own transformer.
 
+The configurations and the timing are `wcd.bench.cycle`'s; `wcd.commands.bench` runs this part
+after `wcd.bench.latency`'s TinyWAM part unless ``--no_lingbot`` is given.
+
 A real LingBot-VA backbone in a tiny random configuration (`wcd.testing.lingbot`): its
 attention, key-value caches and classifier-free guidance, where the divergence's share of a
 decision is what users of the real model pay. It runs only where LingBot-VA's source is present
@@ -11,11 +14,11 @@ from __future__ import annotations
 
 import torch
 
-from wcd.bench.latency import (
+from wcd.bench.cycle import (
     Observations,
     configurations,
     measure,
-    ratios,
+    print_ratios,
     report,
     sampling_shares,
 )
@@ -59,5 +62,4 @@ def run_lingbot(repeats: int) -> None:
     probe.act(obs.first)
     medians = report(configs, sampling_shares(wam, probe.cache, 8, 3))
     print()
-    for name, value in ratios(medians, prefix="lingbot_").items():
-        print(f"ratio {name} {value:.3f}")
+    print_ratios(medians, prefix="lingbot_")

@@ -6,6 +6,7 @@ import argparse
 import importlib
 
 from wcd.bench import BENCHMARKS
+from wcd.config import config_from_args
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -16,4 +17,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return int(importlib.import_module(BENCHMARKS[args.benchmark][0]).run(args) or 0)
+    rc = int(importlib.import_module(BENCHMARKS[args.benchmark][0]).run(args) or 0)
+    if args.benchmark == "latency" and rc == 0:
+        _lingbot_latency(args)
+    return rc
+
+
+def _lingbot_latency(namespace: argparse.Namespace) -> None:
+    """The LingBot-VA part of `wcd bench latency`, after its TinyWAM part, with its options: the
+    two parts share `wcd.bench.cycle` and import nothing of each other."""
+    from wcd.bench.latency import LatencyArgs
+    from wcd.bench.lingbot_latency import run_lingbot
+
+    args = config_from_args(LatencyArgs, namespace)
+    if not args.no_lingbot:
+        run_lingbot(args.repeats)
