@@ -20,9 +20,6 @@ import torch
 from wcd.scores.registry import SCORES
 from wcd.select import StepScores
 
-SELECTOR_SCORES: tuple[str, ...] = tuple(SCORES)
-"""The recorded scores that are selector inputs (the others, stderr and fused, are outputs)."""
-
 
 @dataclass
 class StepRecord:
@@ -82,7 +79,7 @@ class StepRecord:
         """The recorded selector inputs as the selectors take them: [N] float64 tensors, None
         where a score was not computed; `first` at the episode's first step."""
         tensors: dict[str, torch.Tensor | None] = {}
-        for name in SELECTOR_SCORES:
+        for name in SCORES:  # the selector inputs (the others, stderr and fused, are outputs)
             values = self.scores.get(name)
             tensors[name] = None if values is None else torch.tensor(values, dtype=torch.float64)
         return StepScores(n=self.n, first=self.step == 0, **tensors)
