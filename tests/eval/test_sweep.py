@@ -153,8 +153,10 @@ def test_ray_backend_gives_the_serial_results(
 
     try:
         run_sweep(quick_config(checkpoint), tmp_path, backend="ray", workers=2, progress=False)
+        addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
     finally:
         ray.shutdown()
+    assert addresses == {"127.0.0.1"}  # a local sweep's Ray listens on this machine only
     assert _lines(tmp_path) == _lines(serial)
 
 
@@ -169,9 +171,11 @@ def test_ray_backend_on_a_two_node_cluster_gives_the_serial_results(
     from wcd.eval import run_sweep
 
     # one CPU per node and two actors at a time: whenever two groups run, one runs on each node
-    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    # both nodes on the loopback address: a test never listens on the machine's network
+    loopback = {"num_cpus": 1, "node_ip_address": "127.0.0.1"}
+    cluster = Cluster(initialize_head=True, head_node_args=loopback)
     try:
-        worker = cluster.add_node(num_cpus=1)
+        worker = cluster.add_node(**loopback)
         cluster.wait_for_nodes()
         run_sweep(
             quick_config(checkpoint),
@@ -182,11 +186,12 @@ def test_ray_backend_on_a_two_node_cluster_gives_the_serial_results(
             ray_address=cluster.address,
         )
         nodes = {n["NodeID"] for n in ray.nodes() if n["Alive"]}
+        addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
         used = {a.node_id for a in list_actors(filters=[("class_name", "=", "_GroupActor")])}
     finally:
         ray.shutdown()
         cluster.shutdown()
-    assert len(nodes) == 2 and worker.node_id in nodes
+    assert len(nodes) == 2 and worker.node_id in nodes and addresses == {"127.0.0.1"}
     assert used == nodes  # the worker node ran groups too
     assert _lines(tmp_path) == _lines(serial)
 

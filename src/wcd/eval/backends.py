@@ -150,6 +150,10 @@ class _GroupActor:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
+LOOPBACK = "127.0.0.1"
+"""The address a sweep's own local Ray binds to."""
+
+
 def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None) -> None:
     """One Ray actor per group (at most `workers` alive at once), results in completion order."""
     sweep, groups, pilots, root = work.sweep, work.groups, work.pilots, work.root
@@ -164,8 +168,14 @@ def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None
             ray.init(address=address)  # "auto", or the head node's host:port (docs/install.md)
         else:
             # "local": a Ray of this sweep's own, even where another cluster runs on this machine
-            # (plain ray.init() would join the one last started here)
-            ray.init(address="local", num_cpus=workers * sweep.threads, include_dashboard=False)
+            # (plain ray.init() would join the one last started here), reachable from this
+            # machine only (Ray's default is the address of the machine's outward interface)
+            ray.init(
+                address="local",
+                num_cpus=workers * sweep.threads,
+                include_dashboard=False,
+                _node_ip_address=LOOPBACK,
+            )
     # Any: Ray's annotations type an actor handle's methods as the plain methods, without the
     # `.remote` that Ray adds to them at run time
     actor_cls: Any = ray.remote(num_cpus=sweep.threads)(_GroupActor)
