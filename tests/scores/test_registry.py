@@ -53,3 +53,17 @@ def test_the_registry_is_the_planner_and_selectors_vocabulary():
         from wcd.scores.registry import register
 
         register(ScoreSpec("effort", "twice"))
+
+
+def test_smoothness_is_the_mean_squared_change_between_consecutive_actions():
+    model, cfg = make(selector="random", score_all=True)
+    planner = Planner(model, cfg)
+    world = LinearWorld(model, seed=0)
+    planner.reset("t", seed=0)
+    from wcd.wam.protocol import Observation
+
+    decision = planner.act(Observation(frames=world.initial_frames()))
+    actions = decision.candidates.actions.to(torch.float64)
+    want = ((actions[:, 1:] - actions[:, :-1]) ** 2).mean(dim=(1, 2))
+    assert decision.record.scores["smoothness"] == pytest.approx(want.tolist(), rel=1e-12)
+    assert len(set(decision.record.scores["smoothness"])) == cfg.n_candidates  # differs

@@ -11,7 +11,7 @@ table. Adding a score is one function here, and its test:
 
     @score("smoothness", "Mean squared change between consecutive actions of each chunk.")
     def _smoothness(ctx: DecisionContext) -> Tensor:
-        return ctx.candidates.actions.diff(dim=1).pow(2).mean(dim=(1, 2)).to(torch.float64)
+        return ctx.candidates.actions.to(torch.float64).diff(dim=1).pow(2).mean(dim=(1, 2))
 
 Every score is [N] float64 and lower is better, except ``progress``.
 """
@@ -22,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
+import torch
 from torch import Tensor
 
 from wcd.scores.coherence import backward_coherence
@@ -159,3 +160,12 @@ def _coherence(ctx: DecisionContext) -> Tensor:
 )
 def _motion(ctx: DecisionContext) -> Tensor:
     return imagined_motion(ctx.candidates.video, ctx.last_real)
+
+
+@score(
+    "smoothness",
+    "Mean squared change between consecutive actions of each candidate's chunk (lower: "
+    "smoother), for analysis; no selector reads it yet.",
+)
+def _smoothness(ctx: DecisionContext) -> Tensor:
+    return ctx.candidates.actions.to(torch.float64).diff(dim=1).pow(2).mean(dim=(1, 2))
