@@ -55,7 +55,7 @@ def test_the_reward_free_variants_run_only_when_named_and_need_their_head() -> N
 
 
 # Every field, at every level, that enters a sweep's fingerprint without the LATER marker: the
-# names as they were when the sweeps of docs/results.md ran. A field added to one of these
+# names as they were when the sweeps of docs/results/sweeps.md ran. A field added to one of these
 # configs changes the fingerprint of every sweep, and with it every results folder's, unless it
 # carries `metadata=LATER` (wcd.config.LATER).
 RECORDED_FIELDS: dict[str, tuple[str, ...]] = {

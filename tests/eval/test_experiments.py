@@ -15,7 +15,7 @@ from wcd.eval.experiments import EXPERIMENTS, REFERENCE_HEAD
 LEAN = "--sweep.hindsight_all false --sweep.score_all false --sweep.pilot_seeds 0"
 MT10_HARD = "--sweep.tasks mt10 --sweep.scenes hard"
 
-# name -> the command line's --sweep options as docs/results.md, evaluation.md and
+# name -> the command line's --sweep options as docs/results/sweeps.md, evaluation.md and
 # model-card.md gave them before the name replaced them
 REPLACED = {
     "mt10-hard": f"{MT10_HARD} --sweep.episodes 20 --sweep.n 8 --sweep.hindsight_all false",

@@ -36,7 +36,7 @@ if TYPE_CHECKING:
 DEFAULT_TASKS = "door-open,button-press-topdown"
 DEFAULT_SELECTORS = ("wcd", "motion")
 """The paper's WCD and the reward-free selector the branch-outcome testbed ranked first
-(docs/results.md)."""
+(docs/results/sweeps.md)."""
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Named sweeps: the runs of docs/results.md, docs/evaluation.md and docs/model-card.md.
+"""Named sweeps: the runs of docs/results/sweeps.md, docs/evaluation.md and docs/model-card.md.
 
 ``wcd eval --config NAME --out DIR`` runs one; further ``--sweep.*`` options override its
 fields. Each is the `SweepConfig` of the command line it replaced, with the same fingerprint,
@@ -15,8 +15,8 @@ from wcd.eval.config import SweepConfig
 from wcd.planner import PlannerConfig
 
 REFERENCE_HEAD = "src/wcd/wam/tiny/reference/progress_head.safetensors"
-"""The shipped demonstration-progress head, as the sweeps of docs/results.md named it (relative
-to the repository root: the path enters the fingerprint as written)."""
+"""The shipped demonstration-progress head, as the sweeps of docs/results/sweeps.md named it
+(relative to the repository root: the path enters the fingerprint as written)."""
 
 
 @dataclass(frozen=True)
@@ -65,11 +65,11 @@ _V2_HARD = _sweep(
 
 EXPERIMENTS: dict[str, Experiment] = {
     "mt10-hard": Experiment(
-        "v1's main sweep: MT10 Hard, every default variant, N = 8, 20 episodes (results.md)",
+        "v1's main sweep: MT10 Hard, every default variant, N = 8, 20 episodes (results/sweeps.md)",
         _sweep(tasks="mt10", scenes=("hard",), episodes=20, n=(8,), hindsight_all=False),
     ),
     "scaling-hard": Experiment(
-        "N = 2 and 4 of Random-N and WCD on the two tasks with headroom, Hard (results.md)",
+        "N = 2 and 4 of Random-N and WCD on the two tasks with headroom, Hard (results/sweeps.md)",
         _sweep(
             tasks="button-press-topdown,door-open",
             scenes=("hard",),
@@ -81,7 +81,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
     ),
     "mt10-scaling": Experiment(
-        "N-scaling over MT10 Hard, N = 2, 4, 6, 8 (paper Figure 6; not run yet, results.md)",
+        "N-scaling over MT10 Hard, N = 2, 4, 6, 8 (paper Figure 6; not run yet, results/sweeps.md)",
         _sweep(n=(2, 4, 6, 8), variants=("base", "random", "action", "predictor", "wcd")),
     ),
     "quick": Experiment(
@@ -93,11 +93,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         _magnitude(("base", "random", "magnitude", "oracle-progress"), 4),
     ),
     "magnitude-confirm": Experiment(
-        "the confirmation run of Action-magnitude, MT10 Hard, 10 episodes (results.md)",
+        "the confirmation run of Action-magnitude, MT10 Hard, 10 episodes (results/sweeps.md)",
         _magnitude(("base", "random", "magnitude"), 10),
     ),
     "mt10-hard-100": Experiment(
-        "WCD, Action-magnitude and Progress-Oracle-N, MT10 Hard, 10 episodes (started, results.md)",
+        "WCD, Action-magnitude and Progress-Oracle-N, MT10 Hard, 10 episodes "
+        "(started, results/sweeps.md)",
         _magnitude(("base", "random", "wcd", "magnitude", "oracle-progress"), 10),
     ),
     "oracles-v2": Experiment(
@@ -105,11 +106,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         _magnitude(("base", "oracle", "oracle-progress"), 8),
     ),
     "v2-hard": Experiment(
-        "the reward-free selectors on v2 with the shipped head, MT10 Hard, 20 episodes (results.md)",
+        "the reward-free selectors on v2 with the shipped head, MT10 Hard, 20 episodes "
+        "(results/sweeps.md)",
         _V2_HARD,
     ),
     "v2-easy": Experiment(
-        "the Easy-scene check of v2-hard: WCD, motion, Progress-Oracle-N, 10 episodes (results.md)",
+        "the Easy-scene check of v2-hard: WCD, motion, Progress-Oracle-N, 10 episodes "
+        "(results/sweeps.md)",
         dataclasses.replace(
             _V2_HARD,
             scenes=("easy",),

@@ -45,7 +45,7 @@ class PlannerConfig:
     order; sweeps use it) or deferred (after the next decision has scored its candidates, in a
     background thread, while that chunk executes: each decision uses a predictor one label
     behind inline's, and a robot waits for nothing; `wcd serve` uses it).
-    `wcd.online.updater` has the schedule, docs/latency.md the measurements."""
+    `wcd.online.updater` has the schedule, docs/results/latency.md the measurements."""
     seed: int = 0
     """Seeds episodes whose seed is not given to `reset`, and the predictor's initial weights."""
     surprisal: SurprisalConfig = field(default_factory=SurprisalConfig)

@@ -5,7 +5,8 @@
 Lower is better, so the candidate whose imagined future moves most wins. A reward-free signal:
 a candidate that stands still is the easiest to imagine truly and makes no progress, so
 world-coherence prefers it; this score prefers the opposite. On the branch-outcome testbed of
-TinyWAM v2 it is the reward-free rule that correlates most with eventual success (docs/results.md).
+TinyWAM v2 it is the reward-free rule that correlates most with eventual success
+(docs/results/sweeps.md).
 """
 
 from __future__ import annotations
