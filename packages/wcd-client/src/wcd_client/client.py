@@ -19,7 +19,7 @@ import numpy as np
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
-from wcd.serve.wire import packb, unpackb
+from wcd_client.wire import packb, unpackb
 
 
 class ServerError(RuntimeError):

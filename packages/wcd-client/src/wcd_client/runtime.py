@@ -5,10 +5,12 @@
 
 `RemoteAgent` speaks our messages (infer, then feedback with the chunk's key frames);
 `LingBotAgent` speaks LingBot-VA's, as its RoboTwin client does. Both drive the one episode
-loop, `wcd.rollout.loop`, so the key frames are those the in-process planner sees (``stride =
-chunk_length / frames_per_chunk`` from the server's metadata) and the same seeds give the same
-episode through the socket. Any environment of `wcd.rollout.Environment` works (the Meta-World
-environment does). Neither torch nor a simulator is imported here.
+loop, `wcd_client.loop` (the loop wcd's in-process planner runs too), so the key frames are
+those the in-process planner sees (``stride = chunk_length / frames_per_chunk`` from the
+server's metadata) and the same seeds give the same episode through the socket. Any
+`wcd_client.loop.Environment` works (wcd's Meta-World environment does, and so does a robot
+driver that returns a `wcd_client.loop.ChunkResult`). Neither torch nor a simulator is
+imported here.
 """
 
 from __future__ import annotations
@@ -19,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from wcd.rollout.loop import Agent, ChunkOutcome, Environment, run_episode
-from wcd.serve.client import PolicyClient
+from wcd_client.client import PolicyClient
+from wcd_client.loop import Agent, ChunkOutcome, Environment, run_episode
 
 
 @dataclass
@@ -203,7 +205,7 @@ def run_remote_episode(
         scene: passed to ``env.reset(options={"scene": scene})``.
         dialect: "wcd" (`RemoteAgent`) or "lingbot" (`LingBotAgent`).
         options: `task` (the task name sent in the reset; default ``env.task``) and
-            `max_steps` (default: the environment's budget), as `wcd.rollout.run_episode`.
+            `max_steps` (default: the environment's budget), as `wcd_client.loop.run_episode`.
     """
     if dialect not in AGENTS:
         raise ValueError(f"dialect must be one of {sorted(AGENTS)}, got {dialect!r}")

@@ -1,4 +1,5 @@
-"""Which of the frames observed along an executed chunk are the chunk's key frames."""
+"""Which of the frames observed along an executed chunk are the chunk's key frames (the episode
+loop's choice, `wcd_client.loop`; wcd re-exports it as `wcd.base.keyframes`)."""
 
 from __future__ import annotations
 

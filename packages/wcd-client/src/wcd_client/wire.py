@@ -32,7 +32,7 @@ from typing import Any
 import msgpack
 import numpy as np
 
-from wcd.serve.errors import brief, clip
+from wcd_client.errors import brief, clip
 
 MAX_DIMS = 8
 """Most dimensions an array on the wire may have."""
@@ -42,7 +42,7 @@ MAX_DEPTH = 16
 
 class WireError(ValueError):
     """A message that is not valid msgpack, holds an array we refuse, or exceeds a decoder
-    limit; the text says why (cut to `wcd.serve.errors.MAX_MESSAGE_CHARS`).
+    limit; the text says why (cut to `wcd_client.errors.MAX_MESSAGE_CHARS`).
 
     Attributes:
         code: the error code of the reply: ``payload_too_large`` for a message over a size or

@@ -8,11 +8,14 @@ backbone's base policy); an `Environment` is anything that resets to a seeded ep
 executes an action chunk (the Meta-World environment, a robot driver). One decision executes a
 whole action chunk; the real key frames handed back to the agent are those observed after
 actions stride - 1, 2 stride - 1, ... of the chunk (the frames the imagined latent frames stand
-for, `wcd.base.keyframes`). If the episode ends inside a chunk, the key frames that exist are
+for, `wcd_client.keyframes`). If the episode ends inside a chunk, the key frames that exist are
 passed, or the last observed frame when none does. Only the key frames and the last frame are
 rendered: rendering is most of a simulator step's cost.
 
-The loop needs neither torch nor a simulator: the robot-side client runs it too.
+The loop needs neither torch nor a simulator: the robot side (`wcd_client.runtime`) and wcd's
+in-process planner (`wcd.rollout`, which re-exports these names) run this same loop.
+`ChunkResult` is what an environment returns for one chunk; wcd's Meta-World environment builds
+it with `wcd.envs.chunk.execute_chunk`, and a robot driver builds it from what its robot saw.
 """
 
 from __future__ import annotations
@@ -20,20 +23,63 @@ from __future__ import annotations
 import copy
 import dataclasses
 import time
-from collections.abc import Collection
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from collections.abc import Collection, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from wcd.base.keyframes import key_frame_indices
+from wcd_client.keyframes import key_frame_indices
 
-if TYPE_CHECKING:
-    from wcd.envs.chunk import ChunkResult
+
+@dataclass
+class ChunkResult:
+    """The outcome of executing up to K actions; n = how many ran before the episode ended."""
+
+    frames: np.ndarray
+    """uint8 [m, H, W, 3]: the rendered frames, frame j observed after action `frame_steps[j]`
+    (m = n when every step was rendered; [n, 0, 0, 3] without images)."""
+    states: np.ndarray
+    """float32 [n, 4]: proprioception after each action."""
+    rewards: np.ndarray
+    """float64 [n]."""
+    successes: np.ndarray
+    """bool [n]: ``info['is_success']`` after each action."""
+    terminated: bool
+    """The episode ended on success."""
+    truncated: bool
+    """The episode ran out of its step budget."""
+    infos: list[dict[str, Any]] = field(default_factory=list)
+    """The step infos."""
+    frame_steps: np.ndarray | None = None
+    """int [m]: the action index each frame follows (None: every action, frame i after action i)."""
+
+    @property
+    def n(self) -> int:
+        """Number of actions executed."""
+        return len(self.rewards)
+
+    @property
+    def done(self) -> bool:
+        """Whether the episode is over."""
+        return self.terminated or self.truncated
+
+    def frames_after(self, steps: Sequence[int]) -> np.ndarray:
+        """The frames observed after the actions `steps`, uint8 [len(steps), H, W, 3].
+
+        Raises KeyError for a step that was not rendered (see `Environment.step_chunk`'s `render_at`).
+        """
+        if self.frame_steps is None:
+            return self.frames[list(steps)]
+        where = {int(s): j for j, s in enumerate(self.frame_steps)}
+        missing = [int(s) for s in steps if int(s) not in where]
+        if missing:
+            raise KeyError(f"no frame was rendered after actions {missing} of this chunk")
+        return self.frames[[where[int(s)] for s in steps]]
 
 
 class Environment(Protocol):
-    """What an episode needs from the world. `wcd.envs.MetaWorldEnv` implements it."""
+    """What an episode needs from the world. wcd's `wcd.envs.MetaWorldEnv` implements it."""
 
     task: str
     """The task name (the default instruction sent to the agent)."""
@@ -55,7 +101,7 @@ class Environment(Protocol):
 @runtime_checkable
 class BranchableEnvironment(Environment, Protocol):
     """An environment whose whole state can be copied and put back (a simulator, not a robot):
-    what the privileged branching hooks need. See `wcd.envs.MetaWorldEnv.snapshot`."""
+    what wcd's privileged branching hooks need (`wcd.envs.MetaWorldEnv.snapshot`)."""
 
     def snapshot(self) -> Any:
         """A copy of the environment's full state."""
