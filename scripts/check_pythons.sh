@@ -3,8 +3,8 @@
 #   syntax    every file of src/ and tests/ compiles
 #   resolve   PyPI has torch wheels for this Python at wcd's torch floor, and pip's resolver
 #             accepts wcd with every extra next to that torch (a dry run)
-#   client    in a venv without torch: the robot side (wcd --no-deps and the `client` extra)
-#             imports, and the tests marked torch_free pass
+#   client    in a venv without torch and without wcd: packages/wcd-client installs with its
+#             dependencies, brings no torch, imports, and the tests marked torch_free pass
 # and once:
 #   lingbot   wcd[serve,lingbot,sim] resolves in LingBot-VA's documented environment
 #             (Python 3.10, constraints/lingbot-va.txt: torch 2.9.0, numpy < 2)
@@ -53,7 +53,7 @@ find_python() { # X.Y -> the path of a working interpreter of that version
   return 1
 }
 
-client_venv() { # X.Y python -> a venv without torch, pip up to date, wcd installed from here
+client_venv() { # X.Y python -> a venv without torch and without wcd, pip up to date
   local v=$1 py=$2 venv="$cache/py$v"
   if ! "$venv/bin/python" -c pass >/dev/null 2>&1; then
     rm -rf "$venv"
@@ -63,11 +63,9 @@ client_venv() { # X.Y python -> a venv without torch, pip up to date, wcd instal
     # the bundled pip of older Pythons may fetch whole wheels where a new one reads metadata
     "$venv/bin/python" -m pip install -q --upgrade pip && touch "$venv/.pip-upgraded" || return 1
   fi
-  local here
-  here=$("$venv/bin/python" -c 'import wcd; print(wcd.__file__)' 2>/dev/null)
-  if [ "$here" != "$root/src/wcd/__init__.py" ]; then
-    # --no-deps: the base dependencies name torch, which the robot side does without
-    "$venv/bin/python" -m pip install -q --no-deps -e "$root" || return 1
+  # venvs made before the robot side had a distribution of its own hold wcd (--no-deps)
+  if "$venv/bin/python" -c 'import wcd' >/dev/null 2>&1; then
+    "$venv/bin/python" -m pip uninstall -q -y wcd || return 1
   fi
   echo "$venv"
 }
@@ -94,7 +92,9 @@ resolve_venv() { # X.Y python torch-version -> a venv with pip and torch's metad
 resolve() { # venv-python report log extras [pip args...]: a dry run next to the venv's torch
   local py=$1 report=$2 log=$3 extras=$4
   shift 4
-  "$py" -m pip install --dry-run --report "$report" "$@" "$root[$extras]" >"$log" 2>&1 || return 1
+  # wcd depends on wcd-client, which comes from this checkout as well
+  "$py" -m pip install --dry-run --report "$report" "$@" "$root/packages/wcd-client" "$root[$extras]" \
+    >"$log" 2>&1 || return 1
   # pip names what it downloads: a torch wheel (GBs) instead of its metadata fails the check
   if grep -E 'Downloading torch-[^ ]*\.whl( |$)' "$log" >/dev/null; then
     echo "pip downloaded a torch wheel, not only its metadata" >>"$log"
@@ -111,12 +111,7 @@ print(", ".join(f"{n} {found.get(n, '-')}" for n in sys.argv[2:]))
 EOF
 }
 
-# the client extra and the torch floor, as pyproject.toml states them (read by CI's Python:
-# tomllib is 3.11+)
-mapfile -t client_reqs < <(python3 -c '
-import tomllib
-for r in tomllib.load(open("pyproject.toml", "rb"))["project"]["optional-dependencies"]["client"]:
-    print(r)')
+# the torch floor, as pyproject.toml states it (read by CI's Python: tomllib is 3.11+)
 torch_floor=$(python3 -c '
 import re, tomllib
 deps = tomllib.load(open("pyproject.toml", "rb"))["project"]["dependencies"]
@@ -169,12 +164,16 @@ EOF
   extra=(pytest)
   [ "$v" = 3.10 ] && extra+=("tomli>=2")
   {
-    "$vpy" -m pip install -q "${client_reqs[@]}" "${numpy_cap[@]}" "${extra[@]}" &&
+    # with its dependencies (no --no-deps): they must bring neither torch nor wcd
+    "$vpy" -m pip install -q -e "$root/packages/wcd-client" "${numpy_cap[@]}" "${extra[@]}" &&
       ! "$vpy" -c 'import torch' 2>/dev/null &&
-      "$vpy" -c 'import numpy, wcd.serve.client, wcd.serve.runtime, wcd.serve.wire
-from wcd.serve import PolicyClient, run_remote_episode
+      ! "$vpy" -c 'import wcd' 2>/dev/null &&
+      "$vpy" -m pip check &&
+      "$vpy" -c 'import numpy, wcd_client.client, wcd_client.loop, wcd_client.runtime, wcd_client.wire
+from wcd_client import PolicyClient, run_remote_episode
 print("numpy", numpy.__version__)' &&
-      "$vpy" -m pytest -q -p no:cacheprovider -m torch_free "${torch_free_tests[@]}"
+      # the fresh-venv test (network) is this check itself
+      "$vpy" -m pytest -q -p no:cacheprovider -m "torch_free and not network" "${torch_free_tests[@]}"
   } >"$log.client" 2>&1
   ok=$?
   summary=$(grep -E '^[0-9]+ passed' "$log.client" | tail -n 1)

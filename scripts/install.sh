@@ -30,4 +30,7 @@ if ! python3 -m pip install -q -c "$constraints" torch; then
   echo "  PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu bash scripts/install.sh" >&2
   exit 1
 fi
+# the robot side's distribution (packages/wcd-client), which wcd depends on: installed first, so
+# that pip takes this checkout's and does not look for it in the index
+python3 -m pip install -q -c "$constraints" -e packages/wcd-client
 python3 -m pip install -q -c "$constraints" -e ".[${extras}]"

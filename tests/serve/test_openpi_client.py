@@ -34,6 +34,9 @@ from wcd.planner import Planner
 from wcd.testing.serve_process import ServeProcess
 from wcd.wam.protocol import Observation
 
+# it pip-installs openpi-client from the registry and runs `wcd serve` in a subprocess
+pytestmark = [pytest.mark.network, pytest.mark.integration]
+
 OPENPI_CLIENT = "openpi-client==0.1.2"
 # its websocket client imports typing_extensions without declaring it
 REQUIREMENTS = (OPENPI_CLIENT, "typing_extensions")

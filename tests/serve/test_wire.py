@@ -11,16 +11,16 @@ import msgpack
 import numpy as np
 import pytest
 
-import wcd
-from wcd.serve.wire import WireError, packb, unpackb
+from wcd_client.wire import WireError, packb, unpackb
 
 # the wire format is the robot side's: these tests also run where torch is not installed
 pytestmark = pytest.mark.torch_free
 
 
 def _load_fuzz():
-    """`wcd.testing.fuzz` (numpy only) without `wcd.testing`'s __init__, which imports torch."""
-    path = Path(wcd.__file__).parent / "testing" / "fuzz.py"
+    """`wcd.testing.fuzz` (numpy only) from this checkout, without `wcd.testing`'s __init__,
+    which imports torch (and without wcd installed: the robot side's venvs have wcd-client only)."""
+    path = Path(__file__).resolve().parents[2] / "src" / "wcd" / "testing" / "fuzz.py"
     spec = importlib.util.spec_from_file_location("_wcd_testing_fuzz", path)
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)

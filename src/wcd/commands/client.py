@@ -50,8 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from wcd.serve.client import PolicyClient, ServerError
-    from wcd.serve.runtime import run_remote_episode
+    from wcd_client import PolicyClient, ServerError, run_remote_episode
 
     opts = parsed_config(ClientArgs, args)
     seeds = opts.seeds

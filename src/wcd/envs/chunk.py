@@ -1,12 +1,19 @@
-"""Execute an action chunk and return what the camera saw along it."""
+"""Execute an action chunk and return what the camera saw along it.
+
+`ChunkResult`, what the episode loop gets for a chunk, is defined with the loop in
+`wcd_client.loop` (numpy only: a robot driver returns one too) and imported here.
+"""
 
 from __future__ import annotations
 
-from collections.abc import Collection, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from collections.abc import Collection
+from typing import Protocol
 
 import numpy as np
+
+from wcd_client.loop import ChunkResult
+
+__all__ = ["ChunkResult", "execute_chunk"]
 
 
 class _Env(Protocol):
@@ -20,52 +27,6 @@ class _Env(Protocol):
     ) -> tuple[dict[str, np.ndarray], float, bool, bool, dict]: ...
 
     def camera_image(self) -> np.ndarray | None: ...
-
-
-@dataclass
-class ChunkResult:
-    """The outcome of executing up to K actions; n = how many ran before the episode ended."""
-
-    frames: np.ndarray
-    """uint8 [m, H, W, 3]: the rendered frames, frame j observed after action `frame_steps[j]`
-    (m = n when every step was rendered; [n, 0, 0, 3] without images)."""
-    states: np.ndarray
-    """float32 [n, 4]: proprioception after each action."""
-    rewards: np.ndarray
-    """float64 [n]."""
-    successes: np.ndarray
-    """bool [n]: ``info['is_success']`` after each action."""
-    terminated: bool
-    """The episode ended on success."""
-    truncated: bool
-    """The episode ran out of its step budget."""
-    infos: list[dict[str, Any]] = field(default_factory=list)
-    """The step infos."""
-    frame_steps: np.ndarray | None = None
-    """int [m]: the action index each frame follows (None: every action, frame i after action i)."""
-
-    @property
-    def n(self) -> int:
-        """Number of actions executed."""
-        return len(self.rewards)
-
-    @property
-    def done(self) -> bool:
-        """Whether the episode is over."""
-        return self.terminated or self.truncated
-
-    def frames_after(self, steps: Sequence[int]) -> np.ndarray:
-        """The frames observed after the actions `steps`, uint8 [len(steps), H, W, 3].
-
-        Raises KeyError for a step that was not rendered (see `execute_chunk`'s `render_at`).
-        """
-        if self.frame_steps is None:
-            return self.frames[list(steps)]
-        where = {int(s): j for j, s in enumerate(self.frame_steps)}
-        missing = [int(s) for s in steps if int(s) not in where]
-        if missing:
-            raise KeyError(f"no frame was rendered after actions {missing} of this chunk")
-        return self.frames[[where[int(s)] for s in steps]]
 
 
 def execute_chunk(

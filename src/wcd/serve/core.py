@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from wcd.base.jsonable import jsonable
+from wcd.online.store import TaskStateStore
 from wcd.planner import Decision, Planner, PlannerConfig
 from wcd.scores.demo_progress import ProgressHead
 from wcd.serve.config import SessionConfig
@@ -62,7 +63,7 @@ class SessionCore:
         self,
         model: WorldActionModel,
         planner_config: PlannerConfig,
-        store: Any,
+        store: TaskStateStore,
         config: SessionConfig,
         progress_head: ProgressHead | None = None,
     ) -> None:

@@ -16,32 +16,19 @@ LingBot-VA's own server ignores them, so that newer clients keep working.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from wcd.serve.core import SessionCore
 from wcd.serve.errors import ProtocolError
+from wcd.serve.frames import FramePadding
 from wcd.serve.inputs import InputReader, as_array, parse_flag, parse_seed, parse_task
 from wcd.wam.protocol import Observation
 
 CAPTURES_PER_LATENT = 4
 """Key frames LingBot-VA's clients capture per latent frame (one every N_per / 4 actions, as its
 VAE compresses 4 frames into each latent frame)."""
-
-
-@dataclass
-class FramePadding:
-    """The zero latent frame in front of an episode's first ``action`` reply."""
-
-    next: bool = False
-    """The next ``action`` reply gets the zero frame (set by a LingBot-VA reset)."""
-    pending: bool = False
-    """The reply of the chunk that awaits feedback got it, so its executed actions carry it."""
-
-    def clear(self) -> None:
-        self.next = self.pending = False
 
 
 class LingBotDialect:

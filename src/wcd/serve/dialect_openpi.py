@@ -36,8 +36,8 @@ from __future__ import annotations
 from typing import Any
 
 from wcd.serve.core import SessionCore
-from wcd.serve.dialect_lingbot import FramePadding
 from wcd.serve.errors import ProtocolError
+from wcd.serve.frames import FramePadding
 from wcd.serve.inputs import InputReader, parse_flag, parse_seed
 from wcd.wam.protocol import Observation
 

@@ -1,46 +1,14 @@
-"""The refusals of the session protocol: every failure a client can see has a stable code."""
+"""The refusals of the session protocol: every failure a client can see has a stable code.
+
+The codes, the length limit of an error text and the quoting of a client's values are shared
+with the robot side and live in `wcd_client.errors`; the server raises `ProtocolError`.
+"""
 
 from __future__ import annotations
 
-ERROR_CODES = (
-    "malformed_message",
-    "payload_too_large",
-    "unknown_message",
-    "bad_request",
-    "bad_observation",
-    "out_of_order",
-    "internal_error",
-)
-"""Every ``error.code`` a reply can carry."""
+from wcd_client.errors import BRIEF_CHARS, ERROR_CODES, MAX_MESSAGE_CHARS, brief, clip
 
-MAX_MESSAGE_CHARS = 1000
-"""Longest error text a reply carries; longer texts are cut, so that a reply to a refused
-message never grows with what the message held (a 16 MB task name, a huge dtype string)."""
-
-BRIEF_CHARS = 80
-"""How much of a client's value (a task name, a message type) an error text quotes."""
-
-
-def brief(value: object, limit: int = BRIEF_CHARS) -> str:
-    """A short printable form of a client's value for an error text.
-
-    Strings and byte strings are cut before they are quoted, and containers are named by type
-    and size, so that quoting costs no more than `limit` characters whatever the value holds.
-    """
-    if isinstance(value, str | bytes):
-        text = repr(value[:limit])
-        return text if len(value) <= limit else f"{text}... ({len(value)} long)"
-    if isinstance(value, list | tuple | dict | set):
-        return f"a {type(value).__name__} of {len(value)} items"
-    text = repr(value)
-    return text if len(text) <= limit else text[:limit] + "..."
-
-
-def clip(message: str) -> str:
-    """`message` cut to MAX_MESSAGE_CHARS."""
-    if len(message) <= MAX_MESSAGE_CHARS:
-        return message
-    return message[: MAX_MESSAGE_CHARS - 40] + f"... ({len(message)} chars)"
+__all__ = ["BRIEF_CHARS", "ERROR_CODES", "MAX_MESSAGE_CHARS", "ProtocolError", "brief", "clip"]
 
 
 class ProtocolError(Exception):

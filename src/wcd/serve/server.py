@@ -3,7 +3,7 @@
     server = PolicyServer(load_model(), ServerConfig(port=8000, state_dir="runs/state"))
     await server.serve_forever()                 # or: async with server: ...
 
-Transport (openpi's): asyncio `websockets`, no compression, binary msgpack frames (`wcd.serve.wire`).
+Transport (openpi's): asyncio `websockets`, no compression, binary msgpack frames (`wcd_client.wire`).
 On connect the server sends its metadata map; then every request gets exactly one reply, with
 ``server_timing`` (``infer_ms``, and ``prev_total_ms`` from the second request on). A refused
 request gets ``{"type": "error", "error": {"code", "message"}}`` (a text frame for an openpi
@@ -47,9 +47,8 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.frames import CloseCode
 
-from wcd.planner import progress_head_for
 from wcd.online.persist import CorruptStateError, read_header
-from wcd.planner import PlannerConfig
+from wcd.planner import PlannerConfig, progress_head_for
 from wcd.scores.features import feature_dims
 from wcd.serve.admission import Admission, quiet_websockets_logger
 from wcd.serve.connection import TimedConnection, peer
@@ -57,8 +56,8 @@ from wcd.serve.errors import ProtocolError
 from wcd.serve.server_config import ServerConfig, read_api_key_file
 from wcd.serve.session import Session
 from wcd.serve.task_budget import BudgetedTaskStore
-from wcd.serve.wire import WireError, packb, unpackb
 from wcd.wam.protocol import WorldActionModel
+from wcd_client.wire import WireError, packb, unpackb
 
 log = logging.getLogger("wcd.serve")
 

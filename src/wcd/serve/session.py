@@ -27,14 +27,16 @@ from __future__ import annotations
 
 from typing import Any
 
+from wcd.online.store import TaskStateStore
 from wcd.planner import PlannerConfig
 from wcd.scores.demo_progress import ProgressHead
 from wcd.serve.config import SessionConfig
 from wcd.serve.core import SessionCore
-from wcd.serve.dialect_lingbot import FramePadding, LingBotDialect
+from wcd.serve.dialect_lingbot import LingBotDialect
 from wcd.serve.dialect_openpi import OpenPiDialect, observation_keys
 from wcd.serve.dialect_wcd import WcdDialect
 from wcd.serve.errors import ERROR_CODES, ProtocolError, brief
+from wcd.serve.frames import FramePadding
 from wcd.serve.inputs import InputReader
 from wcd.wam.protocol import WorldActionModel
 
@@ -58,7 +60,7 @@ class Session:
         self,
         model: WorldActionModel,
         planner_config: PlannerConfig,
-        store: Any,
+        store: TaskStateStore,
         config: SessionConfig | None = None,
         progress_head: ProgressHead | None = None,
     ) -> None:
