@@ -28,7 +28,7 @@ count and in time (`--part-seconds`), and the script stops by itself.
 3. **Signals.** `--kills` SIGTERMs and as many SIGKILLs, in a seeded order and at seeded random
    moments, while two sessions stream feedbacks to `wcd serve --server.state_dir D
    --server.save_every K` (K = `--save-every`, 3 by default). The state folder is kept across
-   the restarts. After each stop every file in it is loaded with `wcd.online.state.TaskState`.
+   the restarts. After each stop every file in it is loaded with `wcd.online.persist.load_state`.
    Counted: acknowledged rows missing after a SIGTERM, rows missing after a SIGKILL beyond the
    save window (the server saves a task on every K-th feedback of a connection, before its
    reply, so at most K - 1 acknowledged rows per session may be lost), and corrupt files.
@@ -623,7 +623,7 @@ def stream(port: int, s: Stream, seed: int) -> None:
 
 
 def signals(args: argparse.Namespace, tasks: tuple[str, str]) -> dict[str, float]:
-    from wcd.online.state import TaskState, task_filename
+    from wcd.online.persist import load_state, task_filename
 
     rng = random.Random(args.seed + 2)
     order = [signal.SIGTERM] * args.kills + [signal.SIGKILL] * args.kills
@@ -671,7 +671,7 @@ def signals(args: argparse.Namespace, tasks: tuple[str, str]) -> dict[str, float
                     cases.append(f"kill {i} {name} {s.task}: stream error {s.error}")
                 path = state_dir / task_filename(s.task)
                 try:
-                    rows = len(TaskState.load(path).buffer) if path.exists() else 0
+                    rows = len(load_state(path).buffer) if path.exists() else 0
                 except Exception as exc:
                     rows = 0
                     cases.append(f"kill {i} {name} {s.task}: unreadable {path.name}: {exc}")
@@ -692,7 +692,7 @@ def signals(args: argparse.Namespace, tasks: tuple[str, str]) -> dict[str, float
             for path in sorted(state_dir.iterdir()) if state_dir.exists() else []:
                 if path.suffix == ".safetensors":
                     try:
-                        TaskState.load(path)
+                        load_state(path)
                     except Exception as exc:
                         corrupt += 1
                         cases.append(f"kill {i} {name}: corrupt {path.name}: {exc}")

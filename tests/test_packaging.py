@@ -129,3 +129,11 @@ def test_every_package_the_dev_extra_installs_is_pinned_for_ci() -> None:
         "packages the dev install brings in without a pin in constraints/ci.txt, so a new "
         f"release changes CI unannounced: {', '.join(unpinned)}"
     )
+
+
+def test_ci_runs_the_readme_test_command() -> None:
+    readme = (ROOT / "README.md").read_text()
+    commands = re.findall(r"^    (bash scripts/install\.sh --dev && .+)$", readme, re.M)
+    assert len(commands) == 1, "the README gives one test set-up command"
+    ci = (ROOT / ".ci" / "run").read_text().splitlines()
+    assert commands[0] in ci, f".ci/run does not run the README's test command {commands[0]!r}"

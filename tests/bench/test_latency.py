@@ -25,6 +25,7 @@ def test_a_synchronous_update_is_part_of_the_cycle_a_background_one_is_not() -> 
     assert bg["predictor wait"] == 0.001 and bg["divergence"] == 0.05 and bg["audit"] == 0.003
 
 
+@pytest.mark.integration
 def test_the_benchmark_prints_every_ratio(capsys) -> None:
     assert main(["bench", "latency", "--repeats", "2", "--curve", "1,2", "--no-lingbot"]) == 0
     out = capsys.readouterr().out

@@ -11,6 +11,7 @@ from wcd.wam.tiny import REFERENCE_DIR
 from wcd.wam.tiny.checkpoint import WEIGHTS_FILE
 
 
+@pytest.mark.integration
 @pytest.mark.skipif(not (REFERENCE_DIR / WEIGHTS_FILE).exists(), reason="no reference checkpoint")
 def test_demo_runs_both_planners_and_writes_a_picture_per_episode(tmp_path, capsys) -> None:
     pytest.importorskip("matplotlib")

@@ -36,6 +36,7 @@ def test_bad_arguments(
     assert not (tmp_path / "ds").exists()
 
 
+@pytest.mark.integration
 def test_corrupt_dataset_folders(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     stranger = tmp_path / "stranger"
     stranger.mkdir()
@@ -59,6 +60,7 @@ def test_corrupt_dataset_folders(tmp_path: Path, capsys: pytest.CaptureFixture[s
         DemoDataset(root)
 
 
+@pytest.mark.integration
 def test_reader_errors(tmp_path: Path, tiny_dataset: Path) -> None:
     with pytest.raises(DatasetError, match="is missing"):
         DemoDataset(tmp_path)

@@ -9,8 +9,12 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from wcd.data import DemoDataset
 from wcd.data.collection import episode_seed
+
+pytestmark = pytest.mark.integration  # real simulators, sweeps, trainings
 
 
 def _children(pid: int) -> list[tuple[int, str]]:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 
 import wcd.envs as E
 from tests.data.conftest import random_episode
@@ -35,6 +36,7 @@ def test_layout_and_metadata(tiny_dataset: Path) -> None:
     assert not (tiny_dataset / "staging").exists()
 
 
+@pytest.mark.integration
 def test_episode_api_and_replay_reproduces_every_frame(
     tiny_dataset: Path, tiny_config: CollectConfig
 ) -> None:

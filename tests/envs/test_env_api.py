@@ -26,6 +26,7 @@ def test_gymnasium_make_every_mt50_id_is_registered() -> None:
     env.close()
 
 
+@pytest.mark.integration
 def test_gymnasium_env_checker_passes() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # any complaint of the checker fails the test
@@ -33,6 +34,7 @@ def test_gymnasium_env_checker_passes() -> None:
         check_env(E.MetaWorldEnv("reach"))
 
 
+@pytest.mark.integration
 def test_same_seed_same_initial_state_across_instances_different_seeds_differ() -> None:
     a, b = E.MetaWorldEnv("pick-place"), E.MetaWorldEnv("pick-place")
     obs_a, info_a = a.reset(seed=11)
@@ -71,6 +73,7 @@ def test_unknown_task_and_camera_are_clear_errors() -> None:
     assert E.resolve_tasks("reach-v3, push") == ("reach", "push")
 
 
+@pytest.mark.integration
 def test_chunk_executor_returns_the_frames_seen_after_each_action() -> None:
     a, b = E.MetaWorldEnv("push"), E.MetaWorldEnv("push")
     a.reset(seed=5)
@@ -84,6 +87,7 @@ def test_chunk_executor_returns_the_frames_seen_after_each_action() -> None:
         assert reward == res.rewards[k]
 
 
+@pytest.mark.integration
 def test_goal_marker_is_visible_and_sized() -> None:
     on = E.MetaWorldEnv("reach", camera="corner3")
     off = E.MetaWorldEnv("reach", camera="corner3", goal_marker=False)
@@ -121,6 +125,7 @@ def test_registered_ids_have_the_step_budget_and_the_passive_checker() -> None:
     env.close()
 
 
+@pytest.mark.integration
 def test_made_environments_render_only_when_asked() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a complaint of the passive checker fails the test
@@ -140,6 +145,7 @@ def test_made_environments_render_only_when_asked() -> None:
         E.MetaWorldEnv("reach", render_mode="human")
 
 
+@pytest.mark.integration
 def test_lerobot_observation_names() -> None:
     lerobot = gymnasium.make(
         "wcd/MetaWorld-push-v0", width=32, height=24, observation_names="lerobot"
@@ -164,6 +170,7 @@ def test_lerobot_observation_names() -> None:
         E.MetaWorldEnv("push", observation_names="gym")
 
 
+@pytest.mark.integration
 def test_gymnasium_env_checker_passes_on_made_and_lerobot_named_environments() -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")

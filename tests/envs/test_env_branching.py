@@ -13,6 +13,7 @@ def _rollout(env: E.MetaWorldEnv, actions: np.ndarray) -> tuple[np.ndarray, ...]
     return res.frames, res.states, res.rewards, np.stack([i["privileged_obs"] for i in res.infos])
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("scene", ["easy", "hard"])
 @pytest.mark.parametrize("task", ["pick-place", "drawer-open"])
 def test_restore_then_replay_is_bitwise_identical_across_instances(task: str, scene: str) -> None:

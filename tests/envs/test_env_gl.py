@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 _RENDER = """
 import numpy as np, wcd.envs as E, os
 img = E.MetaWorldEnv("reach").reset(seed=0)[0]["image"]
@@ -35,16 +37,19 @@ def _run(code: str, **env: str) -> str:
     return proc.stdout.strip()
 
 
+@pytest.mark.integration
 def test_osmesa_fallback_renders() -> None:
     backend, std = _run(_RENDER, MUJOCO_GL="osmesa").split()
     assert backend == "osmesa" and float(std) > 10
 
 
+@pytest.mark.integration
 def test_backend_is_chosen_when_unset() -> None:
     backend, std = _run(_RENDER).split()
     assert backend in ("egl", "osmesa") and float(std) > 10
 
 
+@pytest.mark.integration
 def test_no_backend_names_the_debian_packages() -> None:
     # glfw needs a display, which a headless machine does not have
     out = _run(_NO_BACKEND, WCD_GL_BACKENDS="glfw", DISPLAY="")

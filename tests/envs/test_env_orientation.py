@@ -21,6 +21,7 @@ def _marker_centroid(img: np.ndarray) -> tuple[float, float]:
 UP = {"corner2": (0.0, 0.0, 0.2), "corner3": (0.0, 0.0, 0.2), "topview": (0.0, 0.2, 0.0)}
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("camera", sorted(UP))
 def test_marker_is_drawn_where_the_camera_model_projects_it(camera: str) -> None:
     env = E.MetaWorldEnv(

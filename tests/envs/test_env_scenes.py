@@ -17,6 +17,7 @@ def _hard_image(env: E.MetaWorldEnv, seed: int) -> tuple[np.ndarray, dict]:
     return obs["image"], info["randomization"]
 
 
+@pytest.mark.integration
 def test_same_seed_same_scene_across_instances_and_different_seeds_differ() -> None:
     a, b = E.MetaWorldEnv("push"), E.MetaWorldEnv("push")
     img_a, rec_a = _hard_image(a, 7)
@@ -38,6 +39,7 @@ def test_hard_scene_changes_the_image_and_easy_scene_is_restored() -> None:
     assert np.array_equal(again, easy)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("factor", ["lights", "table", "floor", "camera", "distractors", "blur"])
 def test_each_factor_alone_is_recorded_and_changes_the_image(factor: str) -> None:
     off = {f: False for f in ("lights", "table", "floor", "camera", "distractors", "blur")}
@@ -72,6 +74,7 @@ def test_ranges_are_respected() -> None:
         E.HardSceneConfig(blur_sigma=(1.0, 0.0))
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("task", ["pick-place", "door-open"])
 def test_expert_still_succeeds_in_hard_scenes(task: str) -> None:
     env = E.MetaWorldEnv(task, max_steps=300)

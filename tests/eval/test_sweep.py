@@ -20,6 +20,8 @@ import pytest
 
 from tests.eval.conftest import comparable, quick_args, quick_config
 
+pytestmark = pytest.mark.integration  # real simulators, sweeps, trainings
+
 # the `wcd` command of this interpreter (running wcd.cli as __main__ would duplicate its
 # UserError class)
 WCD = [sys.executable, "-c", "import sys; from wcd.cli import main; sys.exit(main())"]

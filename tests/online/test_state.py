@@ -126,6 +126,7 @@ DYING_WRITER = textwrap.dedent(
 )
 
 
+@pytest.mark.integration
 def test_a_crash_mid_save_never_leaves_a_corrupt_state(tmp_path):
     """A process killed halfway through writing the state file leaves the previous state whole."""
     path = tmp_path / "state.safetensors"

@@ -37,6 +37,7 @@ def test_report_files_agree_with_the_lines(results: Path) -> None:  # noqa: F811
         assert f"figures/{name}" in text
 
 
+@pytest.mark.integration
 def test_wcd_report_command(results: Path, tmp_path: Path) -> None:  # noqa: F811
     out = tmp_path / "rep"
     done = subprocess.run(

@@ -64,6 +64,7 @@ def test_chunk_progress_puts_success_first_then_the_reward_at_the_chunks_end() -
     assert chunk_progress(chunk([1.0, 1e6])) < 1.0  # no reward outweighs a success
 
 
+@pytest.mark.integration
 def test_the_progress_oracle_executes_the_candidate_that_made_the_most_progress(wam) -> None:
     env = Recording(make_env(wam, "drawer-close", max_steps=40))
     hook = BranchHindsight(env.env, wam)
@@ -86,6 +87,7 @@ def test_the_progress_oracle_executes_the_candidate_that_made_the_most_progress(
     env.close()
 
 
+@pytest.mark.integration
 def test_branch_prefix_finishes_every_branch_and_leaves_the_state_where_it_was(wam) -> None:
     env = make_env(wam, "reach", max_steps=40)
     res = branch_prefix(wam, env, seed=12345, scene="hard", prefix=2, n=3)

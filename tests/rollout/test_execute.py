@@ -10,6 +10,7 @@ import wcd.envs as E
 from wcd.rollout.loop import Agent, execute
 
 
+@pytest.mark.integration
 def test_key_frame_execution_renders_only_key_frames_and_matches_full_rendering() -> None:
     full, key = E.MetaWorldEnv("push"), E.MetaWorldEnv("push")
     full.reset(seed=5, options={"scene": "hard"})
@@ -29,6 +30,7 @@ def test_key_frame_execution_renders_only_key_frames_and_matches_full_rendering(
     assert np.array_equal(full.step_chunk(more).states, key.step_chunk(more).states)
 
 
+@pytest.mark.integration
 def test_key_frame_execution_keeps_the_frame_where_the_episode_ended() -> None:
     full = E.MetaWorldEnv("reach", max_steps=6)
     key = E.MetaWorldEnv("reach", max_steps=6)

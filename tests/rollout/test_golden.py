@@ -212,6 +212,7 @@ def test_the_comparison_is_exact_on_choices_and_scaled_on_floats() -> None:
             assert_same(wrong, want)
 
 
+@pytest.mark.integration
 def test_every_recorded_episode_is_reproduced(lines, golden) -> None:
     assert len(lines) == len(golden)
     for got, want in zip(lines, golden, strict=True):

@@ -42,6 +42,7 @@ def ramp_demos(episodes: int = 16, seed: int = 0, tasks=("left", "right")) -> De
     )
 
 
+@pytest.mark.integration
 def test_the_head_ranks_held_out_frames_by_their_progress() -> None:
     wam, demos = random_wam(), ramp_demos()
     cfg = ProgressHeadConfig(steps=300, batch=64, validation=0.25, seed=1)

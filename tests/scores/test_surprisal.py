@@ -81,6 +81,7 @@ def test_exact_divergence_matches_a_known_jacobian():
     assert torch.allclose(exact_divergence(v, x)[0], expected.double(), atol=1e-5)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("kind", ["rademacher", "gaussian"])
 def test_hutchinson_is_unbiased_for_a_fixed_matrix(kind):
     a = torch.randn(6, 6, generator=torch.Generator().manual_seed(0))
@@ -129,6 +130,7 @@ def probe_spread(model, cache, trace, probes: int, trials: int = 60) -> float:
     return float(torch.stack(totals).std(0).mean())
 
 
+@pytest.mark.integration
 def test_more_probes_shrink_the_spread_like_one_over_sqrt_p(mixture):
     cache = mixture.reset("t")
     cand = propose(
@@ -142,6 +144,7 @@ def test_more_probes_shrink_the_spread_like_one_over_sqrt_p(mixture):
     assert 1.4 < s1 / s4 < 2.8 and 1.4 < s4 / s16 < 2.8  # sqrt(4) = 2
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("kind", ["rademacher", "gaussian"])
 def test_common_probes_reduce_the_variance_of_score_differences(mixture, kind):
     cache = mixture.reset("t")

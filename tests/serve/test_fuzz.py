@@ -6,9 +6,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "serve_fuzz.py"
 
 
+@pytest.mark.integration
 def test_fuzzed_messages_crash_nothing_and_lose_no_state() -> None:
     out = subprocess.run(
         [sys.executable, str(SCRIPT), "--messages", "200", "--seed", "1"],

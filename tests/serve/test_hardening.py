@@ -227,6 +227,7 @@ def test_a_decoder_refusal_gets_an_error_reply_over_the_socket(wam) -> None:
     ],
     ids=["f4-max", "f4-min", "i8-max", "f8-huge", "above-bound"],
 )
+@pytest.mark.integration
 def test_a_state_beyond_the_bound_is_refused_and_leaves_no_pending_chunk(
     wam, state: np.ndarray
 ) -> None:
@@ -259,6 +260,7 @@ def test_a_state_beyond_the_bound_is_refused_and_leaves_no_pending_chunk(
     ],
     ids=["f8-huge", "f4-max", "i8-max", "strings", "none"],
 )
+@pytest.mark.integration
 def test_a_refused_feedback_can_be_resent_correctly(wam, executed: Any) -> None:
     s = session(Delegate(wam))
     s.handle({"type": "reset", "task": TASK, "seed": 3})
@@ -304,6 +306,7 @@ class Blowup(Delegate):
         return v * float("inf") if self.broken == "video" else v
 
 
+@pytest.mark.integration
 @pytest.mark.filterwarnings("ignore:.*non-finite scores")
 @pytest.mark.parametrize("broken", ["actions", "video"])
 @pytest.mark.parametrize("dialect", ["wcd", "lingbot", "openpi"])

@@ -70,6 +70,7 @@ def test_api_key_is_required_when_set(wam) -> None:
             assert client.metadata["server"] == "wcd"
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("seed,steps", [(5, STEPS), (8, STEPS - 4)])  # the second ends mid-chunk
 def test_meta_world_episode_through_the_server_equals_the_in_process_run(
     wam, env, seed: int, steps: int
@@ -151,6 +152,7 @@ def lingbot_episode(client: PolicyClient, env: MetaWorldEnv, seed: int) -> list[
     return chosen
 
 
+@pytest.mark.integration
 def test_the_lingbot_runtime_loop_drives_the_same_episode(wam, env) -> None:
     _, chosen, _ = in_process(wam, env, seed=10)
     with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:  # noqa: SIM117
@@ -159,6 +161,7 @@ def test_the_lingbot_runtime_loop_drives_the_same_episode(wam, env) -> None:
     assert remote.chosen == chosen and remote.steps == STEPS
 
 
+@pytest.mark.integration
 def test_lingbot_va_messages_drive_the_same_episode(wam, env) -> None:
     _, chosen, _ = in_process(wam, env, seed=9)
     with BackgroundServer(wam, ServerConfig(port=0), planner_config(4)) as srv:  # noqa: SIM117
@@ -277,6 +280,7 @@ def test_every_bad_input_gets_an_error_reply_and_nothing_is_lost(wam, env) -> No
         assert srv.server.crashes == 0
 
 
+@pytest.mark.integration
 def test_two_concurrent_clients_on_different_tasks_do_not_mix_state(wam) -> None:
     tasks = [(TASK, 11), ("reach", 12)]
     expected = {}
@@ -311,6 +315,7 @@ def test_two_concurrent_clients_on_different_tasks_do_not_mix_state(wam) -> None
     assert status[TASK]["predictor_checksum"] != status["reach"]["predictor_checksum"]
 
 
+@pytest.mark.integration
 def test_server_restart_restores_predictor_and_buffer(wam, env, tmp_path) -> None:
     cfg = ServerConfig(port=0, state_dir=str(tmp_path / "state"))
     with BackgroundServer(wam, cfg, planner_config(3)) as srv:  # noqa: SIM117
@@ -336,11 +341,10 @@ def test_a_corrupt_state_file_is_moved_aside_and_the_server_serves(
     with a logged warning, and its task starts afresh."""
     import logging
 
-    from wcd.online.state import task_filename
+    from wcd.online.persist import task_filename
 
     state = tmp_path / "state"
     state.mkdir()
-    (state / "drawer-close-00000000.safetensors").write_bytes(b"not a state file")  # old naming
     (state / task_filename(TASK)).write_bytes(b"not a state file either")
     cfg = ServerConfig(port=0, state_dir=str(state))
     with (
@@ -350,8 +354,8 @@ def test_a_corrupt_state_file_is_moved_aside_and_the_server_serves(
     ):
         run_remote_episode(client, env, seed=4, max_steps=STEPS)
         assert client.status()["episodes"] == 1
-    assert len(list(state.glob("*.corrupt-*"))) == 2
-    assert caplog.text.count("not a readable WCD task state") == 2
+    assert len(list(state.glob("*.corrupt-*"))) == 1
+    assert caplog.text.count("not a readable WCD task state") == 1
 
 
 def test_openpi_style_flat_observation_keys_without_a_reset(wam, env) -> None:
@@ -376,6 +380,7 @@ def test_openpi_style_flat_observation_keys_without_a_reset(wam, env) -> None:
             assert client.status()["step"] == 1 and client.status()["pending"]
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_wcd_serve_saves_every_acknowledged_feedback_on_a_stop_signal(
     wam, env, tmp_path, sig: signal.Signals
@@ -403,6 +408,7 @@ def test_wcd_serve_saves_every_acknowledged_feedback_on_a_stop_signal(
     assert "Traceback" not in output
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("dialect", ["wcd", "lingbot"])
 def test_the_server_trains_in_the_background_and_reports_every_loss(
     wam, env, dialect, monkeypatch
@@ -461,7 +467,9 @@ def test_the_server_loads_the_progress_head_once_and_refuses_a_selector_without_
     )
     loads = []
     load = wcd.planner.config.load_progress_head
-    monkeypatch.setattr(wcd.planner.config, "load_progress_head", lambda *a: loads.append(a) or load(*a))
+    monkeypatch.setattr(
+        wcd.planner.config, "load_progress_head", lambda *a: loads.append(a) or load(*a)
+    )
     cfg = PlannerConfig(n_candidates=3, selector="demo-progress", progress_head=str(path))
     frame = np.random.default_rng(0).integers(0, 256, (64, 64, 3), dtype=np.uint8)
     with BackgroundServer(wam, ServerConfig(port=0), cfg) as srv:

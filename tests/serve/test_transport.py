@@ -156,6 +156,7 @@ def slow_session(monkeypatch: pytest.MonkeyPatch, kinds: set[str]) -> Iterator[t
 
 
 # -- defect: work on the event loop ---------------------------------------------------------------
+@pytest.mark.integration
 def test_a_slow_decode_blocks_neither_healthz_nor_other_clients(wam, monkeypatch) -> None:
     started = threading.Event()
     real = server_module.unpackb
@@ -184,6 +185,7 @@ def test_a_slow_decode_blocks_neither_healthz_nor_other_clients(wam, monkeypatch
         big.close()
 
 
+@pytest.mark.integration
 def test_encoding_a_big_reply_blocks_no_other_client(wam, monkeypatch) -> None:
     started = threading.Event()
     real = server_module.packb
@@ -210,6 +212,7 @@ def test_encoding_a_big_reply_blocks_no_other_client(wam, monkeypatch) -> None:
         busy.close()
 
 
+@pytest.mark.integration
 def test_connect_metadata_and_status_do_not_wait_for_inference(wam, monkeypatch) -> None:
     with (
         slow_session(monkeypatch, {"infer"}) as started,
@@ -229,6 +232,7 @@ def test_connect_metadata_and_status_do_not_wait_for_inference(wam, monkeypatch)
         busy.close()
 
 
+@pytest.mark.integration
 def test_status_of_a_task_waits_for_a_change_to_it_and_only_to_it(wam, monkeypatch) -> None:
     """A feedback being learned holds its task: a status of that task comes after it (never a
     half-trained predictor), a status of another task comes at once."""
@@ -275,6 +279,7 @@ def test_the_connection_cap_refuses_with_503_and_frees_slots(wam) -> None:
         assert srv.server.refused >= 1
 
 
+@pytest.mark.integration
 def test_a_trickled_request_is_dropped_after_read_timeout(wam) -> None:
     cfg = ServerConfig(port=0, read_timeout=1.0)
     with BackgroundServer(wam, cfg, planner_config(2)) as srv:
@@ -303,6 +308,7 @@ def test_a_trickled_request_is_dropped_after_read_timeout(wam) -> None:
             c.request({"type": "metadata"})
 
 
+@pytest.mark.integration
 def test_keepalive_neither_starts_the_read_clock_nor_drops_a_live_client(wam, monkeypatch) -> None:
     """Pings every 0.2 s, answered by the client's library while it waits for a long decision
     and while it sleeps between requests; a read timeout of 0.5 s is never hit by them."""
@@ -318,6 +324,7 @@ def test_keepalive_neither_starts_the_read_clock_nor_drops_a_live_client(wam, mo
         assert client.request({"type": "metadata"})["server"] == "wcd"
 
 
+@pytest.mark.integration
 def test_an_idle_connection_is_closed_after_idle_timeout(wam) -> None:
     cfg = ServerConfig(port=0, idle_timeout=1.0)
     with BackgroundServer(wam, cfg, planner_config(2)) as srv:
@@ -418,6 +425,7 @@ def test_a_client_leaving_right_after_the_handshake_logs_one_line(
 
 
 # -- graceful stop ------------------------------------------------------------------------------
+@pytest.mark.integration
 def test_stop_lets_the_request_under_way_finish_and_then_closes(wam, monkeypatch) -> None:
     with slow_session(monkeypatch, {"infer"}) as started:
         srv = BackgroundServer(wam, ServerConfig(port=0), planner_config(2)).start()
@@ -496,6 +504,7 @@ def test_the_api_key_comes_from_a_file_or_the_environment(wam, tmp_path, caplog)
         server_module.PolicyServer(wam, ServerConfig(api_key_file=str(tmp_path / "empty")))
 
 
+@pytest.mark.integration
 def test_a_request_running_past_the_shutdown_timeout_loses_its_connection(
     wam, monkeypatch, caplog
 ) -> None:

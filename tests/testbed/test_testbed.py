@@ -16,9 +16,12 @@ from wcd.testbed.score import rule_picks, score_states
 from wcd.testbed.store import load_states
 from wcd.wam.tiny import REFERENCE_DIR
 
-pytestmark = pytest.mark.skipif(
-    not (REFERENCE_DIR / "model.safetensors").exists(), reason="needs the reference TinyWAM"
-)
+pytestmark = [
+    pytest.mark.skipif(
+        not (REFERENCE_DIR / "model.safetensors").exists(), reason="needs the reference TinyWAM"
+    ),
+    pytest.mark.integration,  # builds a testbed: real simulators in loops
+]
 
 SMALL = TestbedConfig(
     tasks="drawer-close", scenes=("hard",), episodes=2, steps=(0, 2), n=3, max_steps=40

@@ -39,6 +39,7 @@ def test_reference_model_imagines_and_acts() -> None:
     assert wam.decode(c.video).shape == (2, 2, 64, 64, 3)
 
 
+@pytest.mark.integration
 def test_the_shipped_progress_head_fits_the_reference_and_orders_a_real_demonstration() -> None:
     """The demonstration-progress head beside the weights (wcd demo's default for the
     demo-progress selectors) loads against the reference backbone, and reads a scripted

@@ -13,6 +13,8 @@ from wcd.wam.tiny.batches import load_demos
 from wcd.wam.tiny.synthetic import ToyDemos
 from wcd.wam.tiny.train import TrainConfig, train
 
+pytestmark = pytest.mark.integration  # real simulators, sweeps, trainings
+
 TINY_TRAIN = TrainConfig(
     ae_steps=12,
     wam_steps=16,
