@@ -9,8 +9,8 @@
     {"type": "trained"}                                      -> "trained": the training results
                                                                 not reported yet, waited for
 
-Where the predictor trains in the background (`PlannerConfig.predictor_update` overlapped or
-deferred), a feedback is answered first:
+Where the predictor trains in the background (`PlannerConfig.predictor_update` deferred, the
+default of `wcd serve`), a feedback is answered first:
 the feedback's record then has ``"training": "background"`` and no ``train_loss`` yet, and the
 results arrive as ``"trained": [{"step", "train_loss", "predictor_train"}]`` in later infer
 replies, or all at once from ``trained`` (at the end of an episode).
