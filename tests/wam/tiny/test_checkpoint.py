@@ -6,8 +6,8 @@ import pytest
 import safetensors.torch
 import torch
 
+from tests.wam.tiny.test_model import small_cfg
 from wcd.wam.tiny import (
-    TinyWAMConfig,
     TinyWAMNet,
     checkpoint,
     load_config,
@@ -15,20 +15,10 @@ from wcd.wam.tiny import (
     save_model,
 )
 
-SMALL = TinyWAMConfig(
-    tasks=("left", "right"),
-    ae_widths=(8, 8, 16, 16),
-    video_width=16,
-    video_blocks=1,
-    action_width=32,
-    action_blocks=1,
-    cond_dim=16,
-)
-
 
 def _net(seed: int) -> TinyWAMNet:
     torch.manual_seed(seed)
-    return TinyWAMNet(SMALL)
+    return TinyWAMNet(small_cfg())
 
 
 def _same_weights(a: TinyWAMNet, b: TinyWAMNet) -> bool:
