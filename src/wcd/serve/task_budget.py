@@ -24,7 +24,7 @@ from wcd.online.state import TaskState
 from wcd.online.store import TaskStateStore
 
 SUFFIX = ".safetensors"
-"""Task files end so (`wcd.online.state.task_filename`); renamed-aside files do not."""
+"""Task files end so (`wcd.online.persist.task_filename`); renamed-aside files do not."""
 
 
 class TaskBudgetError(ValueError):
