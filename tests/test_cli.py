@@ -164,3 +164,18 @@ def test_a_verbs_own_fields_are_options_without_a_prefix() -> None:
     with pytest.raises(SystemExit):
         needs.parse_args([])
     assert config_from_args(Needs, needs.parse_args(["--data", "d"])) == Needs("d")
+
+
+def test_help_shows_the_defaults_a_parent_config_gives_its_nested_config(capsys) -> None:
+    @dataclass(frozen=True)
+    class Serving:
+        planner: PlannerConfig = field(
+            default_factory=lambda: PlannerConfig(predictor_update="deferred", n_candidates=3)
+        )
+        """The planner."""
+
+    parser = argparse.ArgumentParser()
+    add_config_args(parser, Serving)
+    text = " ".join(parser.format_help().split())
+    assert "[default: deferred]" in text and "[default: inline]" not in text
+    assert config_from_args(Serving, parser.parse_args([])).planner.n_candidates == 3

@@ -131,14 +131,19 @@ def _parse_bool(text: str) -> bool:
 
 
 def add_config_args(
-    parser: argparse.ArgumentParser, cls: type[DataclassInstance], prefix: str = ""
+    parser: argparse.ArgumentParser,
+    cls: type[DataclassInstance],
+    prefix: str = "",
+    defaults: Any = None,
 ) -> None:
     """Add one ``--{prefix}.{field}`` option per (nested) field of the dataclass `cls`
     (``--{field}`` where `prefix` is empty).
 
     Defaults are left unset (None) so that only the options given on the command line override
     the defaults of the dataclass; a field without a default is a required option, a
-    `POSITIONAL` one an argument without an option name.
+    `POSITIONAL` one an argument without an option name. The help shows the defaults of
+    `defaults` (an instance of `cls`; default: the class's own), so that a nested config whose
+    parent's factory sets other values shows those.
     """
     hints = _resolved_hints(cls)
     docs = field_docs(cls)
@@ -147,11 +152,11 @@ def add_config_args(
     for f in dataclasses.fields(cls):
         tp = hints[f.name]
         name = option_name(prefix, f.name)
+        default = _default(f) if defaults is None else getattr(defaults, f.name)
         if _is_dataclass_type(tp):
-            add_config_args(parser, tp, name)
+            add_config_args(parser, tp, name, None if default is dataclasses.MISSING else default)
             continue
         parse, extra = _scalar_parser(tp)
-        default = _default(f)
         doc = docs.get(f.name, "")
         if f.metadata.get("positional"):
             kwargs: dict[str, Any] = {"nargs": "?"} if default is not dataclasses.MISSING else {}
