@@ -3,8 +3,13 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 
 import pytest
+
+# Ray on Linux turns a loopback node address into the machine's outward one; this switch (read
+# when ray is imported, inherited by its workers) keeps every node a test starts on 127.0.0.1
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 # Robot-side installs have no torch (scripts/check_pythons.sh runs the `torch_free` tests in such
 # venvs); every pytest run loads this file, so it may import torch only where torch is installed.

@@ -151,7 +151,9 @@ class _GroupActor:
 
 
 LOOPBACK = "127.0.0.1"
-"""The address a sweep's own local Ray binds to."""
+"""The address a sweep's own local Ray is asked to bind to. Ray on Linux replaces a loopback
+node address by the machine's outward one unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` is set
+before ray is imported (the tests set it; docs/install.md)."""
 
 
 def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None) -> None:
