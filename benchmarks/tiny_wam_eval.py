@@ -141,6 +141,35 @@ def report_success(results: list[dict]) -> None:
     print(f"mean sampling time per decision step (N = 1): {np.mean(lat):.3f} s")
 
 
+def report_paired(results: list[dict], baseline: list[dict]) -> None:
+    """Success against a baseline measured on the same episodes (task, scene, seed): per scene
+    and per task, the paired difference with its 95 % Newcombe interval and the discordant
+    counts (+ only here, - only in the baseline)."""
+    from wcd.base.stats import newcombe_paired
+
+    base = {(r["task"], r["scene"], r["seed"]): r["success"] for r in baseline}
+    pairs = [(r, base[k]) for r in results if (k := (r["task"], r["scene"], r["seed"])) in base]
+    print(f"\npaired against the baseline on {len(pairs)} common episodes (points, 95 % Newcombe)")
+    tasks = sorted({r["task"] for r, _ in pairs}, key=[r["task"] for r, _ in pairs].index)
+    for group in [None, *tasks]:
+        cells = []
+        for scene in ("easy", "hard"):
+            sel = [
+                (r["success"], b)
+                for r, b in pairs
+                if r["scene"] == scene and group in (None, r["task"])
+            ]
+            if not sel:
+                cells.append("-")
+                continue
+            d = newcombe_paired([x for x, _ in sel], [b for _, b in sel])
+            cells.append(
+                f"{100 * d['diff']:+.1f} [{100 * d['lo']:+.1f}, {100 * d['hi']:+.1f}] "
+                f"(+{d['b']}/-{d['c']})"
+            )
+        print(f"{group or 'all tasks':<24} easy {cells[0]:<32} hard {cells[1]}")
+
+
 def report_branching(results: list[dict]) -> None:
     ok = [r for r in results if not r.get("ended_early")]
     print(f"\n{len(ok)} prefixes ({len(results) - len(ok)} episodes ended before the prefix)")
@@ -181,6 +210,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads per worker")
     parser.add_argument("--out", required=True)
     parser.add_argument("--report-only", action="store_true")
+    parser.add_argument(
+        "--against", default=None, help="success: a baseline's results file, compared paired"
+    )
     args = parser.parse_args()
 
     from wcd.wam.tiny import REFERENCE_DIR, load_config
@@ -198,7 +230,11 @@ def main() -> None:
             results = _run(
                 jobs, _success_job, out, key, args.workers, args.checkpoint, args.threads
             )
-        report_success([r for r in results if tuple(key(r)) in set(jobs)])
+        mine = [r for r in results if tuple(key(r)) in set(jobs)]
+        report_success(mine)
+        if args.against:
+            baseline = [json.loads(line) for line in Path(args.against).read_text().splitlines()]
+            report_paired(mine, baseline)
     else:
         jobs = [
             (t, s, SEED_BASE + 500 + i, args.prefix)
