@@ -29,6 +29,7 @@ import numpy as np
 
 from wcd.data import format as fmt
 from wcd.data import writer
+from wcd.data.styles import StyleConfig, draw_style
 from wcd.envs.metaworld import EnvConfig
 
 
@@ -46,6 +47,9 @@ class CollectConfig:
     """DART noise: standard deviation added to every executed action component ([-1, 1] units)."""
     noise_correlation: float = 0.0
     """AR(1) correlation of the action noise across steps (0: independent per step)."""
+    style: StyleConfig = field(default_factory=StyleConfig)
+    """Expert styles: each episode's demonstrator bends the expert's labels its own way (fading
+    detours, slower motion), so one state is followed by several motions (`wcd.data.styles`)."""
     max_attempts: int = 20
     """Attempts per slot before giving up on it (a task whose expert keeps failing)."""
     seed: int = 0
@@ -71,6 +75,11 @@ class CollectConfig:
 def is_hard(slot: int, fraction: float) -> bool:
     """Whether slot `slot` is a hard scene: exactly floor(n * fraction) of slots 0..n-1 are."""
     return int(np.floor((slot + 1) * fraction + 1e-9)) - int(np.floor(slot * fraction + 1e-9)) == 1
+
+
+def style_rng(seed: int) -> np.random.Generator:
+    """The stream an episode's style is drawn from (apart from its scene and noise streams)."""
+    return np.random.default_rng([int(seed), 0x57E1])
 
 
 def episode_seed(base: int, task: str, slot: int, attempt: int) -> int:
@@ -124,6 +133,7 @@ def collect_slot(root: str, cfg: CollectConfig, task: str, slot: int) -> SlotRes
             scene=scene,
             noise_scale=cfg.noise_scale,
             noise_correlation=cfg.noise_correlation,
+            style=draw_style(cfg.style, style_rng(seed)),
         )
         if ep.success:
             writer.write_staged(
@@ -183,7 +193,8 @@ def check_root(root: Path, cfg: CollectConfig) -> str:
             f"{root} is not empty and holds no {fmt.COLLECT_CONFIG}: not a WCD dataset folder; "
             "choose a new or empty folder"
         )
-    saved = fmt.read_json(cfg_path)
+    # fields added since the folder was collected read as their defaults
+    saved = {**_config_record(CollectConfig()), **fmt.read_json(cfg_path)}
     if saved != record:
         diff = sorted(k for k in set(saved) | set(record) if saved.get(k) != record.get(k))
         raise fmt.DatasetError(
@@ -317,6 +328,7 @@ def collect(
             "tasks": tasks,
             "hard_fraction": cfg.hard_fraction,
             "noise_scale": cfg.noise_scale,
+            "style": _config_record(cfg)["style"],
         },
     )
     report.complete = True

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from wcd.data.styles import PLAIN, ExpertStyle
 from wcd.envs.experts import make_expert
 from wcd.envs.metaworld import MetaWorldEnv
 
@@ -37,13 +38,16 @@ class EpisodeData:
     actions: np.ndarray
     """float32 [T, 4] in [-1, 1]: the executed actions."""
     expert_actions: np.ndarray
-    """float32 [T, 4]: the expert's clean action at each visited state (the DART label)."""
+    """float32 [T, 4]: the expert's clean action at each visited state (the DART label), bent by
+    the episode's style."""
     rewards: np.ndarray
     """float32 [T]: Meta-World's reward after each action."""
     successes: np.ndarray
     """bool [T]: success after each action."""
     randomization: dict[str, Any] = field(default_factory=dict)
     """The scene record drawn for the episode."""
+    style: ExpertStyle = PLAIN
+    """The expert style the labels follow (`wcd.data.styles`)."""
 
     @property
     def length(self) -> int:
@@ -63,6 +67,7 @@ def run_expert_episode(
     noise_scale: float = 0.0,
     noise_correlation: float = 0.0,
     noise_seed: int | None = None,
+    style: ExpertStyle = PLAIN,
 ) -> EpisodeData:
     """Roll out the task's scripted expert once, perturbed by Gaussian action noise.
 
@@ -75,6 +80,7 @@ def run_expert_episode(
         noise_correlation: AR(1) coefficient of the noise across steps (0: independent per
             step); the marginal standard deviation stays `noise_scale`.
         noise_seed: seed of the noise stream (default: derived from `seed`).
+        style: how the episode's demonstrator bends the expert's labels (default: not at all).
     """
     expert = make_expert(env.task)
     rng = np.random.default_rng([int(seed), 0xDA27] if noise_seed is None else int(noise_seed))
@@ -82,13 +88,14 @@ def run_expert_episode(
     has_images = "image" in obs
     frames = [obs["image"]] if has_images else []
     states = [obs["state"]]
-    actions, labels, rewards, successes = [], [], [], []
+    actions: list[np.ndarray] = []
+    labels, rewards, successes = [], [], []
     privileged = info["privileged_obs"]
     noise = np.zeros(4)
     rho = float(noise_correlation)
     innovation = np.sqrt(max(0.0, 1.0 - rho**2))
     while True:
-        label = expert(privileged)
+        label = style.apply(expert(privileged), len(actions))
         noise = rho * noise + innovation * rng.normal(0.0, 1.0, size=4)
         action = np.clip(label + noise_scale * noise, -1.0, 1.0).astype(np.float32)
         obs, reward, terminated, truncated, info = env.step(action)
@@ -114,4 +121,5 @@ def run_expert_episode(
         rewards=np.asarray(rewards, dtype=np.float32),
         successes=np.asarray(successes, dtype=bool),
         randomization=env.scene_record,
+        style=style,
     )

@@ -30,6 +30,7 @@ from wcd.base.atomic import (
 )
 from wcd.data import format as fmt
 from wcd.data import stats as dset_stats
+from wcd.data.styles import PLAIN
 
 if TYPE_CHECKING:
     from wcd.data.rollout import EpisodeData
@@ -84,6 +85,7 @@ def write_staged(
         "attempts": attempts,
         "failures": failures,
         "randomization": ep.randomization,
+        "style": ep.style.to_json(),
         # over the T frames that become dataset rows (computed here, in the worker, so that
         # finalizing does not decode every frame again)
         "image_stats": dset_stats.to_json({"image": dset_stats.image_stats(ep.frames[:-1])})[
@@ -284,6 +286,8 @@ def finalize(
                         "wcd.slot": int(meta["slot"]),
                         "wcd.attempts": int(meta["attempts"]),
                         "wcd.randomization": json.dumps(meta["randomization"]),
+                        # staged before styles existed: the plain expert
+                        "wcd.style": json.dumps(meta.get("style", PLAIN.to_json())),
                         **final,
                     }
                 )
