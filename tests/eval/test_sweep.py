@@ -198,6 +198,67 @@ def test_ray_backend_on_a_two_node_cluster_gives_the_serial_results(
     assert _lines(tmp_path) == _lines(serial)
 
 
+def test_a_sweep_that_loses_a_ray_node_mid_group_loses_and_repeats_no_episode(
+    serial: Path, checkpoint: str | None, tmp_path: Path
+) -> None:
+    """The worker node of a two-node cluster is killed while it runs a group: its groups start
+    again on the head node from their last written episode, and the lines are the serial ones."""
+    import threading
+    import warnings
+
+    import ray
+    from ray.cluster_utils import Cluster
+    from ray.util.state import list_actors
+
+    from wcd.eval import run_sweep
+
+    loopback = {"num_cpus": 1, "node_ip_address": "127.0.0.1"}
+    cluster = Cluster(initialize_head=True, head_node_args=loopback)
+    killed: dict[str, int] = {}
+
+    def kill_worker_mid_group() -> None:
+        episodes = tmp_path / "episodes.jsonl"
+        deadline = time.monotonic() + 600
+        while time.monotonic() < deadline:
+            lines = episodes.read_bytes().count(b"\n") if episodes.exists() else 0
+            if lines >= 1 and ray.is_initialized():
+                alive = list_actors(
+                    filters=[("class_name", "=", "_GroupActor"), ("state", "=", "ALIVE")]
+                )
+                if any(a.node_id == worker.node_id for a in alive):
+                    killed["after_lines"] = lines
+                    cluster.remove_node(worker, allow_graceful=False)
+                    return
+            time.sleep(0.05)
+
+    try:
+        worker = cluster.add_node(**loopback)
+        cluster.wait_for_nodes()
+        killer = threading.Thread(target=kill_worker_mid_group, daemon=True)
+        killer.start()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            run_sweep(
+                quick_config(checkpoint),
+                tmp_path,
+                backend="ray",
+                workers=2,
+                progress=False,
+                ray_address=cluster.address,
+            )
+        killer.join(timeout=5)
+        alive = {n["NodeID"] for n in ray.nodes() if n["Alive"]}
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+    assert "after_lines" in killed, "the worker node was never seen running a group"
+    assert killed["after_lines"] < 16  # killed while groups were still running
+    assert worker.node_id not in alive
+    lost = [w for w in caught if "Ray actor was lost" in str(w.message)]
+    assert lost, "no group noticed the lost node"
+    assert _lines(tmp_path) == _lines(serial)  # raises on a duplicated episode
+
+
 def test_a_sweep_of_the_reward_free_variants_end_to_end(
     checkpoint: str | None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -5,17 +5,21 @@ lines (up to `seconds`, `pid` and line order). The serial and process-pool backe
 results folder from the worker itself (state first, then the line; see `wcd.eval.store`): an
 episode that finished is on disk even if the sweep's main process is killed. The Ray backend
 returns each episode (and the group's state) to the driver, which writes them, so actors may
-run on other machines; the driver collects in completion order with ``ray.wait``.
+run on other machines; the driver collects in completion order with ``ray.wait``. An actor
+lost with its node or process is started again on the nodes left, from the group's last
+episode on disk: no episode is lost, and none is written twice (only the driver writes).
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import multiprocessing as mp
 import os
 import shutil
 import tempfile
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -150,6 +154,18 @@ class _GroupActor:
         shutil.rmtree(self.tmp, ignore_errors=True)
 
 
+MAX_ACTOR_RESTARTS = 3
+"""How often a group (or pilot prefix) may lose its Ray worker before the sweep gives up."""
+
+
+def _lost_worker_errors(ray: Any) -> tuple[type[BaseException], ...]:
+    """The errors Ray raises for a result whose actor, worker process or node died (not for an
+    exception raised by wcd's own code, which ends the sweep)."""
+    exc = ray.exceptions
+    names = ("RayActorError", "WorkerCrashedError", "NodeDiedError", "ObjectLostError")
+    return tuple(getattr(exc, n) for n in names if hasattr(exc, n))
+
+
 LOOPBACK = "127.0.0.1"
 """The address a sweep's own local Ray is asked to bind to. Ray on Linux replaces a loopback
 node address by the machine's outward one unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` is set
@@ -186,19 +202,44 @@ def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None
     todo = list(groups)
     done_counts = {g.key: _contiguous(store.done_episodes().get(g.key, set())) for g in groups}
     inflight: dict[Any, tuple[str, Any, Group | PilotJob]] = {}
+    restarts: dict[str, int] = {}
+    lost = _lost_worker_errors(ray)
+
+    def launch(g: Group) -> None:
+        """A new actor for `g`, resuming after its last episode on disk."""
+        k = done_counts[g.key]
+        state = None
+        if k:
+            path = store.state_dir(g.filename, k) / task_filename(g.task)
+            state = path.read_bytes()
+        actor = actor_cls.remote(d, g, state, k)
+        inflight[actor.run.remote(k)] = ("group", actor, g)
+
+    def relaunch(g: Group, actor: Any, exc: BaseException) -> None:
+        """`g`'s actor died with its node or process: start it again from the last episode the
+        driver wrote (the lost episode reruns from the same state, so its line is the same)."""
+        restarts[g.key] = restarts.get(g.key, 0) + 1
+        if restarts[g.key] > MAX_ACTOR_RESTARTS:
+            raise RuntimeError(
+                f"group {g.key} lost its Ray actor {restarts[g.key]} times; last: {exc}"
+            ) from exc
+        # an actor that is only unreachable may still hold its CPU; its result is dropped
+        with contextlib.suppress(Exception):
+            ray.kill(actor)
+        warnings.warn(
+            f"group {g.key}: its Ray actor was lost ({type(exc).__name__}); restarting it "
+            f"after episode {done_counts[g.key]}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        launch(g)
 
     def start_next_group() -> None:
         while todo:
             g = todo.pop(0)
-            k = done_counts[g.key]
-            if k >= sweep.episodes:
+            if done_counts[g.key] >= sweep.episodes:
                 continue
-            state = None
-            if k:
-                path = store.state_dir(g.filename, k) / task_filename(g.task)
-                state = path.read_bytes()
-            actor = actor_cls.remote(d, g, state, k)
-            inflight[actor.run.remote(k)] = ("group", actor, g)
+            launch(g)
             return
 
     pilot_queue = list(pilots)
@@ -218,13 +259,26 @@ def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None
         for ref in ready:
             kind, actor, item = inflight.pop(ref)
             if kind == "pilot":
-                append_line(store.pilot_path, ray.get(ref))
+                try:
+                    line = ray.get(ref)
+                except lost as exc:  # Ray retries a task itself; past its retries, once more
+                    assert not isinstance(item, Group)
+                    restarts[str(item)] = restarts.get(str(item), 0) + 1
+                    if restarts[str(item)] > MAX_ACTOR_RESTARTS:
+                        raise RuntimeError(f"pilot prefix {item} lost its worker: {exc}") from exc
+                    inflight[pilot_fn.remote(sweep, item)] = ("pilot", None, item)
+                    continue
+                append_line(store.pilot_path, line)
                 if not start_next_pilot():
                     start_next_group()
                 continue
             g = item
             assert isinstance(g, Group)
-            record, state = ray.get(ref)
+            try:
+                record, state = ray.get(ref)
+            except lost as exc:
+                relaunch(g, actor, exc)
+                continue
             k = int(record["episode"]) + 1
             out = store.state_dir(g.filename, k)
             out.mkdir(parents=True, exist_ok=True)
