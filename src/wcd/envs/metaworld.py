@@ -43,6 +43,7 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
+from wcd.base.scenes import scene_strength
 from wcd.envs import branching
 from wcd.envs.chunk import ChunkResult, execute_chunk
 from wcd.envs.randomize import (
@@ -94,6 +95,9 @@ class EnvConfig:
     """Scene of every episode unless reset(options={'scene': ...}) says otherwise."""
     hard: HardSceneConfig = field(default_factory=HardSceneConfig)
     """Factors and ranges of hard scenes."""
+    strongest: float = 1.0
+    """The strongest scene strength an episode may ask for (``hard@S`` with S up to this;
+    `HardSceneConfig.at_strength`): the environment adds the distractor bodies it needs."""
     observation_names: Literal["wcd", "lerobot"] = "wcd"
     """Keys of the observation: wcd (image, state) or lerobot (pixels, agent_pos)."""
 
@@ -102,6 +106,8 @@ class EnvConfig:
             raise ValueError(f"unknown camera {self.camera!r}; choose one of {', '.join(CAMERAS)}")
         if self.scene not in ("easy", "hard"):
             raise ValueError(f"scene must be 'easy' or 'hard', got {self.scene!r}")
+        if not (np.isfinite(self.strongest) and self.strongest >= 1.0):
+            raise ValueError(f"strongest must be a strength >= 1, got {self.strongest}")
         if self.width < 1 or self.height < 1 or self.max_steps < 1:
             raise ValueError("width, height and max_steps must be positive")
         if self.observation_names not in OBSERVATION_NAMES:
@@ -170,7 +176,9 @@ class MetaWorldEnv(gym.Env):
         cfg = self.config
         self.image_key, self.state_key = OBSERVATION_NAMES[cfg.observation_names]
 
-        self._raw = _make_raw(self.task, cfg.hard.max_distractors)
+        # the distractor count grows with the strength: bodies for the strongest scene asked
+        bodies = max(cfg.hard.max_distractors, cfg.hard.at_strength(cfg.strongest).max_distractors)
+        self._raw = _make_raw(self.task, bodies)
         # Meta-World refuses to step past its own horizon; ours is the budget
         self._raw.max_path_length = cfg.max_steps + 1
         model = self._raw.model
@@ -216,12 +224,18 @@ class MetaWorldEnv(gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """Start an episode: seeded initial state and scene. ``options={"scene": "hard"}``."""
+        """Start an episode: seeded initial state and scene. ``options={"scene": "hard"}``, or
+        ``"hard@S"`` for a hard scene at strength S (`HardSceneConfig.at_strength`; at most
+        `EnvConfig.strongest`; ``hard@0`` is the easy scene)."""
         super().reset(seed=seed)
         options = options or {}
         scene = options.get("scene", self.config.scene)
-        if scene not in ("easy", "hard"):
-            raise ValueError(f"scene must be 'easy' or 'hard', got {scene!r}")
+        strength = scene_strength(scene)
+        if strength > self.config.strongest:
+            raise ValueError(
+                f"scene {scene!r} is stronger than this environment's strongest "
+                f"({self.config.strongest:g}); build it with strongest={strength:g}"
+            )
         if seed is None:
             seed = int(self.np_random.integers(2**31 - 1))
         self.episode_seed = int(seed)
@@ -229,8 +243,11 @@ class MetaWorldEnv(gym.Env):
         self._scene.apply(EASY_SCENE)  # the placement must not see last episode's scene
         obs, _ = self._raw.reset()
         self._privileged = obs
-        if scene == "hard":
-            record = draw_scene(self.config.hard, self.episode_seed, self._avoid_xy())
+        if strength > 0:
+            hard = self.config.hard.at_strength(strength)
+            record = draw_scene(hard, self.episode_seed, self._avoid_xy())
+            if strength != 1.0:
+                record["strength"] = strength
         else:
             record = dict(EASY_SCENE)
         self._apply_scene(record)

@@ -14,7 +14,8 @@ physics is that of the easy scene, and the scripted experts are unaffected by co
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import mujoco
@@ -81,6 +82,33 @@ class HardSceneConfig:
     def max_distractors(self) -> int:
         """How many distractor bodies the model needs."""
         return int(self.distractor_count[1]) if self.distractors else 0
+
+    def at_strength(self, strength: float) -> HardSceneConfig:
+        """These factors at scene strength `strength`: every range scaled about its neutral
+        value (light factor 1, no tint, no camera jitter, no blur) by `strength`.
+
+        Strength 1 is this config itself, 0 would change nothing (the easy scene), and above 1
+        the ranges widen: brighter and darker lights, stronger tints, more textures, larger
+        camera jitter, more distractors and stronger blur. `scene_strength` names the levels.
+        """
+        if not (math.isfinite(strength) and strength >= 0):
+            raise ValueError(f"scene strength must be finite and >= 0, got {strength}")
+        if strength == 1.0:
+            return self
+        lo, hi = self.light_intensity
+        count_lo, count_hi = self.distractor_count
+        return replace(
+            self,
+            light_intensity=(max(0.05, 1 - (1 - lo) * strength), 1 + (hi - 1) * strength),
+            light_tint=min(0.95, self.light_tint * strength),
+            tint=min(0.95, self.tint * strength),
+            texture_prob=min(1.0, self.texture_prob * strength),
+            camera_shift=self.camera_shift * strength,
+            camera_rotation=self.camera_rotation * strength,
+            camera_fovy=self.camera_fovy * strength,
+            distractor_count=(round(count_lo * strength), round(count_hi * strength)),
+            blur_sigma=(self.blur_sigma[0] * strength, self.blur_sigma[1] * strength),
+        )
 
 
 def add_distractor_bodies(spec: mujoco.MjSpec, count: int) -> None:
