@@ -31,6 +31,10 @@ VERBS: dict[str, tuple[str, str]] = {
     "serve": ("wcd.commands.serve", "serve WCD planners over a websocket (openpi / LingBot-VA)"),
     "client": ("wcd.commands.client", "run Meta-World episodes through a WCD policy server"),
     "eval": ("wcd.commands.eval", "evaluation sweeps: tasks x scenes x variants x N x seeds"),
+    "calibrate": (
+        "wcd.commands.calibrate",
+        "a selection-sensitive protocol: each task's scene strength where Base is middling",
+    ),
     "report": ("wcd.commands.report", "a Markdown report with figures from a results folder"),
     "testbed": ("wcd.commands.testbed", "branch-outcome testbed: build once, score rules offline"),
 }

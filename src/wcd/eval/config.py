@@ -11,13 +11,16 @@ N, so every variant meets the same initial states and scenes: comparisons are pa
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from wcd.base.scenes import scene_name, scene_strength
 from wcd.base.seeds import derive_seed
-from wcd.config import stored_dict
+from wcd.config import LATER, stored_dict
+from wcd.eval.protocol import PROTOCOL_SCENE, Protocol, load_protocol
 from wcd.planner import PlannerConfig
 from wcd.select import SELECTORS, make_selector
 
@@ -61,7 +64,8 @@ class SweepConfig:
     tasks: str = "mt10"
     """A task set (mt10, mt50) or comma-separated tasks; each must be one the backbone knows."""
     scenes: tuple[str, ...] = ("hard",)
-    """Scenes to evaluate: easy and/or hard."""
+    """Scenes to evaluate: easy, hard, hard@S (a hard scene at strength S,
+    `HardSceneConfig.at_strength`) and protocol (each task at its level in `protocol`)."""
     variants: tuple[str, ...] = DEFAULT_VARIANTS
     """Variants: base, random, action, surprisal, predictor, wcd, oracle, oracle-progress,
     magnitude by default; also demo-progress and wcd-progress (with
@@ -96,6 +100,9 @@ class SweepConfig:
     budget of `EXPERT_BUDGET` whatever `max_steps` is)."""
     threads: int = 1
     """Torch threads per worker (workers x threads should not exceed the cores)."""
+    protocol: str | None = field(default=None, metadata=LATER)
+    """A protocol file (`wcd calibrate`): the scene ``protocol`` runs each task at the scene
+    strength calibrated for it, and skips the tasks it leaves out."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
     """Planner settings shared by all variants (selector, N and score_all are set per variant,
     the seed by `seed`)."""
@@ -117,9 +124,18 @@ class SweepConfig:
                     f"variants {', '.join(headless)} read a demonstration-progress head: pass "
                     "--sweep.planner.progress_head FILE (written by wcd progress-head)"
                 )
-        bad_scenes = [s for s in self.scenes if s not in ("easy", "hard")]
-        if bad_scenes or not self.scenes:
-            raise ValueError(f"scenes must be easy and/or hard, got {self.scenes}")
+        if not self.scenes:
+            raise ValueError("no scenes")
+        for scene in self.scenes:
+            if scene != PROTOCOL_SCENE and scene_name(scene_strength(scene)) != scene:
+                raise ValueError(
+                    f"write the scene {scene!r} as {scene_name(scene_strength(scene))!r}"
+                )
+        if (PROTOCOL_SCENE in self.scenes) != (self.protocol is not None):
+            raise ValueError(
+                "the scene 'protocol' and --sweep.protocol FILE go together: pass both "
+                "(--sweep.scenes protocol --sweep.protocol FILE) or neither"
+            )
         if any(n < 1 for n in self.n) or not self.n:
             raise ValueError(f"candidate counts must be >= 1, got {self.n}")
         if self.episodes < 1 or self.seed_groups < 1 or self.max_steps < 1:
@@ -131,6 +147,33 @@ class SweepConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+    def env_scene(self, task: str, scene: str) -> str:
+        """The environment's scene for `task` in the sweep's `scene` (the protocol's level)."""
+        if scene != PROTOCOL_SCENE:
+            return scene
+        assert self.protocol is not None  # __post_init__
+        return load_protocol_cached(self.protocol).scene_for(task)
+
+    def tasks_in(self, scene: str, tasks: tuple[str, ...]) -> tuple[str, ...]:
+        """The tasks that run in `scene`: all, but for the protocol only those it keeps."""
+        if scene != PROTOCOL_SCENE:
+            return tasks
+        assert self.protocol is not None
+        kept = load_protocol_cached(self.protocol).tasks
+        return tuple(t for t in tasks if t in kept)
+
+    @property
+    def strongest(self) -> float:
+        """The strongest scene strength any episode of the sweep asks its environment for."""
+        levels = [1.0]
+        for scene in self.scenes:
+            if scene == PROTOCOL_SCENE:
+                assert self.protocol is not None
+                levels.append(load_protocol_cached(self.protocol).strongest)
+            else:
+                levels.append(scene_strength(scene))
+        return max(levels)
 
     def fingerprint(self) -> str:
         """A hash of everything that decides the results (threads excluded: same numbers).
@@ -176,6 +219,12 @@ class Group:
         return SELECTORS[selector].privileged or (sweep.hindsight_all and self.n > 1)
 
 
+@functools.lru_cache(maxsize=8)
+def load_protocol_cached(path: str) -> Protocol:
+    """`load_protocol`, once per process and path (workers ask for it at every group)."""
+    return load_protocol(path)
+
+
 def episode_seed(sweep: SweepConfig, task: str, scene: str, seed_group: int, index: int) -> int:
     """The seed of episode `index` of a seed group: the same for every variant and N."""
     return derive_seed(sweep.seed, "eval-episode", task, scene, seed_group, index) % (2**31 - 1)
@@ -186,6 +235,8 @@ def groups(sweep: SweepConfig, tasks: tuple[str, ...]) -> list[Group]:
     out: list[Group] = []
     for task in tasks:
         for scene in sweep.scenes:
+            if task not in sweep.tasks_in(scene, tasks):
+                continue
             for variant in sweep.variants:
                 _, single = VARIANTS[variant]
                 counts = (1,) if single else tuple(n for n in sweep.n if n > 1)

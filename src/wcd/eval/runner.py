@@ -67,7 +67,10 @@ class GroupRunner:
         self.sweep, self.group = sweep, group
         self.wam = load_backbone(sweep.checkpoint, sweep.threads)
         # rendered from the camera the backbone was trained on
-        self.env = make_env(self.wam, group.task, max_steps=sweep.max_steps)
+        self.env = make_env(
+            self.wam, group.task, max_steps=sweep.max_steps, strongest=sweep.strongest
+        )
+        self.env_scene = sweep.env_scene(group.task, group.scene)
         config = group.planner_config(sweep)
         store = TaskStateStore(
             config.predictor, feature_dims(self.wam.spec), directory=state_dir, seed=config.seed
@@ -95,7 +98,7 @@ class GroupRunner:
         if self.hook is not None:
             self.hook.log.clear()
         t0 = time.perf_counter()
-        result = run_episode(self.agent, self.env, seed, g.scene)
+        result = run_episode(self.agent, self.env, seed, self.env_scene)
         wall = time.perf_counter() - t0
         branch_logs = self.hook.log if self.hook is not None else []
         decisions = []
@@ -105,8 +108,11 @@ class GroupRunner:
                 row["branch"] = branch_logs[m]
             decisions.append(row)
         self.next += 1
+        # a protocol's episodes say which level they ran at
+        level = {"env_scene": self.env_scene} if self.env_scene != g.scene else {}
         return _round(
             {
+                **level,
                 "kind": "episode",
                 "group": g.key,
                 "task": g.task,
@@ -145,6 +151,7 @@ def pilot_jobs(sweep: SweepConfig, tasks: tuple[str, ...]) -> list[tuple[str, st
         (task, scene, episode_seed(sweep, task, scene, 0, i), prefix)
         for task in tasks
         for scene in sweep.scenes
+        if task in sweep.tasks_in(scene, tasks)
         for i in range(sweep.pilot_seeds)
         for prefix in sweep.pilot_prefixes
     ]
@@ -158,10 +165,10 @@ def run_pilot(sweep: SweepConfig, job: tuple[str, str, int, int]) -> dict[str, A
 
     task, scene, seed, prefix = job
     wam = load_backbone(sweep.checkpoint, sweep.threads)
-    env = make_env(wam, task, max_steps=sweep.max_steps)
+    env = make_env(wam, task, max_steps=sweep.max_steps, strongest=sweep.strongest)
     t0 = time.perf_counter()
     try:
-        res = branch_prefix(wam, env, seed, scene, prefix, n=sweep.pilot_n)
+        res = branch_prefix(wam, env, seed, sweep.env_scene(task, scene), prefix, n=sweep.pilot_n)
     finally:
         env.close()
     row: dict[str, Any] = {"kind": "pilot", "task": task, "scene": scene, "seed": seed}

@@ -57,6 +57,25 @@ def resolve_sweep_tasks(sweep: SweepConfig) -> tuple[str, ...]:
     return tasks
 
 
+PROTOCOL_COPY = "protocol.json"
+
+
+def _keep_protocol(root: Path, path: str) -> None:
+    """Copy the protocol into the results folder; a restart whose file changed is refused
+    (the folder's episodes ran at the levels of the copy)."""
+    from wcd.eval.protocol import load_protocol, write_protocol
+
+    protocol = load_protocol(path)
+    copy = root / PROTOCOL_COPY
+    if not copy.exists():
+        write_protocol(protocol, copy)
+    elif load_protocol(copy).digest() != protocol.digest():
+        raise ValueError(
+            f"{path} no longer gives the levels this results folder ran at ({copy}); "
+            "restore it or start a new folder"
+        )
+
+
 def run_sweep(
     sweep: SweepConfig,
     out: str | Path,
@@ -78,6 +97,8 @@ def run_sweep(
     store = ResultsStore(root)
     tasks = resolve_sweep_tasks(sweep)
     store.create(sweep.to_dict(), sweep.fingerprint())
+    if sweep.protocol is not None:
+        _keep_protocol(root, sweep.protocol)
 
     if not (root / HORIZONS).exists():
         lengths = {
