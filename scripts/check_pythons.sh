@@ -8,6 +8,8 @@
 # and once:
 #   lingbot   wcd[serve,lingbot,sim] resolves in LingBot-VA's documented environment
 #             (Python 3.10, constraints/lingbot-va.txt: torch 2.9.0, numpy < 2)
+#   lerobot   wcd[sim,serve] and lerobot[metaworld,lingbot-va]==0.6.1 resolve together
+#             (Python 3.12, LeRobot 0.6's floor; its metaworld 3.0.0 pin is kept)
 # One PASS/FAIL line per version and check; exits 1 if any check failed.
 #
 # The resolver runs next to an installed torch: this registry serves no wheel metadata of its
@@ -191,6 +193,28 @@ if py=$(find_python 3.10) && venv=$(resolve_venv 3.10 "$py" "$lingbot_torch" 2>"
   result lingbot 3.10 $ok "$detail" "$log.resolve"
 else
   result lingbot 3.10 1 "no Python 3.10 venv" "$log.venv"
+fi
+
+# next to LeRobot 0.6 (Python >= 3.12; its extra pins metaworld 3.0.0, which must stay)
+log="$logs/lerobot"
+lerobot_spec="lerobot[metaworld,lingbot-va]==0.6.1"
+# LeRobot 0.6.1 takes torch < 2.12, and its torchvision pins the torch it was built for
+lerobot_torch=2.11.0
+if py=$(find_python 3.12) && venv=$(resolve_venv 3.12 "$py" "$lerobot_torch" 2>"$log.venv"); then
+  resolve "$venv/bin/python" "$log.json" "$log.resolve" sim,serve "$lerobot_spec"
+  ok=$?
+  detail="wcd[sim,serve] with $lerobot_spec next to torch $lerobot_torch"
+  if [ $ok = 0 ]; then
+    found=$(versions_of "$venv/bin/python" "$log.json" lerobot metaworld mujoco numpy pyarrow)
+    detail="$detail: $found"
+    if ! echo "$found" | grep -q 'metaworld 3.0.0'; then
+      echo "LeRobot's metaworld pin was not kept: $found" >>"$log.resolve"
+      ok=1
+    fi
+  fi
+  result lerobot 3.12 $ok "$detail" "$log.resolve"
+else
+  result lerobot 3.12 1 "no Python 3.12 venv" "$log.venv"
 fi
 
 rm -rf "$logs"
