@@ -13,6 +13,8 @@ imports its wire format and episode loop from here, so both ends share one codec
 - `wcd_client.runtime`: `RemoteAgent`, `LingBotAgent`, `run_remote_episode`,
   `run_lingbot_episode`, `RemoteEpisode`;
 - `wcd_client.loop`: the `Agent` and `Environment` interfaces, `ChunkResult`, `run_episode`;
+- `wcd_client.stepwise`: `StepwiseAgent`, an agent fed one observation per control step (hosts
+  that own the loop, as LeRobot's evaluation does);
 - `wcd_client.wire`: the msgpack-numpy codec (`packb`, `unpackb`, `WireError`);
 - `wcd_client.errors`: the error codes a refusal carries.
 """
@@ -29,6 +31,7 @@ from wcd_client.runtime import (
     run_lingbot_episode,
     run_remote_episode,
 )
+from wcd_client.stepwise import StepwiseAgent
 from wcd_client.wire import DecodeLimits, WireError, packb, unpackb
 
 __version__ = "0.1.0"
@@ -46,6 +49,7 @@ __all__ = [
     "RemoteAgent",
     "RemoteEpisode",
     "ServerError",
+    "StepwiseAgent",
     "WireError",
     "__version__",
     "packb",
