@@ -74,6 +74,8 @@ class PlannerAgent(Agent):
         hindsight: the privileged hook passed to every `Planner.act` (Oracle-N, analyses).
     """
 
+    reads_trailing = True
+
     def __init__(
         self, planner: Planner, *, keep: bool = False, hindsight: HindsightFn | None = None
     ) -> None:
@@ -103,6 +105,7 @@ class PlannerAgent(Agent):
         record = self.planner.observe(
             Observation(frames=key_frames, state=outcome.key_states),
             executed_actions=outcome.executed,
+            trailing=outcome.trailing,
         )
         keep = self.keep
         self._decisions.append(

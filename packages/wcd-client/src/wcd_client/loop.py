@@ -124,6 +124,9 @@ class Agent:
     """Whether chunks run whole past the episode's step budget (a client that cannot cut a
     chunk short); otherwise the last chunk is cut to the budget."""
 
+    reads_trailing = False
+    """Whether `observe` honours `ChunkOutcome.trailing` (an audit of the last key frames)."""
+
     def __init__(self, stride: int, frames: int) -> None:
         if stride < 1 or frames < 1:
             raise ValueError(f"stride and frames must be >= 1, got {stride} and {frames}")
@@ -163,6 +166,9 @@ class ChunkOutcome:
     """[k, S] the proprioception at the key frames."""
     executed: np.ndarray
     """[n, A] the actions executed (fewer than the chunk's when the episode ended inside it)."""
+    trailing: bool = False
+    """The key frames are the chunk's last ones, not its first: the frames before them were
+    not observed (a host that ran the whole chunk and then reported what it saw)."""
 
 
 def execute(env: Environment, actions: np.ndarray, agent: Agent) -> ChunkOutcome:

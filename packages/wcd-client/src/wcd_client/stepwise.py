@@ -13,7 +13,9 @@ step with the observation they just saw (LeRobot's ``select_action``, a robot's 
 
 Driven by the same observations, the agent therefore gets the same calls as under
 `wcd_client.loop.run_episode`. The chunk that runs when the host ends the episode is not
-observed (no observation follows it), as a chunk cut by the episode's end is not.
+observed (no observation follows it), as a chunk cut by the episode's end is not. A host that
+takes the rest of a chunk at once (`take_rest`) and reports the observation after it gets that
+chunk audited on its last key frame only (`ChunkOutcome.trailing`).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ class StepwiseAgent:
         self._chunk: np.ndarray | None = None
         self._frames: list[np.ndarray] = []
         self._states: list[np.ndarray] = []
+        self._trailing = False  # the host ran the chunk's rest unobserved (`take_rest`)
         self.chunks = 0
         """Decisions taken in this episode."""
 
@@ -74,6 +77,22 @@ class StepwiseAgent:
                 self._begin(self.agent.act())
         return self._queue.popleft()
 
+    def take_rest(self) -> np.ndarray:
+        """The chunk's actions still queued, [k, A] (k may be 0), taken out of the queue: the
+        host executes them itself, and its next observation is the one after the last."""
+        if self._chunk is None:
+            raise RuntimeError("no episode is running")
+        if not self.agent.reads_trailing:
+            raise NotImplementedError(
+                f"{type(self.agent).__name__} cannot audit a chunk from its last frame only: "
+                "ask for one action per observation instead"
+            )
+        rest = np.asarray(list(self._queue)).reshape(-1, self._chunk.shape[1])
+        if len(rest):
+            self._trailing = True
+        self._queue.clear()
+        return rest
+
     def _begin(self, actions: np.ndarray) -> None:
         actions = np.asarray(actions)
         if actions.ndim != 2 or len(actions) == 0:
@@ -83,6 +102,7 @@ class StepwiseAgent:
         self._chunk = actions
         self._queue.extend(actions)
         self._frames, self._states = [], []
+        self._trailing = False
         self.chunks += 1
 
     def _outcome(self) -> ChunkOutcome:
@@ -97,5 +117,8 @@ class StepwiseAgent:
             terminated=False,
             truncated=False,
         )
+        if self._trailing:
+            # what the host saw after running the whole chunk: its last key frame
+            return ChunkOutcome(chunk, chunk.frames[-1:], chunk.states[-1:], self._chunk, True)
         idx = self.agent.key_frames(n)
         return ChunkOutcome(chunk, chunk.frames_after(idx), chunk.states[idx], self._chunk[:n])
