@@ -34,3 +34,7 @@ fi
 # that pip takes this checkout's and does not look for it in the index
 python3 -m pip install -q -c "$constraints" -e packages/wcd-client
 python3 -m pip install -q -c "$constraints" -e ".[${extras}]"
+# the LeRobot plugin's planner side is tested without LeRobot (its own distribution)
+if [ "${1:-}" = "--dev" ]; then
+  python3 -m pip install -q -c "$constraints" -e packages/lerobot-policy-wcd
+fi

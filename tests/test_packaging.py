@@ -123,7 +123,7 @@ def test_every_package_the_dev_extra_installs_is_pinned_for_ci() -> None:
         if "==" in line:
             name, version = line.split("==", 1)
             pins[_canonical(name)] = version
-    local = {"wcd", "wcd-client"}  # installed from this repository
+    local = {"wcd", "wcd-client", "lerobot-policy-wcd"}  # installed from this repository
     unpinned = sorted(d for d in dev_closure() - local if d not in pins)
     assert not unpinned, (
         "packages the dev install brings in without a pin in constraints/ci.txt, so a new "

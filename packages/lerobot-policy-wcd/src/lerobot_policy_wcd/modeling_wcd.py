@@ -1,0 +1,66 @@
+"""`WCDPolicy`: LeRobot's `PreTrainedPolicy` over `lerobot_policy_wcd.core.LeRobotPlanner`."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from lerobot.policies.pretrained import PreTrainedPolicy
+
+from lerobot_policy_wcd.configuration_wcd import WCDConfig
+from lerobot_policy_wcd.core import LeRobotPlanner, task_resolver
+
+
+def lerobot_task_descriptions() -> dict[str, str]:
+    """LeRobot's Meta-World task descriptions (name-v3 -> text), the ``task`` its env sends."""
+    try:
+        from lerobot.envs.metaworld import TASK_DESCRIPTIONS
+    except ImportError:  # LeRobot without its metaworld extra
+        return {}
+    return dict(TASK_DESCRIPTIONS)
+
+
+class WCDPolicy(PreTrainedPolicy):
+    """WCD's planner as a LeRobot policy: N candidates per chunk, the chosen one served one
+    action per ``select_action``, and the observations while it runs auditing it."""
+
+    config_class = WCDConfig
+    name = "wcd"
+
+    def __init__(self, config: WCDConfig, **kwargs: Any) -> None:
+        super().__init__(config)
+        from wcd.planner import PlannerConfig
+        from wcd.wam.tiny import load_model
+
+        self.config: WCDConfig = config
+        wam = load_model(None if config.backbone == "reference" else config.backbone)
+        planner = PlannerConfig(
+            n_candidates=config.n_candidates,
+            selector=config.selector,  # type: ignore[arg-type]
+            seed=config.seed,
+            predictor_update=config.predictor_update,  # type: ignore[arg-type]
+        )
+        self.wcd = LeRobotPlanner(
+            wam,
+            planner,
+            task_resolver(tuple(wam.tasks), lerobot_task_descriptions()),
+            resize=config.resize_images,
+        )
+
+    def get_optim_params(self) -> list[torch.nn.Parameter]:
+        return []
+
+    def reset(self) -> None:
+        self.wcd.reset()
+
+    def forward(self, batch: dict[str, Any]) -> tuple[torch.Tensor, dict | None]:
+        raise NotImplementedError(
+            "WCD trains nothing through LeRobot: the backbone stays frozen (train it with "
+            "wcd train) and the online predictor learns while it plans"
+        )
+
+    def predict_action_chunk(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:
+        return self.wcd.predict_action_chunk(batch)
+
+    def select_action(self, batch: dict[str, Any], **kwargs: Any) -> torch.Tensor:
+        return self.wcd.select_action(batch)
