@@ -24,7 +24,7 @@ class WCDConfig(PreTrainedConfig):
     backbone: str = "reference"
     """A TinyWAM folder (``wcd train``'s run folder), or ``reference``: the shipped one."""
     n_candidates: int = 8
-    """Candidates sampled and ranked per chunk (1: the base policy)."""
+    """Candidates sampled and ranked per chunk (1: the base policy, whatever the selector)."""
     selector: str = "wcd"
     """How a chunk is chosen: wcd (the paper's rule), random, action, surprisal, predictor, ...
     (``wcd eval --help`` lists them; privileged oracles need a simulator and are refused)."""
@@ -32,6 +32,9 @@ class WCDConfig(PreTrainedConfig):
     """Seed of the candidates' noise; episode k of the run uses seed + k."""
     predictor_update: str = "inline"
     """When the online predictor trains on an audited chunk: inline or deferred."""
+    threads: int = 1
+    """torch threads of the planner (one is fastest on a machine that also runs the
+    simulator; 0 keeps torch's default)."""
     resize_images: bool = True
     """Resize frames of another size to the backbone's (else refuse them)."""
     normalization_mapping: dict[str, NormalizationMode] = field(
@@ -47,6 +50,8 @@ class WCDConfig(PreTrainedConfig):
         super().__post_init__()
         if self.n_candidates < 1:
             raise ValueError(f"n_candidates must be >= 1, got {self.n_candidates}")
+        if self.threads < 0:
+            raise ValueError(f"threads must be >= 0, got {self.threads}")
 
     @property
     def observation_delta_indices(self) -> None:

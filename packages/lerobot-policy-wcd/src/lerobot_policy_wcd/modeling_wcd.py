@@ -33,10 +33,14 @@ class WCDPolicy(PreTrainedPolicy):
         from wcd.wam.tiny import load_model
 
         self.config: WCDConfig = config
+        if config.threads > 0:
+            torch.set_num_threads(config.threads)
         wam = load_model(None if config.backbone == "reference" else config.backbone)
         planner = PlannerConfig(
             n_candidates=config.n_candidates,
-            selector=config.selector,  # type: ignore[arg-type]
+            # one candidate has nothing to rank: the base policy computes no scores (as Base
+            # in wcd eval: the random pick of one)
+            selector="random" if config.n_candidates == 1 else config.selector,  # type: ignore[arg-type]
             seed=config.seed,
             predictor_update=config.predictor_update,  # type: ignore[arg-type]
         )
