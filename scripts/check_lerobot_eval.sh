@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # WCD from LeRobot 0.6.1's own commands: lerobot-eval with --policy.type=wcd (the plugin in
-# packages/lerobot-policy-wcd) on --env.type=wcd_metaworld, Base and WCD, one episode each.
+# packages/lerobot-policy-wcd) on --env.type=wcd_metaworld, Base and WCD, one episode each;
+# the tests that need LeRobot (wcd's LingBot-VA adapter against LeRobot's own loop).
 #
 #   bash scripts/check_lerobot_eval.sh            builds or reuses the venv, then checks
 #   WCD_LEROBOT_VENV=/path/venv bash scripts/check_lerobot_eval.sh
@@ -57,6 +58,14 @@ assert "wcd_metaworld" in EnvConfig.get_known_choices(), EnvConfig.get_known_cho
 PY
 result plugin $? "LeRobot discovers --policy.type=wcd and --env.type=wcd_metaworld ($versions)" \
   "$out/registry.log"
+
+# the adapter over LeRobot's LingBot-VA against LeRobot's own loop, and the plugin's planner side
+"$venv/bin/python" -m pip install -q pytest >"$out/pytest-install.log" 2>&1
+"$venv/bin/python" -m pytest -q -p no:cacheprovider tests/wam/test_lingbot_lerobot.py \
+  tests/lerobot_policy_wcd >"$out/pytest.log" 2>&1
+ok=$?
+if grep -q skipped "$out/pytest.log"; then ok=1; fi  # LeRobot is there: nothing may skip
+result tests $ok "$(tail -n 1 "$out/pytest.log")" "$out/pytest.log"
 
 for variant in base wcd; do
   n=4

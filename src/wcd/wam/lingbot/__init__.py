@@ -46,10 +46,15 @@ How the protocol maps onto LingBot-VA's inference (`wan_va_server.VA_Server`):
 Difference from LingBot-VA's server, on purpose: action guidance above 1 doubles the action
 batch, at 1 it runs the prompt branch only.
 
+LeRobot 0.6 ships a port of LingBot-VA (`lerobot.policies.lingbot_va`): `lingbot_from_lerobot`
+wraps its `LingBotVAPolicy` with the same adapter, the helpers taken from LeRobot instead of
+the checkout (`lerobot`).
+
 The modules: `source` (finding and importing the checkout), `config` (`LingBotConfig`),
 `attention` (the shared-history attention inside LingBot-VA's layers), `encoder` (the streaming
 VAE), `robot` (cameras to canvas, actions to robot units), `cache` (the functional episode
-cache), `adapter` (`LingBotWAM`), `loading` (`load_lingbot` from a released checkpoint).
+cache), `adapter` (`LingBotWAM`), `loading` (`load_lingbot` from a released checkpoint), `lerobot`
+(LeRobot's port).
 """
 
 from wcd.wam.lingbot.adapter import LingBotWAM
@@ -62,6 +67,11 @@ from wcd.wam.lingbot.attention import (
 from wcd.wam.lingbot.cache import LingBotActionCondition, LingBotCache
 from wcd.wam.lingbot.config import ROBOTWIN_ACTION_CHANNELS, CameraLayout, LingBotConfig
 from wcd.wam.lingbot.encoder import StreamingVAE
+from wcd.wam.lingbot.lerobot import (
+    lerobot_modules,
+    lingbot_config_from_lerobot,
+    lingbot_from_lerobot,
+)
 from wcd.wam.lingbot.loading import load_lingbot, umt5_text_encoder
 from wcd.wam.lingbot.source import ENV_VAR, LingBotModules, import_lingbot, lingbot_source
 
@@ -79,6 +89,9 @@ __all__ = [
     "SharedHistoryAttention",
     "StreamingVAE",
     "import_lingbot",
+    "lerobot_modules",
+    "lingbot_config_from_lerobot",
+    "lingbot_from_lerobot",
     "lingbot_source",
     "load_lingbot",
     "shared_history_attention",
