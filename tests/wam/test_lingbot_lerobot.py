@@ -22,6 +22,7 @@ pytest.importorskip(
 )
 
 import wcd.envs  # noqa: F401  (the headless GL backend, before diffusers' imports)
+from wcd.testing.lingbot import tiny_wan_vae
 from wcd.wam.lingbot.lerobot import lingbot_config_from_lerobot, lingbot_from_lerobot
 from wcd.wam.protocol import encode_observation
 from wcd.wam.sampling import propose
@@ -30,7 +31,6 @@ FRAMES, PER_FRAME, SIZE, CHANNELS = 2, 4, 32, (0, 1, 2, 3)
 
 
 def _tiny_policy() -> tuple[Any, torch.Tensor]:
-    from diffusers import AutoencoderKLWan
     from lerobot.configs.types import FeatureType, PolicyFeature
     from lerobot.policies.lingbot_va.configuration_lingbot_va import LingBotVAConfig
     from lerobot.policies.lingbot_va.modeling_lingbot_va import LingBotVAPolicy
@@ -65,20 +65,7 @@ def _tiny_policy() -> tuple[Any, torch.Tensor]:
         },
     )
     policy = LingBotVAPolicy(config)
-    vae = AutoencoderKLWan(
-        base_dim=8,
-        z_dim=48,
-        dim_mult=[1, 2, 2, 2],
-        num_res_blocks=1,
-        temperal_downsample=[False, True, True],
-        is_residual=True,
-        in_channels=12,
-        out_channels=12,
-        patch_size=2,
-        scale_factor_spatial=16,
-        latents_mean=[0.0] * 48,
-        latents_std=[1.0] * 48,
-    ).eval()
+    vae = tiny_wan_vae(48).eval()  # LeRobot's latents have 48 channels
     policy._frozen = {"vae": vae, "streaming_vae": WanVAEStreamingWrapper(vae)}
     return policy, torch.randn(1, config.max_sequence_length, config.text_dim)
 

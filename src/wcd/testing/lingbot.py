@@ -27,6 +27,28 @@ def text_encoder(prompt: str) -> torch.Tensor:
     return torch.randn(6, TEXT_DIM, generator=g)
 
 
+def tiny_wan_vae(channels: int, mean: float = 0.0, std: float = 1.0) -> Any:
+    """A tiny random Wan2.2-style VAE (diffusers' `AutoencoderKLWan`): residual, 2x2
+    patchified input, 16x spatial and 4x temporal compression, `channels` latent channels with
+    latent statistics `mean` and `std`. Needs diffusers."""
+    from diffusers import AutoencoderKLWan
+
+    return AutoencoderKLWan(
+        base_dim=8,
+        z_dim=channels,
+        dim_mult=[1, 2, 2, 2],
+        num_res_blocks=1,
+        temperal_downsample=[False, True, True],
+        is_residual=True,
+        in_channels=12,
+        out_channels=12,
+        patch_size=2,
+        scale_factor_spatial=16,
+        latents_mean=[mean] * channels,
+        latents_std=[std] * channels,
+    )
+
+
 def tiny_random_lingbot(
     guidance: float = 3.0,
     dtype: torch.dtype = torch.float32,
@@ -37,8 +59,6 @@ def tiny_random_lingbot(
     """A `LingBotWAM` over a 2-layer LingBot-VA transformer and a tiny Wan2.2-style VAE, on
     32 x 64 frames; `config` overrides fields of its `LingBotConfig`. Needs LingBot-VA's source
     and the `lingbot` extra (diffusers, einops)."""
-    from diffusers import AutoencoderKLWan
-
     from wcd.wam.lingbot import LingBotConfig, LingBotWAM, import_lingbot
 
     lb = import_lingbot()
@@ -58,21 +78,7 @@ def tiny_random_lingbot(
         rope_max_seq_len=64,
         attn_mode="torch",
     ).to(dtype)
-    # a tiny Wan2.2-style VAE: residual, 2x2 patchified input, 16x spatial, 4x temporal
-    vae: Any = AutoencoderKLWan(
-        base_dim=8,
-        z_dim=channels,
-        dim_mult=[1, 2, 2, 2],
-        num_res_blocks=1,
-        temperal_downsample=[False, True, True],
-        is_residual=True,
-        in_channels=12,
-        out_channels=12,
-        patch_size=2,
-        scale_factor_spatial=16,
-        latents_mean=[0.1] * channels,
-        latents_std=[2.0] * channels,
-    )
+    vae = tiny_wan_vae(channels, mean=0.1, std=2.0)
     cfg = LingBotConfig(
         height=32,
         width=64,
