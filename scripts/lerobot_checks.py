@@ -1,6 +1,6 @@
 """The LeRobot side of scripts/check_lerobot.py: runs in the scratch venv, with LeRobot's code.
 
-Each check uses LeRobot 0.4.4's own functions on the dataset ``wcd collect`` wrote into
+Each check uses LeRobot's own functions (0.6.1 or 0.4.4) on the dataset ``wcd collect`` wrote into
 ``<work>/collect``, and then writes ``<work>/lerobot-video`` and ``<work>/lerobot-image`` with
 LeRobot's writer for ``wcd train`` to read. The outcomes go to ``<work>/lerobot_results.json``.
 """
@@ -130,9 +130,13 @@ def inside_main(work: Path, run_check: Callable[..., None]) -> int:
 
     def quantiles() -> str:
         from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
-        from lerobot.processor.converters import create_transition
-        from lerobot.processor.core import TransitionKey
-        from lerobot.processor.normalize_processor import NormalizerProcessorStep
+
+        try:  # LeRobot 0.6
+            from lerobot.processor import NormalizerProcessorStep, TransitionKey, create_transition
+        except ImportError:  # 0.4
+            from lerobot.processor.converters import create_transition
+            from lerobot.processor.core import TransitionKey
+            from lerobot.processor.normalize_processor import NormalizerProcessorStep
 
         features = {
             "observation.state": PolicyFeature(type=FeatureType.STATE, shape=(4,)),
@@ -141,18 +145,23 @@ def inside_main(work: Path, run_check: Callable[..., None]) -> int:
         modes = {FeatureType.STATE: NormalizationMode.QUANTILES,
                  FeatureType.ACTION: NormalizationMode.QUANTILES}  # fmt: skip
         step = NormalizerProcessorStep.from_lerobot_dataset(base, features, modes)
-        rows = base.hf_dataset.with_format("torch")[: sum(lengths)]
-        state, action = rows["observation.state"], rows["action"]
+        loader = torch.utils.data.DataLoader(
+            base, batch_size=32, shuffle=True, generator=torch.Generator().manual_seed(0)
+        )
+        batch = next(iter(loader))
+        state, action = batch["observation.state"], batch["action"]
         out = step(create_transition(observation={"observation.state": state}, action=action))
-        a = out[TransitionKey.ACTION]
-        q01 = torch.as_tensor(base.meta.stats["action"]["q01"], dtype=torch.float32)
-        q99 = torch.as_tensor(base.meta.stats["action"]["q99"], dtype=torch.float32)
-        assert bool((q01 < q99).all()), (q01, q99)
-        want = 2 * (action - q01) / (q99 - q01) - 1
-        assert torch.isfinite(a).all() and torch.allclose(a, want, atol=1e-4)
-        s = out[TransitionKey.OBSERVATION]["observation.state"]
-        assert torch.isfinite(s).all()
-        return "state and action scaled by q01/q99 from meta/stats.json"
+        for key, x, y in (("action", action, out[TransitionKey.ACTION]),
+                          ("observation.state", state,
+                           out[TransitionKey.OBSERVATION]["observation.state"])):  # fmt: skip
+            q01 = torch.as_tensor(base.meta.stats[key]["q01"], dtype=torch.float32)
+            q99 = torch.as_tensor(base.meta.stats[key]["q99"], dtype=torch.float32)
+            span = torch.where(q99 == q01, torch.tensor(step.eps), q99 - q01)
+            assert bool((q01 <= q99).all()), (key, q01, q99)
+            want = 2 * (x - q01) / span - 1
+            assert torch.isfinite(y).all() and torch.allclose(y, want, atol=1e-4), key
+        assert bool((base.meta.stats["action"]["q01"] < base.meta.stats["action"]["q99"]).all())
+        return f"a DataLoader batch of {len(action)}: state and action scaled by q01/q99"
 
     def episode_stats() -> str:
         import pandas as pd
@@ -179,8 +188,13 @@ def inside_main(work: Path, run_check: Callable[..., None]) -> int:
         return f"episode 0 agrees with compute_episode_stats (worst {worst:.1e} of the range)"
 
     def rewrite_info() -> str:
-        from lerobot.datasets.lerobot_dataset import CODEBASE_VERSION
-        from lerobot.datasets.utils import create_empty_dataset_info, write_info
+        try:  # LeRobot 0.6: info is a typed DatasetInfo
+            from lerobot.datasets.dataset_metadata import CODEBASE_VERSION
+            from lerobot.datasets.feature_utils import create_empty_dataset_info
+            from lerobot.datasets.io_utils import write_info
+        except ImportError:  # 0.4: a dict
+            from lerobot.datasets.lerobot_dataset import CODEBASE_VERSION
+            from lerobot.datasets.utils import create_empty_dataset_info, write_info
 
         out = work / "rewritten"
         shutil.rmtree(out, ignore_errors=True)
@@ -189,15 +203,18 @@ def inside_main(work: Path, run_check: Callable[..., None]) -> int:
         info = create_empty_dataset_info(
             CODEBASE_VERSION, old["fps"], old["features"], False, old["robot_type"]
         )  # LeRobot's template: only the keys LeRobot knows
-        info.update(
-            {k: old[k] for k in ("total_episodes", "total_frames", "total_tasks", "splits")}
-        )
+        for key in ("total_episodes", "total_frames", "total_tasks", "splits"):
+            if isinstance(info, dict):
+                info[key] = old[key]
+            else:
+                setattr(info, key, old[key])
         write_info(info, out)
+        assert len(LeRobotDataset("wcd/rewritten", root=out)) == sum(lengths)
         a, b = DemoDataset(src), DemoDataset(out)
         assert b.camera == a.camera and b.tasks == a.tasks
         ea, eb = a.episode(1), b.episode(1)
         assert np.array_equal(ea.frames, eb.frames) and ea.seed == eb.seed
-        return f"camera {b.camera!r} and tasks {b.tasks} kept"
+        return f"camera {b.camera!r} and tasks {b.tasks} kept; LeRobot reopens it too"
 
     def writer(video: bool) -> str:
         name = "lerobot-video" if video else "lerobot-image"
