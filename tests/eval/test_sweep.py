@@ -162,6 +162,20 @@ def test_ray_backend_gives_the_serial_results(
     assert _lines(tmp_path) == _lines(serial)
 
 
+def _ray_sweep(checkpoint: str | None, root: Path, address: str) -> None:
+    """The quick sweep on the Ray cluster at `address`, two actors at a time."""
+    from wcd.eval import run_sweep
+
+    run_sweep(
+        quick_config(checkpoint),
+        root,
+        backend="ray",
+        workers=2,
+        progress=False,
+        ray_address=address,
+    )
+
+
 def test_ray_backend_on_a_two_node_cluster_gives_the_serial_results(
     serial: Path, checkpoint: str | None, tmp_path: Path
 ) -> None:
@@ -170,8 +184,6 @@ def test_ray_backend_on_a_two_node_cluster_gives_the_serial_results(
     from ray.cluster_utils import Cluster
     from ray.util.state import list_actors
 
-    from wcd.eval import run_sweep
-
     # one CPU per node and two actors at a time: whenever two groups run, one runs on each node
     # both nodes on the loopback address: a test never listens on the machine's network
     loopback = {"num_cpus": 1, "node_ip_address": "127.0.0.1"}
@@ -179,14 +191,7 @@ def test_ray_backend_on_a_two_node_cluster_gives_the_serial_results(
     try:
         worker = cluster.add_node(**loopback)
         cluster.wait_for_nodes()
-        run_sweep(
-            quick_config(checkpoint),
-            tmp_path,
-            backend="ray",
-            workers=2,
-            progress=False,
-            ray_address=cluster.address,
-        )
+        _ray_sweep(checkpoint, tmp_path, cluster.address)
         nodes = {n["NodeID"] for n in ray.nodes() if n["Alive"]}
         addresses = {n["NodeManagerAddress"] for n in ray.nodes()}
         used = {a.node_id for a in list_actors(filters=[("class_name", "=", "_GroupActor")])}
@@ -209,8 +214,6 @@ def test_a_sweep_that_loses_a_ray_node_mid_group_loses_and_repeats_no_episode(
     import ray
     from ray.cluster_utils import Cluster
     from ray.util.state import list_actors
-
-    from wcd.eval import run_sweep
 
     loopback = {"num_cpus": 1, "node_ip_address": "127.0.0.1"}
     cluster = Cluster(initialize_head=True, head_node_args=loopback)
@@ -238,14 +241,7 @@ def test_a_sweep_that_loses_a_ray_node_mid_group_loses_and_repeats_no_episode(
         killer.start()
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            run_sweep(
-                quick_config(checkpoint),
-                tmp_path,
-                backend="ray",
-                workers=2,
-                progress=False,
-                ray_address=cluster.address,
-            )
+            _ray_sweep(checkpoint, tmp_path, cluster.address)
         killer.join(timeout=5)
         alive = {n["NodeID"] for n in ray.nodes() if n["Alive"]}
     finally:
