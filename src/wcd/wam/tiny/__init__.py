@@ -4,14 +4,9 @@ from wcd.wam.tiny import load_model
 wam = load_model()            # the reference checkpoint trained on Meta-World MT10
 """
 
+from wcd.wam.tiny.backbone import TinyActionCondition, TinyCache, TinyWAM
 from wcd.wam.tiny.checkpoint import REFERENCE_DIR, load_config, load_model, load_net, save_model
-from wcd.wam.tiny.model import (
-    TinyActionCondition,
-    TinyCache,
-    TinyWAM,
-    TinyWAMConfig,
-    TinyWAMNet,
-)
+from wcd.wam.tiny.model import TinyWAMConfig, TinyWAMNet
 
 __all__ = [
     "REFERENCE_DIR",

@@ -52,7 +52,8 @@ from wcd.base.atomic import (
     remove_stale_temporaries,
 )
 from wcd.config import from_dict, to_dict
-from wcd.wam.tiny.model import TinyWAM, TinyWAMConfig, TinyWAMNet
+from wcd.wam.tiny.backbone import TinyWAM
+from wcd.wam.tiny.model import TinyWAMConfig, TinyWAMNet
 from wcd.wam.tiny.train_config import TrainConfig
 
 STAGE_PARTS = {"ae": ("encoder", "decoder"), "wam": ("context", "video", "action")}
