@@ -186,10 +186,11 @@ def test_ray_backend_on_a_two_node_cluster_gives_the_serial_results(
 
     # one CPU per node and two actors at a time: whenever two groups run, one runs on each node
     # both nodes on the loopback address: a test never listens on the machine's network
-    loopback = {"num_cpus": 1, "node_ip_address": "127.0.0.1"}
-    cluster = Cluster(initialize_head=True, head_node_args=loopback)
+    cluster = Cluster(
+        initialize_head=True, head_node_args={"num_cpus": 1, "node_ip_address": "127.0.0.1"}
+    )
     try:
-        worker = cluster.add_node(**loopback)
+        worker = cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
         cluster.wait_for_nodes()
         _ray_sweep(checkpoint, tmp_path, cluster.address)
         nodes = {n["NodeID"] for n in ray.nodes() if n["Alive"]}
@@ -215,8 +216,9 @@ def test_a_sweep_that_loses_a_ray_node_mid_group_loses_and_repeats_no_episode(
     from ray.cluster_utils import Cluster
     from ray.util.state import list_actors
 
-    loopback = {"num_cpus": 1, "node_ip_address": "127.0.0.1"}
-    cluster = Cluster(initialize_head=True, head_node_args=loopback)
+    cluster = Cluster(
+        initialize_head=True, head_node_args={"num_cpus": 1, "node_ip_address": "127.0.0.1"}
+    )
     killed: dict[str, int] = {}
 
     def kill_worker_mid_group() -> None:
@@ -235,7 +237,7 @@ def test_a_sweep_that_loses_a_ray_node_mid_group_loses_and_repeats_no_episode(
             time.sleep(0.05)
 
     try:
-        worker = cluster.add_node(**loopback)
+        worker = cluster.add_node(num_cpus=1, node_ip_address="127.0.0.1")
         cluster.wait_for_nodes()
         killer = threading.Thread(target=kill_worker_mid_group, daemon=True)
         killer.start()
