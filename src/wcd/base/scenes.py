@@ -36,3 +36,12 @@ def scene_name(strength: float) -> str:
     if strength == 0:
         return "easy"
     return "hard" if strength == 1 else f"hard@{strength:g}"
+
+
+def canonical_scene(scene: str) -> str:
+    """`scene` if it is a scene's one name (``hard@1`` is written ``hard``, ``hard@0`` ``easy``:
+    episode seeds follow the name), else a ValueError naming the right one."""
+    name = scene_name(scene_strength(scene))
+    if name != scene:
+        raise ValueError(f"write the scene {scene!r} as {name!r}")
+    return scene

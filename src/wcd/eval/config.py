@@ -17,7 +17,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from wcd.base.scenes import scene_name, scene_strength
+from wcd.base.scenes import canonical_scene, scene_strength
 from wcd.base.seeds import derive_seed
 from wcd.config import LATER, stored_dict
 from wcd.eval.protocol import PROTOCOL_SCENE, Protocol, load_protocol
@@ -127,10 +127,8 @@ class SweepConfig:
         if not self.scenes:
             raise ValueError("no scenes")
         for scene in self.scenes:
-            if scene != PROTOCOL_SCENE and scene_name(scene_strength(scene)) != scene:
-                raise ValueError(
-                    f"write the scene {scene!r} as {scene_name(scene_strength(scene))!r}"
-                )
+            if scene != PROTOCOL_SCENE:
+                canonical_scene(scene)
         if (PROTOCOL_SCENE in self.scenes) != (self.protocol is not None):
             raise ValueError(
                 "the scene 'protocol' and --sweep.protocol FILE go together: pass both "

@@ -66,7 +66,7 @@ class WCDMetaWorldEnv(EnvConfig):
 
     def scenes(self) -> dict[str, str]:
         """task -> the scene its episodes run in."""
-        from wcd.base.scenes import scene_name, scene_strength
+        from wcd.base.scenes import canonical_scene
         from wcd.envs.tasks import resolve_tasks
 
         tasks = resolve_tasks(self.task)
@@ -80,11 +80,7 @@ class WCDMetaWorldEnv(EnvConfig):
             if left_out:
                 raise ValueError(f"the protocol leaves out {', '.join(left_out)}")
             return {t: protocol.scene_for(t) for t in tasks}
-        if scene_name(scene_strength(self.scene)) != self.scene:
-            raise ValueError(
-                f"write the scene {self.scene!r} as {scene_name(scene_strength(self.scene))!r}"
-            )
-        return dict.fromkeys(tasks, self.scene)
+        return dict.fromkeys(tasks, canonical_scene(self.scene))
 
     def create_envs(
         self, n_envs: int, use_async_envs: bool = False
