@@ -62,7 +62,7 @@ def task_resolver(
 def frame_from_batch(image: Any, shape: tuple[int, ...], resize: bool) -> np.ndarray:
     """Row 0 of a batch's image (float [1, 3, H, W] in [0, 1], or uint8 [1, H, W, 3]) as the
     backbone's uint8 [h, w, 3] frame; resized (area) to it when `resize`, else a ValueError."""
-    x = torch.as_tensor(image)
+    x = torch.as_tensor(image).detach().cpu()  # LeRobot moves batches to --policy.device
     if x.ndim != 4 or x.shape[0] != 1:
         raise ValueError(f"an image batch must be [1, ...], got {tuple(x.shape)}")
     if x.dtype == torch.uint8:
@@ -175,7 +175,7 @@ class LeRobotPlanner:
                 stacklevel=3,
             )
             self._warned_resize = True
-        state = torch.as_tensor(batch[self.state_key]).float()
+        state = torch.as_tensor(batch[self.state_key]).detach().cpu().float()
         if state.ndim != 2 or state.shape[0] != 1:
             raise ValueError(f"the state batch must be [1, S], got {tuple(state.shape)}")
         want = spec.state_dim
