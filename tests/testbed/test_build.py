@@ -21,6 +21,8 @@ def test_a_testbed_stored_before_the_new_planner_settings_still_resumes(tmp_path
     old = config.to_dict()
     for key in ("progress_head", "progress_weight", "coherence_actions"):
         del old["planner"][key]  # what testbed.json held before these settings existed
+    for key in ("outcome", "every", "then_base"):
+        del old[key]
     (root / CONFIG).write_text(json.dumps(old))
     assert build_testbed(config, root, progress=False)["built"] == {}
     changed = dataclasses.replace(config, planner=PlannerConfig(coherence_actions=3))

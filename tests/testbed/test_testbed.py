@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 
@@ -122,3 +123,78 @@ def test_the_score_command_prints_every_rule_and_writes_the_metrics(
     assert json.loads(out.read_text())["states"] == 4
     assert main(["testbed", "score", str(tmp_path / "nothing")]) == 2
     assert "not a testbed" in capsys.readouterr().err
+
+
+PER_STEP = TestbedConfig(
+    tasks="drawer-close",
+    scenes=("hard",),
+    episodes=1,
+    outcome="chunk",
+    then_base=1,
+    n=3,
+    max_steps=40,
+)
+
+
+@pytest.fixture(scope="module")
+def per_step(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("per-step")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        build_testbed(PER_STEP, root, workers=1, progress=False)
+    finally:
+        torch.set_num_threads(threads)
+    return root
+
+
+def test_a_per_step_testbed_holds_every_decision_and_each_chunks_progress(per_step) -> None:
+    states = load_states(per_step)
+    steps = [s.line["step"] for s in states]
+    assert steps == list(range(len(states))) and len(states) == 5  # 40 steps, chunks of 8
+    for s in states:
+        assert not s.finished and s.lookahead is not None and s.n == 3
+        assert "success" not in s.line["branches"][0]
+        assert s.array("real").shape == (3, 2, 4, 8, 8) and s.array("state").shape == (4,)
+        err = ((s.array("video") - s.array("real")) ** 2).mean(axis=(2, 3, 4)).mean(axis=1)
+        assert np.allclose(err, s.record.scores["hindsight"], rtol=1e-4)
+        with pytest.raises(ValueError, match="per-step"):
+            _ = s.success
+    # candidate 0 is what the episode executed, and the Base chunk after it is the episode's
+    # next chunk: its lookahead progress is the next state's chunk progress of candidate 0 (to
+    # float rounding: the planner samples N candidates in one batch, Base one)
+    for now, later in itertools.pairwise(states):
+        if not any(b["chunk_success"] for b in now.line["branches"]):
+            assert now.lookahead[0] == pytest.approx(later.progress[0], rel=1e-4)
+    assert not np.allclose(states[1].lookahead, states[1].progress)
+
+
+def test_a_per_step_testbed_scores_rules_by_the_progress_they_pick(per_step) -> None:
+    states = load_states(per_step)
+    result = score_states(states)
+    assert result["per_step"] and result["states"] == 5
+    oracle = result["rules"]["oracle-progress"]
+    best = [s.progress.max() - s.progress.mean() for s in states]
+    assert oracle["progress_gain"]["mean"] == pytest.approx(np.mean(best))
+    assert "gain" not in oracle and "spearman_success" not in oracle
+    picks = [rule_picks(s)["magnitude"][0] for s in states]
+    ahead = [s.lookahead[p] - s.lookahead.mean() for s, p in zip(states, picks, strict=True)]
+    assert result["rules"]["magnitude"]["lookahead_gain"]["mean"] == pytest.approx(np.mean(ahead))
+    assert result["outcomes"]["hard"]["progress_spread"] == pytest.approx(
+        np.median([np.ptp(s.progress) for s in states])
+    )
+
+
+def test_per_step_settings_are_refused_where_they_mean_nothing() -> None:
+    with pytest.raises(ValueError, match='outcome "chunk"'):
+        TestbedConfig(then_base=1)
+    with pytest.raises(ValueError, match="every"):
+        TestbedConfig(outcome="chunk", every=0)
+    with pytest.raises(ValueError, match="outcome"):
+        TestbedConfig(outcome="success")  # type: ignore[arg-type]
+    assert [TestbedConfig(outcome="chunk", every=3).branches_at(k) for k in range(4)] == [
+        True,
+        False,
+        False,
+        True,
+    ]

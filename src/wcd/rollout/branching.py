@@ -9,11 +9,13 @@
   planner's backward error for it exactly.
 - `branch_prefix`: run Base for a prefix of decision steps, then execute each of N candidates
   from that state and finish every branch with Base, recording whether it succeeded.
+- `lookahead_branches`: each candidate's chunk followed by a few Base chunks, and the progress at
+  their end (the per-step testbed's look one chunk further).
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -63,8 +65,15 @@ def chunk_progress(chunk: ChunkResult) -> float:
     """The task progress of an executed chunk, one number that orders chunks by success within
     the chunk first, then by the environment's dense reward at its end: 1[success] + r / (1 + |r|)
     (the reward squashed into (-1, 1), whatever its scale)."""
-    reward = float(chunk.rewards[-1])
-    return float(chunk.successes.any()) + reward / (1.0 + abs(reward))
+    return chunks_progress([chunk])
+
+
+def chunks_progress(chunks: Sequence[ChunkResult]) -> float:
+    """`chunk_progress` of consecutive chunks taken as one: success within any of them, then the
+    reward at the end of the last."""
+    reward = float(chunks[-1].rewards[-1])
+    success = any(bool(c.successes.any()) for c in chunks)
+    return float(success) + reward / (1.0 + abs(reward))
 
 
 def _spread(x: Tensor) -> float:
@@ -94,6 +103,8 @@ class BranchHindsight:
         self._geometry = Agent(*chunk_geometry(wam))
         self.log: list[dict[str, Any]] = []
         """One entry per call: real/imagined/action spreads and per-branch chunk success."""
+        self.last_real: list[Tensor] = []
+        """The last call's [k, C, H, W] latents of each branch's real key frames."""
 
     def __call__(self, candidates: Candidates) -> PrivilegedScores:
         errors: list[float] = []
@@ -113,6 +124,7 @@ class BranchHindsight:
             rewards.append(float(chunk.rewards[-1]))
             progress.append(chunk_progress(chunk))
             travel.append(float(((chunk.states[-1, :3] - start) ** 2).sum() ** 0.5))
+        self.last_real = reals
         common = min(r.shape[0] for r in reals)  # branches that ended early have fewer frames
         self.log.append(
             {
@@ -175,6 +187,35 @@ def finish_branches(
             assert agent.last_latents is not None
             real = agent.last_latents
             out.append((branch.run(), real))
+    finally:
+        env.restore(snap)
+    return out
+
+
+def lookahead_branches(
+    env: BranchableEnvironment, base: BaseAgent, candidates: Candidates, chunks: int
+) -> list[float]:
+    """[N] the progress (`chunks_progress`) of each candidate's chunk followed by up to `chunks`
+    chunks of the base policy (`base`, at this decision step), executed from the environment's
+    current state; a branch stops where its task succeeds or its episode ends. The environment
+    is put back after."""
+    out = []
+    snap = env.snapshot()
+    try:
+        for i in range(candidates.n):
+            env.restore(snap)
+            agent = base.fork()
+            actions = candidates.actions[i].detach().to(torch.float32).numpy()
+            executed: list[ChunkResult] = []
+            while True:
+                outcome = execute(env, actions, agent)
+                executed.append(outcome.chunk)
+                chunk = outcome.chunk
+                if len(executed) > chunks or chunk.done or chunk.successes.any():
+                    break
+                agent.observe(outcome)
+                actions = agent.act()
+            out.append(chunks_progress(executed))
     finally:
         env.restore(snap)
     return out

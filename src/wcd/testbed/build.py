@@ -1,13 +1,21 @@
-"""Building a testbed: the base policy's episodes, branched at fixed decision steps.
+"""Building a testbed: the base policy's episodes, branched at its decision steps.
 
 For every (task, scene) group, `build_group` runs `episodes` episodes of the base policy with a
 planner that scores all N candidates at every step (selector First: candidate 0 is Base's own
-sample, so the episode is Base's; the online predictor learns as it would under Base). At each
-decision step listed in `steps`, every candidate is executed from the same simulator state and
-its episode finished by Base (`wcd.rollout.branching.finish_branches`). A state's line records
-every score of every candidate, the privileged hindsight error and chunk progress, and each
-branch's outcome; its arrays (imagined and realized latents, actions) go beside it, so that
-rules written later can be scored too. Groups are independent and run in parallel; each group's
+sample, so the episode is Base's; the online predictor learns as it would under Base). The
+planner's privileged hook executes every candidate's chunk from the same simulator state at
+every step, which gives each candidate's chunk progress and hindsight error. At each branching
+step (`TestbedConfig.branches_at`) a state is recorded:
+
+- outcome "episode" (the eventual-success testbed): every candidate's episode is also finished by
+  Base (`wcd.rollout.branching.finish_branches`), N episodes a state;
+- outcome "chunk" (the per-step testbed): the candidate's own chunk is the outcome, optionally
+  followed by `then_base` Base chunks (`wcd.rollout.branching.lookahead_branches`), so that a
+  state costs N chunks and states can be many.
+
+A state's line records every score of every candidate, the privileged hindsight error and chunk
+progress, and each branch's outcome; its arrays (imagined and realized latents, actions, the
+proprioception) go beside it, so that rules written later can be scored too. Groups are independent and run in parallel; each group's
 files are written atomically when it is done, so an interrupted build resumes group by group.
 """
 
@@ -56,7 +64,7 @@ def build_group(config: TestbedConfig, task: str, scene: str) -> tuple[list[dict
     from wcd.eval.runner import load_backbone
     from wcd.planner import Planner
     from wcd.rollout.agents import BaseAgent, PlannerAgent, make_env
-    from wcd.rollout.branching import BranchHindsight, finish_branches
+    from wcd.rollout.branching import BranchHindsight, finish_branches, lookahead_branches
     from wcd.rollout.loop import EpisodeRunner
 
     wam = load_backbone(config.checkpoint, config.threads)
@@ -73,20 +81,40 @@ def build_group(config: TestbedConfig, task: str, scene: str) -> tuple[list[dict
             pending: list[tuple[dict, int]] = []
             while not runner.done:
                 step = planner.step
-                if step in config.steps:
+                if config.branches_at(step):
                     decision = agent.decision
-                    assert decision is not None
-                    base = BaseAgent.following(planner)
-                    branches = finish_branches(runner, base, decision.candidates)
+                    assert decision is not None and planner.last_real is not None
                     key = f"{len(lines)}"
+                    base = BaseAgent.following(planner)
+                    log = hook.log[-1]
+                    branches: list[dict[str, Any]] = [
+                        {
+                            "chunk_success": log["chunk_success"][i],
+                            "chunk_reward": log["chunk_reward"][i],
+                            "hand_travel": log["hand_travel"][i],
+                        }
+                        for i in range(config.n)
+                    ]
+                    if config.outcome == "episode":
+                        finished = finish_branches(runner, base, decision.candidates)
+                        real = [z for _, z in finished]
+                        for branch, (ep, _) in zip(branches, finished, strict=True):
+                            branch.update(
+                                success=ep.success, steps=ep.steps, final_reward=ep.last_reward
+                            )
+                    else:
+                        real = hook.last_real
+                        if config.then_base:
+                            ahead = lookahead_branches(
+                                env, base, decision.candidates, config.then_base
+                            )
+                            for branch, value in zip(branches, ahead, strict=True):
+                                branch["lookahead_progress"] = value
                     arrays[f"{key}/video"] = decision.candidates.video.to(torch.float32).numpy()
                     arrays[f"{key}/actions"] = decision.candidates.actions.numpy()
-                    arrays[f"{key}/real"] = _padded(
-                        [z for _, z in branches], wam.spec.frames_per_chunk
-                    )
-                    assert planner.last_real is not None
+                    arrays[f"{key}/real"] = _padded(real, wam.spec.frames_per_chunk)
                     arrays[f"{key}/last_real"] = planner.last_real.to(torch.float32).numpy()
-                    log = hook.log[-1]
+                    arrays[f"{key}/state"] = np.asarray(env.privileged_obs[:4], np.float32)
                     line = {
                         "id": f"{task}|{scene}|{seed}|{step}",
                         "task": task,
@@ -95,17 +123,7 @@ def build_group(config: TestbedConfig, task: str, scene: str) -> tuple[list[dict
                         "seed": seed,
                         "step": step,
                         "n": config.n,
-                        "branches": [
-                            {
-                                "success": ep.success,
-                                "steps": ep.steps,
-                                "final_reward": ep.last_reward,
-                                "chunk_success": log["chunk_success"][i],
-                                "chunk_reward": log["chunk_reward"][i],
-                                "hand_travel": log["hand_travel"][i],
-                            }
-                            for i, (ep, _) in enumerate(branches)
-                        ],
+                        "branches": branches,
                     }
                     lines.append(line)
                     pending.append((line, len(agent.decisions)))

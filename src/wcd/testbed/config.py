@@ -1,15 +1,18 @@
-"""What a testbed holds: which tasks and scenes, how many episodes, where they branch."""
+"""What a testbed holds: which tasks and scenes, how many episodes, where they branch, and what
+it records of each branch (its finished episode, or its own chunk's progress)."""
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 from wcd.base.seeds import derive_seed
+from wcd.config import LATER
 from wcd.planner import PlannerConfig
 
 SPLITS = ("tune", "test")
+OUTCOMES = ("episode", "chunk")
 
 
 @dataclass(frozen=True)
@@ -25,8 +28,17 @@ class TestbedConfig:
     episodes: int = 3
     """Base episodes per task and scene; each is branched at every step of `steps` it reaches."""
     steps: tuple[int, ...] = (1, 4, 8, 14)
-    """Decision steps (0 = the first decision) at which every candidate is executed and finished
-    by the base policy."""
+    """outcome "episode": the decision steps (0 = the first decision) at which every candidate
+    is executed and finished by the base policy."""
+    outcome: Literal["episode", "chunk"] = field(default="episode", metadata=LATER)
+    """What a branch records: "episode", whether its episode, finished by the base policy,
+    succeeded (eventual success; N episodes a state); "chunk", the progress of the candidate's
+    own chunk (the per-step testbed; N chunks a state, at every `every`-th decision step)."""
+    every: int = field(default=1, metadata=LATER)
+    """outcome "chunk": branch at every this many decision steps (1: at every decision)."""
+    then_base: int = field(default=0, metadata=LATER)
+    """outcome "chunk": also run this many base-policy chunks after each candidate's chunk and
+    record the progress at their end (`lookahead_progress`); 0: the candidate's chunk only."""
     n: int = 8
     """Candidates per decision state."""
     split: str = "tune"
@@ -53,6 +65,20 @@ class TestbedConfig:
             raise ValueError("episodes, max_steps and threads must be >= 1 and n >= 2")
         if not self.steps or any(m < 0 for m in self.steps):
             raise ValueError(f"steps must be decision steps >= 0, got {self.steps}")
+        if self.outcome not in OUTCOMES:
+            raise ValueError(f"outcome must be one of {OUTCOMES}, got {self.outcome!r}")
+        if self.every < 1 or self.then_base < 0:
+            raise ValueError(
+                f"every must be >= 1 and then_base >= 0, got {self.every}, {self.then_base}"
+            )
+        if self.outcome == "episode" and (self.every != 1 or self.then_base):
+            raise ValueError('every and then_base are settings of outcome "chunk"')
+
+    def branches_at(self, step: int) -> bool:
+        """Whether the testbed branches at decision step `step`."""
+        if self.outcome == "chunk":
+            return step % self.every == 0
+        return step in self.steps
 
     def planner_config(self) -> PlannerConfig:
         """The base policy's planner, scoring every candidate: selector First, N = `n`."""

@@ -2,10 +2,13 @@
 
 A rule is either a registered selector run on the state's recorded scores (the real selector,
 as `wcd.eval.selection.rule_choice` runs it) or a signal of `wcd.testbed.signals` (its argmin).
-Per rule: how often its pick's episode succeeded against a uniformly random pick (the mean over
-the branches), overall and on the states whose branches disagree, the regret against the best
-branch, and the mean within-state Spearman correlation of its score with each branch's eventual
-success and with its chunk's progress. Intervals resample whole episodes.
+Per rule, on an eventual-success testbed: how often its pick's episode succeeded against a
+uniformly random pick (the mean over the branches), overall and on the states whose branches
+disagree, and the regret against the best branch. On every testbed: its pick's chunk progress
+against a random pick's (`progress_gain`; `lookahead_gain` where the testbed ran Base chunks
+after each candidate's), and the mean within-state Spearman correlation of its score with each
+outcome the testbed holds (eventual success, chunk progress, lookahead progress). Intervals
+resample whole episodes.
 """
 
 from __future__ import annotations
@@ -94,26 +97,37 @@ def score_states(
     )
     for state in states:
         episode = f"{state.line['task']}|{state.line['scene']}|{state.line['seed']}"
-        success = state.success.astype(np.float64)
+        outcomes = {"progress": state.progress}
+        if state.finished:
+            outcomes["success"] = state.success.astype(np.float64)
+        if state.lookahead is not None:
+            outcomes["lookahead"] = state.lookahead
         for name, (pick, score) in rule_picks(state, progress_weights).items():
             m = acc[name]
-            gain = success[pick] - success.mean()
-            m["gain"][episode].append(gain)
-            m["pick_success"][episode].append(success[pick])
-            m["random_success"][episode].append(success.mean())
-            m["regret"][episode].append(success.max() - success[pick])
-            if state.disagree:
-                m["gain_disagree"][episode].append(gain)
-                m["pick_success_disagree"][episode].append(success[pick])
-                m["random_success_disagree"][episode].append(success.mean())
+            if state.finished:
+                success = outcomes["success"]
+                gain = success[pick] - success.mean()
+                m["gain"][episode].append(gain)
+                m["pick_success"][episode].append(success[pick])
+                m["random_success"][episode].append(success.mean())
+                m["regret"][episode].append(success.max() - success[pick])
+                if state.disagree:
+                    m["gain_disagree"][episode].append(gain)
+                    m["pick_success_disagree"][episode].append(success[pick])
+                    m["random_success_disagree"][episode].append(success.mean())
+            for outcome in ("progress", "lookahead"):
+                if outcome in outcomes:
+                    values = outcomes[outcome]
+                    m[f"{outcome}_gain"][episode].append(values[pick] - values.mean())
             if score is not None:
-                for outcome, values in (("success", success), ("progress", state.progress)):
+                for outcome, values in outcomes.items():
                     rho = spearman(-score, values)
                     if math.isfinite(rho):
                         m[f"spearman_{outcome}"][episode].append(rho)
     return {
         "states": len(states),
         "disagree": sum(s.disagree for s in states),
+        "per_step": not any(s.finished for s in states),
         "outcomes": outcome_summary(states),
         "rules": {
             name: {metric: _interval(values) for metric, values in metrics.items()}
@@ -123,9 +137,11 @@ def score_states(
 
 
 def outcome_summary(states: list[State]) -> dict[str, dict[str, float]]:
-    """Per scene: how often the branches of a state disagree on eventual success, all fail
-    (a failure no choice among the candidates avoids), or all succeed; and the correlation, on
-    the same states, of the hindsight error with how much each branch's real scene changed."""
+    """Per scene: how often the branches of a state disagree on eventual success (a per-step
+    testbed's: on success within the chunk), all fail (a failure no choice among the candidates
+    avoids), or all succeed; the median within-state spread (max - min) of the chunk progress;
+    and the correlation, on the same states, of the hindsight error with how much each branch's
+    real scene changed."""
     from wcd.testbed.signals import real_motion
 
     out: dict[str, dict[str, float]] = {}
@@ -136,15 +152,25 @@ def outcome_summary(states: list[State]) -> dict[str, dict[str, float]]:
             for s in mine
         ]
         finite = [r for r in rhos if math.isfinite(r)]
+        won = [_won(s) for s in mine]
         out[scene] = {
             "states": len(mine),
             "disagree": float(np.mean([s.disagree for s in mine])),
-            "all_fail": float(np.mean([not s.success.any() for s in mine])),
-            "all_succeed": float(np.mean([s.success.all() for s in mine])),
-            "branch_success": float(np.mean([s.success.mean() for s in mine])),
+            "all_fail": float(np.mean([not w.any() for w in won])),
+            "all_succeed": float(np.mean([w.all() for w in won])),
+            "branch_success": float(np.mean([w.mean() for w in won])),
+            "progress_spread": float(np.median([np.ptp(s.progress) for s in mine])),
             "rho_hindsight_real_motion": float(np.mean(finite)) if finite else math.nan,
         }
     return out
+
+
+def _won(state: State) -> np.ndarray:
+    """bool [N] each branch's eventual success, or its success within its chunk where the
+    testbed did not finish the branches."""
+    if state.finished:
+        return state.success
+    return np.asarray([b["chunk_success"] for b in state.line["branches"]], dtype=bool)
 
 
 def privileged(name: str) -> bool:
@@ -157,33 +183,44 @@ def privileged(name: str) -> bool:
 def score_lines(result: dict[str, Any]) -> list[str]:
     """A plain-text table of `score_states`' result, one rule a line."""
 
-    def cell(m: dict[str, Any], key: str, points: bool = True) -> str:
+    def cell(m: dict[str, Any], key: str, unit: str) -> str:
         c = m.get(key)
         if c is None or not math.isfinite(c["mean"]):
             return "-"
-        scale, digits = (100.0, 1) if points else (1.0, 2)
+        # points of success, rank correlations, progress (success counts 1, reward below 1)
+        scale, digits = {"pts": (100.0, 1), "rho": (1.0, 2), "progress": (1.0, 4)}[unit]
         lo = c["lo"] if math.isfinite(c["lo"]) else math.nan
         hi = c["hi"] if math.isfinite(c["hi"]) else math.nan
         return (
             f"{scale * c['mean']:+.{digits}f} [{scale * lo:+.{digits}f}, {scale * hi:+.{digits}f}]"
         )
 
-    lines = [
-        f"{result['states']} states, {result['disagree']} where the branches disagree on success",
-        f"{'rule':<30} {'gain vs random (pts)':>24} {'gain, disagreeing':>24} "
-        f"{'rho success':>20} {'rho progress':>20}",
+    per_step = result.get("per_step", False)
+    what = "on success within the chunk" if per_step else "on success"
+    columns = [
+        ("gain vs random (pts)", "gain", "pts"),
+        ("gain, disagreeing", "gain_disagree", "pts"),
+        ("progress gain", "progress_gain", "progress"),
+        ("rho success", "spearman_success", "rho"),
+        ("rho progress", "spearman_progress", "rho"),
     ]
+    if any("lookahead_gain" in m for m in result["rules"].values()):
+        columns += [
+            ("lookahead gain", "lookahead_gain", "progress"),
+            ("rho lookahead", "spearman_lookahead", "rho"),
+        ]
+    if per_step:
+        columns = [c for c in columns if c[1] not in ("gain", "gain_disagree", "spearman_success")]
+    lines = [f"{result['states']} states, {result['disagree']} where the branches disagree {what}"]
     for scene, o in result.get("outcomes", {}).items():
-        lines.insert(
-            1 + len(lines) - 2,
+        lines.append(
             f"  {scene}: {o['states']} states, branches disagree {100 * o['disagree']:.0f} %, "
             f"all fail {100 * o['all_fail']:.0f} %, all succeed {100 * o['all_succeed']:.0f} %; "
-            f"rho(hindsight, real motion) {o['rho_hindsight_real_motion']:+.2f}",
+            f"median progress spread {o.get('progress_spread', math.nan):.4f}; "
+            f"rho(hindsight, real motion) {o['rho_hindsight_real_motion']:+.2f}"
         )
+    lines.append(f"{'rule':<30}" + "".join(f" {title:>24}" for title, _, _ in columns))
     for name, m in result["rules"].items():
         tag = f"{name}{' (privileged)' if privileged(name) else ''}"
-        lines.append(
-            f"{tag:<30} {cell(m, 'gain'):>24} {cell(m, 'gain_disagree'):>24} "
-            f"{cell(m, 'spearman_success', False):>20} {cell(m, 'spearman_progress', False):>20}"
-        )
+        lines.append(f"{tag:<30}" + "".join(f" {cell(m, key, pts):>24}" for _, key, pts in columns))
     return lines

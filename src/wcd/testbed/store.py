@@ -45,10 +45,29 @@ class State:
     def n(self) -> int:
         return int(self.line["n"])
 
+    @property
+    def finished(self) -> bool:
+        """Whether the branches' episodes were finished by Base (outcome "episode"), so that
+        their eventual success is known; a per-step testbed's (outcome "chunk") are not."""
+        return "success" in self.line["branches"][0]
+
     @cached_property
     def success(self) -> np.ndarray:
         """bool [N] whether each branch's episode, finished by Base, succeeded."""
+        if not self.finished:
+            raise ValueError(
+                f"state {self.line['id']} is of a per-step testbed: no episode outcome"
+            )
         return np.asarray([b["success"] for b in self.line["branches"]], dtype=bool)
+
+    @cached_property
+    def lookahead(self) -> np.ndarray | None:
+        """[N] the progress after each candidate's chunk and the Base chunks that followed it
+        (`TestbedConfig.then_base`), or None where the testbed did not look further."""
+        if "lookahead_progress" not in self.line["branches"][0]:
+            return None
+        values = [b["lookahead_progress"] for b in self.line["branches"]]
+        return np.asarray(values, dtype=np.float64)
 
     @cached_property
     def progress(self) -> np.ndarray:
@@ -57,12 +76,17 @@ class State:
 
     @property
     def disagree(self) -> bool:
-        """Whether the branches differ in eventual success (where a choice can matter)."""
-        return bool(self.success.any() and not self.success.all())
+        """Whether the branches differ in eventual success (where a choice can matter); for a
+        per-step testbed, in success within their own chunk."""
+        if self.finished:
+            return bool(self.success.any() and not self.success.all())
+        chunk = [bool(b["chunk_success"]) for b in self.line["branches"]]
+        return any(chunk) and not all(chunk)
 
     def array(self, name: str) -> np.ndarray:
         """video [N, K, C, H, W] (imagined), real [N, K, C, H, W] (NaN past a branch's end),
-        actions [N, L, A], last_real [C, H, W]."""
+        actions [N, L, A], last_real [C, H, W], state [S] (the proprioception at the decision;
+        testbeds built since it is recorded)."""
         return np.asarray(self.arrays[f"{self.key}/{name}"])
 
 
