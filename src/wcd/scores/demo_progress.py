@@ -23,24 +23,20 @@ head's, in order, can use it; `load_progress_head` checks both.
 
 from __future__ import annotations
 
-import hashlib
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load as load_tensors
-from safetensors.torch import save as save_tensors
 from torch import Tensor, nn
 
-from wcd.base.atomic import atomic_write, atomic_write_json
 from wcd.config import from_dict, to_dict
+from wcd.scores.head_files import head_files as files_of
+from wcd.scores.head_files import read_head, write_head
 
 FORMAT = "wcd-progress-head/1"
-SUFFIX = ".safetensors"
+WHAT = "progress head"
 BESIDE_CHECKPOINT = "progress_head.safetensors"
 """The head a checkpoint folder may hold beside its weights (the reference TinyWAM ships one)."""
 
@@ -130,10 +126,7 @@ def demo_progress(head: ProgressHead, video: Tensor, task: str) -> Tensor:
 
 def head_files(path: str | Path) -> tuple[Path, Path]:
     """The weights file and the JSON beside it of the head file `path` (NAME.safetensors)."""
-    weights = Path(path)
-    if weights.suffix != SUFFIX:
-        raise ValueError(f"a progress head file ends in {SUFFIX}, got {weights}")
-    return weights, weights.with_suffix(".json")
+    return files_of(path, WHAT)
 
 
 def save_progress_head(
@@ -143,46 +136,28 @@ def save_progress_head(
     accuracy: dict[str, float] | None = None,
     extra: dict[str, Any] | None = None,
 ) -> None:
-    """Write `head` to `path` (NAME.safetensors) and NAME.json, each atomically, the JSON last:
-    it names the weights' digest, so a reader never pairs it with other weights."""
-    weights, meta_path = head_files(path)
-    tensors = {k: v.detach().contiguous().clone() for k, v in head.state_dict().items()}
-    payload = save_tensors(tensors)
-    atomic_write(weights, payload)
+    """Write `head` to `path` (NAME.safetensors) and NAME.json (`wcd.scores.head_files`)."""
     meta = {
         "format": FORMAT,
         "latent_shape": list(head.latent),
         "tasks": list(head.tasks),
         "config": to_dict(config),
         "accuracy": accuracy or {},
-        "weights_sha256": hashlib.sha256(payload).hexdigest(),
         **(extra or {}),
     }
-    atomic_write_json(meta_path, meta)
+    write_head(path, WHAT, head.state_dict(), meta)
 
 
 def read_progress_head(path: str | Path) -> tuple[ProgressHead, dict[str, Any]]:
     """The head saved at `path` and its JSON, unchecked against any backbone (see
     `load_progress_head`); FileNotFoundError or a ValueError naming what is wrong."""
-    weights, meta_path = head_files(path)
-    for p in (weights, meta_path):
-        if not p.exists():
-            raise FileNotFoundError(f"no progress head at {weights} ({p.name} missing)")
-    try:
-        meta = json.loads(meta_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{meta_path} is not a progress head's JSON: {exc}") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise ValueError(f"{meta_path} is not a progress head ({FORMAT})")
-    payload = weights.read_bytes()
-    if hashlib.sha256(payload).hexdigest() != meta.get("weights_sha256"):
-        raise ValueError(f"{weights} are not the weights {meta_path} describes (another save?)")
+    tensors, meta = read_head(path, WHAT, FORMAT)
     config = from_dict(ProgressHeadConfig, meta["config"])
     head = ProgressHead(meta["latent_shape"], meta["tasks"], config.hidden)
     try:
-        head.load_state_dict(load_tensors(payload))
-    except (SafetensorError, RuntimeError) as exc:
-        raise ValueError(f"{weights} does not hold the head {meta_path} describes: {exc}") from None
+        head.load_state_dict(tensors)
+    except RuntimeError as exc:
+        raise ValueError(f"{path} does not hold the head its JSON describes: {exc}") from None
     return head.eval(), meta
 
 
