@@ -457,3 +457,48 @@ def test_motion_picks_the_candidate_that_imagines_the_scene_moving_most():
         assert decision.record.chosen == int(torch.argmax(moved))
         planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
         decision = planner.act()
+
+
+def test_the_verifier_picks_the_candidate_it_predicts_most_progress_for(tmp_path):
+    from wcd.scores.verifier import Shapes, Verifier, VerifierConfig, save_verifier
+
+    model, cfg = make("verifier", n=6)
+    with pytest.raises(ValueError, match="'verifier' needs a verifier"):
+        Planner(model, cfg)
+    spec = model.spec
+    shapes = Shapes(tuple(spec.latent_shape[1:]), spec.latent_shape[0], tuple(spec.action_shape), 4)
+    torch.manual_seed(3)
+    config = VerifierConfig(groups=("imagined", "actions"), hidden=8)
+    verifier = Verifier(shapes, ("t",), config).eval()
+    path = tmp_path / "v.safetensors"
+    save_verifier(verifier, path, config, {})
+    planner = Planner(model, make("verifier", n=6, verifier=str(path))[1])
+    world = LinearWorld(model, seed=1)
+    planner.reset("t", seed=0)
+    decision = planner.act(Observation(frames=world.initial_frames()))
+    chosen = set()
+    for _ in range(4):
+        c = decision.candidates
+        with torch.no_grad():
+            predicted = verifier(
+                c.video[None].float(),
+                c.actions[None].float(),
+                planner.last_real[None].float(),
+                torch.zeros(1, 4),
+                torch.zeros(1, dtype=torch.long),
+            )[0]
+        assert decision.record.chosen == int(torch.argmax(predicted))
+        assert decision.record.scores["verifier"] == pytest.approx((-predicted).tolist(), rel=1e-5)
+        chosen.add(decision.record.chosen)
+        planner.observe(Observation(frames=world.execute(torch.as_tensor(decision.actions))))
+        decision = planner.act()
+    assert len(chosen) > 1  # not candidate 0 of equal scores
+    with pytest.raises(ValueError, match="not on 'other'"):
+        planner.reset("other")
+    # one that reads the context needs the proprioception, which these observations lack
+    reads_context = VerifierConfig(hidden=8)
+    save_verifier(Verifier(shapes, ("t",), reads_context), path, reads_context, {})
+    planner = Planner(model, make("verifier", n=6, verifier=str(path))[1])
+    planner.reset("t", seed=0)
+    with pytest.raises(ValueError, match="proprioception"):
+        planner.act(Observation(frames=world.initial_frames()))

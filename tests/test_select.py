@@ -18,6 +18,7 @@ S = dict(
     demo_progress=[-0.2, -0.7, -0.1, -0.4],
     coherence=[0.3, 0.05, 0.2, 0.9],
     motion=[-0.1, -0.2, -0.05, -0.6],
+    verifier=[0.4, -0.3, 0.2, 0.1],
 )
 
 
@@ -84,8 +85,8 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
     with pytest.raises(ValueError, match="unknown selector"):
         make_selector("best")
     assert {"random", "wcd", "oracle", "oracle-progress", "magnitude", "first"} <= set(SELECTORS)
-    assert {"demo-progress", "wcd-progress", "coherence", "motion"} <= set(SELECTORS)
-    assert len(SELECTORS) == 13
+    assert {"demo-progress", "wcd-progress", "coherence", "motion", "verifier"} <= set(SELECTORS)
+    assert len(SELECTORS) == 14
 
 
 def test_wcd_progress_adds_the_weighted_demo_progress_to_wcds_fused_score():

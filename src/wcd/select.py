@@ -23,6 +23,10 @@ trained on demonstrations alone):
 | coherence     | -                                            | distance of the first actions from the last executed one (random at an episode's first step) | - |
 | motion        | most imagined change of the scene (from the last real frame on) | - | - |
 
+Not reward-free, and labelled so (`trained_on_rewards`): `verifier`, the most chunk progress a
+verifier predicts from the candidates' imagined latents, actions and context; it is trained on a
+per-step testbed's simulator labels (`wcd testbed probe`), the peer of V-GPS and RoboMonkey.
+
 Each selector says which scores it needs at a step (`needs`), so the planner computes only those:
 after warm-up, WCD no longer asks for surprisal and the divergence replay is skipped.
 
@@ -57,6 +61,7 @@ SelectorName = Literal[
     "wcd-progress",
     "coherence",
     "motion",
+    "verifier",
 ]
 PRIVILEGED_SCORES: frozenset[Score] = privileged_scores()
 """Scores only a simulator that executed every candidate can give (`wcd.planner.HindsightFn`)."""
@@ -119,6 +124,9 @@ class Selector:
     branched to execute them all; no deployable robot has them."""
     variant: ClassVar[bool] = True
     """Whether the evaluation runs it as a variant of its own."""
+    trained_on_rewards: ClassVar[bool] = False
+    """Whether it reads a head trained on the simulator's task progress (a learned verifier):
+    deployable, but not reward-free."""
     in_default_sweep: ClassVar[bool] = True
     """Whether a sweep that names no variants runs it. Selectors added after the paper's sweeps
     run only when named, so that a default sweep stays the one already run (its fingerprint
@@ -363,6 +371,17 @@ class First(Selector):
         return Choice(index=0)
 
 
+class LearnedVerifier(_LowestScore):
+    """The most chunk progress a learned verifier predicts (`wcd.scores.verifier`): trained on
+    simulator labels, so not reward-free; needs the verifier file."""
+
+    name = "verifier"
+    label = "Verifier-N"
+    score = "verifier"
+    trained_on_rewards = True
+    in_default_sweep = False
+
+
 class ProgressOracle(_SimulatorScore):
     """Most task progress: a candidate whose chunk reaches success first, then the highest
     reward at the chunk's end. Greedy over one chunk, so a lower bound of what best-of-N could
@@ -390,6 +409,7 @@ SELECTORS: dict[str, type[Selector]] = {
         WCDProgress,
         Coherence,
         ImaginedMotion,
+        LearnedVerifier,
     )
 }
 """Every selector by name, in the paper's order (the order of the evaluation's variants)."""

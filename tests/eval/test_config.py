@@ -31,7 +31,8 @@ def test_the_fingerprints_of_earlier_sweeps_do_not_change(sweep, fingerprint) ->
 
 def test_the_new_settings_count_once_they_are_set() -> None:
     base = SweepConfig(variants=("base", "coherence"))
-    for change in ({"coherence_actions": 3}, {"progress_weight": 0.5}, {"progress_head": "h"}):
+    changes = ({"coherence_actions": 3}, {"progress_weight": 0.5}, {"progress_head": "h"})
+    for change in (*changes, {"verifier": "v"}):
         planner = dataclasses.replace(base.planner, **change)
         changed = dataclasses.replace(base, planner=planner)
         assert changed.fingerprint() != base.fingerprint(), change
@@ -41,7 +42,7 @@ def test_the_new_settings_count_once_they_are_set() -> None:
 
 
 def test_the_reward_free_variants_run_only_when_named_and_need_their_head() -> None:
-    new = ("demo-progress", "wcd-progress", "coherence", "motion")
+    new = ("demo-progress", "wcd-progress", "coherence", "motion", "verifier")
     assert all(v in VARIANTS for v in new) and not set(new) & set(DEFAULT_VARIANTS)
     assert SweepConfig().variants == DEFAULT_VARIANTS
     assert tuple(v for v in VARIANTS if v not in new) == DEFAULT_VARIANTS
@@ -52,6 +53,9 @@ def test_the_reward_free_variants_run_only_when_named_and_need_their_head() -> N
         ):
             SweepConfig(variants=("base", variant))
         SweepConfig(variants=(variant,), planner=PlannerConfig(progress_head="h.safetensors"))
+    with pytest.raises(ValueError, match=r"verifier read a verifier: .*planner\.verifier"):
+        SweepConfig(variants=("base", "verifier"))
+    SweepConfig(variants=("verifier",), planner=PlannerConfig(verifier="v.safetensors"))
 
 
 # Every field, at every level, that enters a sweep's fingerprint without the LATER marker: the

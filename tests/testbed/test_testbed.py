@@ -128,7 +128,7 @@ def test_the_score_command_prints_every_rule_and_writes_the_metrics(
 PER_STEP = TestbedConfig(
     tasks="drawer-close",
     scenes=("hard",),
-    episodes=1,
+    episodes=2,
     outcome="chunk",
     then_base=1,
     n=3,
@@ -150,8 +150,9 @@ def per_step(tmp_path_factory) -> Path:
 
 def test_a_per_step_testbed_holds_every_decision_and_each_chunks_progress(per_step) -> None:
     states = load_states(per_step)
-    steps = [s.line["step"] for s in states]
-    assert steps == list(range(len(states))) and len(states) == 5  # 40 steps, chunks of 8
+    for episode in (0, 1):  # 40 steps, chunks of 8: five decisions, unless the task succeeds
+        steps = [s.line["step"] for s in states if s.line["episode"] == episode]
+        assert steps == list(range(len(steps))) and 1 <= len(steps) <= 5
     for s in states:
         assert not s.finished and s.lookahead is not None and s.n == 3
         assert "success" not in s.line["branches"][0]
@@ -164,6 +165,8 @@ def test_a_per_step_testbed_holds_every_decision_and_each_chunks_progress(per_st
     # next chunk: its lookahead progress is the next state's chunk progress of candidate 0 (to
     # float rounding: the planner samples N candidates in one batch, Base one)
     for now, later in itertools.pairwise(states):
+        if later.line["step"] == 0:
+            continue  # the next episode
         if not any(b["chunk_success"] for b in now.line["branches"]):
             assert now.lookahead[0] == pytest.approx(later.progress[0], rel=1e-4)
     assert not np.allclose(states[1].lookahead, states[1].progress)
@@ -172,7 +175,7 @@ def test_a_per_step_testbed_holds_every_decision_and_each_chunks_progress(per_st
 def test_a_per_step_testbed_scores_rules_by_the_progress_they_pick(per_step) -> None:
     states = load_states(per_step)
     result = score_states(states)
-    assert result["per_step"] and result["states"] == 5
+    assert result["per_step"] and result["states"] == len(states)
     oracle = result["rules"]["oracle-progress"]
     best = [s.progress.max() - s.progress.mean() for s in states]
     assert oracle["progress_gain"]["mean"] == pytest.approx(np.mean(best))
@@ -198,3 +201,21 @@ def test_per_step_settings_are_refused_where_they_mean_nothing() -> None:
         False,
         True,
     ]
+
+
+def test_the_probe_command_writes_a_verifier_that_the_score_command_reads(
+    per_step, tmp_path, capsys
+) -> None:
+    from wcd.cli import main
+
+    out, metrics = tmp_path / "v.safetensors", tmp_path / "probe.json"
+    args = ["testbed", "probe", str(per_step), "--test", str(per_step), "--out", str(out)]
+    assert main([*args, "--verifier.epochs", "2", "--json", str(metrics)]) == 0
+    text = capsys.readouterr().out
+    assert "probe: trained on" in text and "test hard" in text
+    assert len(json.loads(metrics.read_text())["history"]) == 2
+    assert main(["testbed", "score", str(per_step), "--verifier", str(out)]) == 0
+    assert "verifier (trained on rewards)" in capsys.readouterr().out
+    # the eventual-success testbed is not the probe's
+    assert main(["testbed", "probe", str(per_step), "--test", str(tmp_path / "none")]) == 2
+    assert "not a testbed" in capsys.readouterr().err

@@ -5,26 +5,38 @@
         --testbed.episodes 1 --testbed.steps 1,3 --testbed.scenes hard
     wcd testbed score runs/testbed                 # every rule, in seconds
     wcd testbed score runs/testbed --progress_head runs/progress-head.safetensors
+    wcd testbed build --out runs/step-tune --testbed.outcome chunk --testbed.episodes 6
+    wcd testbed probe runs/step-tune --test runs/step-test --out runs/verifier.safetensors
 
 Running the same build again finishes an interrupted one (group by group). Every
 ``--testbed.*`` option is a field of `wcd.testbed.config.TestbedConfig`. ``--progress_head``
 (a head of ``wcd progress-head``, trained on the testbed's backbone) adds the demonstration
 progress of the stored imagined latents, and with it the demo-progress and wcd-progress rules.
+
+``--testbed.outcome chunk`` builds the per-step testbed (each candidate's own chunk progress at
+every decision, no episodes finished). ``wcd testbed probe`` trains the foreseeability probe on a
+per-step testbed's tune states and scores it on the test states (`wcd.testbed.probe`); the file
+it writes is the verifier selector's (``--planner.verifier``), trained on privileged labels.
 """
 
 from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from wcd.cli import UserError, at_least, parsed_config
 from wcd.config import POSITIONAL, add_config_args
+from wcd.scores.verifier import VerifierConfig
 from wcd.testbed.config import TestbedConfig
+
+T = TypeVar("T")
 
 if TYPE_CHECKING:
     from wcd.scores.demo_progress import ProgressHead
+    from wcd.scores.verifier import Verifier
 
 
 @dataclass(frozen=True)
@@ -54,6 +66,29 @@ class ScoreArgs:
     progress_weights: tuple[float, ...] = ()
     """Weights at which wcd-progress is also scored, as rules wcd-progress@W (needs
     progress_head)."""
+    verifier: str | None = None
+    """A verifier (wcd testbed probe) to score the stored candidates with, for the verifier
+    rule (score it on states it was not trained on)."""
+
+
+@dataclass(frozen=True)
+class ProbeArgs:
+    """Options of ``wcd testbed probe``."""
+
+    tune: str = field(metadata=POSITIONAL)
+    """Per-step testbed to train on (its tune split)."""
+    test: str
+    """Per-step testbed to score on (its test split)."""
+    out: str | None = None
+    """Write the verifier here (NAME.safetensors and NAME.json)."""
+    json: str | None = None
+    """Also write the metrics to this file."""
+    ablation: bool = False
+    """Also train on each feature group alone and on all but each (which features carry it)."""
+    threads: int = 1
+    """Torch threads."""
+    verifier: VerifierConfig = field(default_factory=VerifierConfig)
+    """The verifier's network and training."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -64,10 +99,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_args(build, BuildArgs)
     score = sub.add_parser("score", help="score every selection rule on a built testbed")
     add_config_args(score, ScoreArgs)
+    probe = sub.add_parser(
+        "probe", help="train the foreseeability probe (a verifier) on tune states, score on test"
+    )
+    add_config_args(probe, ProbeArgs)
 
 
 def run(args: argparse.Namespace) -> int:
-    return _build(args) if args.action == "build" else _score(args)
+    return {"build": _build, "score": _score, "probe": _probe}[args.action](args)
 
 
 def _build(args: argparse.Namespace) -> int:
@@ -107,8 +146,9 @@ def _score(args: argparse.Namespace) -> int:
     if weights and not opts.progress_head:
         raise UserError("--progress_weights needs --progress_head (wcd-progress reads its scores)")
     head = _progress_head(opts.root, opts.progress_head) if opts.progress_head else None
+    verifier = _verifier(opts.root, opts.verifier) if opts.verifier else None
     try:
-        result = score_states(states, head, weights)
+        result = score_states(states, head, weights, verifier)
     except ValueError as exc:
         raise UserError(str(exc)) from None
     for line in score_lines(result):
@@ -119,17 +159,107 @@ def _score(args: argparse.Namespace) -> int:
     return 0
 
 
+def _verifier(root: str, path: str) -> Verifier:
+    """The verifier at `path`, checked against the backbone the testbed at `root` was built with."""
+    from wcd.scores.verifier import load_verifier
+
+    return _checked(load_verifier, path, _backbone(root))
+
+
 def _progress_head(root: str, path: str) -> ProgressHead:
     """The head at `path`, checked against the backbone the testbed at `root` was built with."""
+    from wcd.scores.demo_progress import load_progress_head
+
+    return _checked(load_progress_head, path, _backbone(root))
+
+
+def _checked(load: Callable[[str, Any], T], path: str, model: Any) -> T:
+    """`load(path, model)`, its errors as the user's."""
+    try:
+        return load(path, model)
+    except (FileNotFoundError, ValueError) as exc:
+        raise UserError(str(exc)) from None
+
+
+def _checkpoint(root: str) -> str | None:
+    """The checkpoint the testbed at `root` was built with (None: the reference)."""
     import json
     from pathlib import Path
 
-    from wcd.eval.runner import load_backbone
-    from wcd.scores.demo_progress import load_progress_head
     from wcd.testbed.build import CONFIG
 
-    checkpoint = json.loads((Path(root) / CONFIG).read_text()).get("checkpoint")
+    path = Path(root) / CONFIG
+    if not path.exists():
+        raise UserError(f"{root} is not a testbed (no {CONFIG}); run wcd testbed build")
+    return json.loads(path.read_text()).get("checkpoint")
+
+
+def _backbone(root: str) -> Any:
+    from wcd.eval.runner import load_backbone
+
+    return load_backbone(_checkpoint(root))
+
+
+def _probe(args: argparse.Namespace) -> int:
+    import torch
+
+    from wcd.base.atomic import atomic_write_json
+    from wcd.base.jsonable import jsonable
+    from wcd.scores.verifier import save_verifier
+    from wcd.testbed.probe import ablation, evaluate, probe_data, probe_lines, train_verifier
+
+    opts = parsed_config(ProbeArgs, args)
+    torch.set_num_threads(at_least(opts.threads, 1, "--threads"))
+    t0 = time.perf_counter()
+    tasks = _testbed_tasks(opts.tune, opts.test)
     try:
-        return load_progress_head(path, load_backbone(checkpoint))
-    except (FileNotFoundError, ValueError) as exc:
+        tune = probe_data(_per_step_states(opts.tune), tasks)
+        test = probe_data(_per_step_states(opts.test), tasks)
+        verifier, history = train_verifier(tune, tasks, opts.verifier, progress=True)
+    except ValueError as exc:
         raise UserError(str(exc)) from None
+    result: dict = {"tune_states": len(tune), "test_states": len(test), "history": history}
+    result["test"] = evaluate(verifier, test)
+    if opts.ablation:
+        result["ablation"] = ablation(tune, test, tasks, opts.verifier)
+    for line in probe_lines(result):
+        print(line)
+    print(f"trained and scored in {time.perf_counter() - t0:.0f} s")
+    if opts.out:
+        extra = {"tune": opts.tune, "test": opts.test, "test_metrics": jsonable(result["test"])}
+        try:
+            save_verifier(verifier, opts.out, opts.verifier, extra)
+        except ValueError as exc:
+            raise UserError(str(exc)) from None
+    if opts.json:
+        atomic_write_json(opts.json, jsonable(result))
+    return 0
+
+
+def _per_step_states(root: str) -> list:
+    from wcd.testbed.store import load_states
+
+    try:
+        states = load_states(root)
+    except FileNotFoundError as exc:
+        raise UserError(str(exc)) from None
+    if not states:
+        raise UserError(f"{root} holds no decision states yet")
+    if any(s.finished for s in states):
+        raise UserError(
+            f"{root} is an eventual-success testbed; the probe needs --testbed.outcome chunk"
+        )
+    return states
+
+
+def _testbed_tasks(*roots: str) -> tuple[str, ...]:
+    """The task list of the backbone the testbeds were built with (one backbone)."""
+    checkpoints = {_checkpoint(root) for root in roots}
+    if len(checkpoints) != 1:
+        raise UserError(
+            f"the testbeds were built with different backbones: {sorted(map(str, checkpoints))}"
+        )
+    tasks = getattr(_backbone(roots[0]), "tasks", None)
+    if not tasks:
+        raise UserError("the verifier needs a backbone with a task list")
+    return tuple(tasks)

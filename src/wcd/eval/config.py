@@ -69,7 +69,7 @@ class SweepConfig:
     variants: tuple[str, ...] = DEFAULT_VARIANTS
     """Variants: base, random, action, surprisal, predictor, wcd, oracle, oracle-progress,
     magnitude by default; also demo-progress and wcd-progress (with
-    planner.progress_head) and coherence."""
+    planner.progress_head), coherence, motion, and verifier (with planner.verifier)."""
     n: tuple[int, ...] = (8,)
     """Candidate counts N for every variant but base (base always samples one); N = 1 of a
     non-base variant is skipped, since it is Base."""
@@ -123,6 +123,15 @@ class SweepConfig:
                 raise ValueError(
                     f"variants {', '.join(headless)} read a demonstration-progress head: pass "
                     "--sweep.planner.progress_head FILE (written by wcd progress-head)"
+                )
+        if self.planner.verifier is None:
+            unverified = [
+                v for v in self.variants if "verifier" in make_selector(VARIANTS[v][0]).needs(True)
+            ]
+            if unverified:
+                raise ValueError(
+                    f"variants {', '.join(unverified)} read a verifier: pass "
+                    "--sweep.planner.verifier FILE (written by wcd testbed probe)"
                 )
         if not self.scenes:
             raise ValueError("no scenes")

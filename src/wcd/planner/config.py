@@ -1,5 +1,5 @@
-"""What the planner is configured with: `PlannerConfig`, and the demonstration-progress head a
-configuration reads (`progress_head_for`)."""
+"""What the planner is configured with: `PlannerConfig`, and the learned heads a configuration
+reads (`progress_head_for`, `verifier_for`)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from wcd.online.predictor import PredictorConfig
 from wcd.online.updater import UPDATE_MODES, UpdateMode
 from wcd.scores.demo_progress import ProgressHead, check_progress_head, load_progress_head
 from wcd.scores.surprisal import SurprisalConfig
+from wcd.scores.verifier import Verifier, load_verifier
 from wcd.select import Score, Selector, SelectorName, make_selector
 from wcd.wam.protocol import WorldActionModel
 
@@ -22,8 +23,9 @@ class PlannerConfig:
     """N, candidates sampled per decision step."""
     selector: SelectorName = "wcd"
     """random, action, surprisal, predictor, wcd, magnitude, oracle, oracle-progress, or the
-    reward-free demo-progress, wcd-progress (both need progress_head) and coherence (and first:
-    Base's own sample with every score computed)."""
+    reward-free demo-progress, wcd-progress (both need progress_head), coherence and motion, or
+    verifier (needs verifier; trained on simulator labels, not reward-free), or first (Base's
+    own sample with every score computed)."""
     lambda_base: float = 0.5
     """lambda_base, the fusion weight of the video score at the start of each episode."""
     z_eps: float = 1e-6
@@ -59,6 +61,10 @@ class PlannerConfig:
     progress_weight: float = field(default=1.0, metadata=LATER)
     """wcd-progress: the weight of the demonstration progress's z-score added to WCD's fused
     score (0: WCD itself)."""
+    verifier: str | None = field(default=None, metadata=LATER)
+    """A verifier (the .safetensors file `wcd testbed probe` writes, its .json beside it),
+    trained on the backbone's per-step testbed: the verifier selector reads it, and score_all
+    records its score when it is given."""
     coherence_actions: int = field(default=2, metadata=LATER)
     """coherence: how many of a candidate's first actions are compared with the last action
     executed of the previous chunk."""
@@ -105,6 +111,21 @@ def progress_head_for(
             "progress_head to a file written by `wcd progress-head`"
         )
     return head
+
+
+def verifier_for(model: WorldActionModel, config: PlannerConfig) -> Verifier | None:
+    """The verifier saved at `config.verifier`, checked against the backbone; None where none is
+    given. A ValueError (FileNotFoundError for a missing file) where it does not fit the
+    backbone, or where the selector needs one and none is given."""
+    verifier = None if config.verifier is None else load_verifier(config.verifier, model)
+    if verifier is None and "verifier" in selector_needs(
+        make_selector(config.selector, config.progress_weight)
+    ):
+        raise ValueError(
+            f"selector {config.selector!r} needs a verifier: set verifier to a file written by "
+            "`wcd testbed probe`"
+        )
+    return verifier
 
 
 def selector_needs(selector: Selector) -> set[Score]:

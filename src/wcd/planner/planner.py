@@ -16,7 +16,7 @@ from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.state import TaskState
 from wcd.online.store import TaskStateStore
 from wcd.online.updater import PredictorUpdater, Trained
-from wcd.planner.config import PlannerConfig, progress_head_for, selector_needs
+from wcd.planner.config import PlannerConfig, progress_head_for, selector_needs, verifier_for
 from wcd.planner.decision import Decision, HindsightFn, PlannerPosition, privileged_scores
 from wcd.record import StepRecord
 from wcd.scores.demo_progress import ProgressHead
@@ -73,6 +73,7 @@ class Planner:
         self._reads_head = self.progress_head is not None and (
             self.config.score_all or "demo_progress" in selector_needs(self.selector)
         )
+        self.verifier = verifier_for(model, self.config)
         self.dims = feature_dims(model.spec)
         if store is not None and store.dims != self.dims:
             raise ValueError(
@@ -87,6 +88,7 @@ class Planner:
         self._cache: Any = None
         self._last_real: Tensor | None = None
         self._last_action: Tensor | None = None
+        self._last_state: Tensor | None = None
         self._step = 0
         self._episode_seed = 0
         self._generator = torch.Generator()
@@ -108,6 +110,8 @@ class Planner:
         if self._reads_head:
             assert self.progress_head is not None
             self.progress_head.task_index(task)  # refuses a task the head does not know
+        if self.verifier is not None:
+            self.verifier.task_index(task)
         self.finish_episode()  # the last episode's records are complete once a new one starts
         state = self.store.get(task)  # may refuse the task: then nothing here changes
         self.task, self.state = task, state
@@ -123,6 +127,7 @@ class Planner:
         self._cache = self.model.reset(task)
         self._last_real = None
         self._last_action = None
+        self._last_state = None
         self._step = 0
         self._fusion.reset()
         self._pending = None
@@ -220,6 +225,7 @@ class Planner:
                 )
         self._cache = self.model.commit(cache, latents, state, executed)
         self._last_real = latents[-1].detach()
+        self._last_state = None if state is None else state[-1].clone()
         if executed is not None:
             self._last_action = executed[-1].detach().clone()
 
@@ -310,11 +316,19 @@ class Planner:
         actions = candidates.actions[choice.index].detach().to(torch.float32).numpy()
         return Decision(actions=actions, record=record, candidates=candidates)
 
+    def _has_head(self, head: str | None) -> bool:
+        """Whether the learned head a score needs (if any) is there."""
+        if head == "progress":
+            return self.progress_head is not None
+        if head == "verifier":
+            return self.verifier is not None
+        return True
+
     def _computable(self, warm: bool, hook: bool) -> set[Score]:
         """The scores `score_all` computes at this step: every registered one it can."""
         out = set()
         for name, spec in SCORES.items():
-            if not spec.score_all or (spec.needs_head and self.progress_head is None):
+            if not spec.score_all or not self._has_head(spec.head):
                 continue
             if (spec.source == "predictor" and not warm) or (
                 spec.source == "privileged" and not hook
@@ -340,6 +354,8 @@ class Planner:
             last_real=self._last_real,
             last_action=self._last_action,
             progress_head=self.progress_head,
+            verifier=self.verifier,
+            last_state=self._last_state,
             effort_eps=self.config.effort_eps,
             coherence_actions=self.config.coherence_actions,
         )

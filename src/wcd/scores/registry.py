@@ -30,6 +30,7 @@ from wcd.scores.demo_progress import ProgressHead, demo_progress
 from wcd.scores.effort import path_effort
 from wcd.scores.magnitude import action_magnitude
 from wcd.scores.motion import imagined_motion
+from wcd.scores.verifier import Verifier, verifier_score
 from wcd.wam.protocol import Candidates
 
 Score = str
@@ -49,6 +50,10 @@ class DecisionContext:
     last_action: Tensor | None
     """[A] the last action executed (None at the episode's first decision)."""
     progress_head: ProgressHead | None
+    verifier: Verifier | None
+    """The learned verifier (`wcd.scores.verifier`), where the planner has one."""
+    last_state: Tensor | None
+    """[S] the proprioception at the last real frame (None where observations carry none)."""
     effort_eps: float
     """`PlannerConfig.effort_eps`."""
     coherence_actions: int
@@ -65,8 +70,9 @@ class ScoreSpec:
     """context: `compute` of the decision's context; sampling (surprisal), predictor and
     privileged (hindsight, progress): supplied by the planner."""
     compute: Callable[[DecisionContext], Tensor] | None = None
-    needs_head: bool = False
-    """Computable only with a demonstration-progress head."""
+    head: Literal["progress", "verifier"] | None = None
+    """The learned head it is computable only with: the demonstration-progress head
+    (`PlannerConfig.progress_head`) or the verifier (`PlannerConfig.verifier`)."""
     score_all: bool = True
     """Computed by `PlannerConfig.score_all` wherever it can be (the predictor once warm, the
     privileged ones where a hook is given, those needing a head where there is one)."""
@@ -86,12 +92,17 @@ def register(spec: ScoreSpec) -> ScoreSpec:
 
 
 def score(
-    name: str, doc: str, *, needs_head: bool = False, score_all: bool = True, timed: bool = False
+    name: str,
+    doc: str,
+    *,
+    head: Literal["progress", "verifier"] | None = None,
+    score_all: bool = True,
+    timed: bool = False,
 ) -> Callable[[Callable[[DecisionContext], Tensor]], Callable[[DecisionContext], Tensor]]:
     """Register a score computed from the decision's context."""
 
     def add(fn: Callable[[DecisionContext], Tensor]) -> Callable[[DecisionContext], Tensor]:
-        register(ScoreSpec(name, doc, "context", fn, needs_head, score_all, timed))
+        register(ScoreSpec(name, doc, "context", fn, head, score_all, timed))
         return fn
 
     return add
@@ -137,12 +148,25 @@ def _magnitude(ctx: DecisionContext) -> Tensor:
     "demo_progress",
     "Minus the demonstration progress a learned head reads in each candidate's last imagined "
     "frame (`wcd.scores.demo_progress`).",
-    needs_head=True,
+    head="progress",
     timed=True,
 )
 def _demo_progress(ctx: DecisionContext) -> Tensor:
     assert ctx.progress_head is not None  # the planner asks only where there is a head
     return demo_progress(ctx.progress_head, ctx.candidates.video, ctx.task)
+
+
+@score(
+    "verifier",
+    "Minus the chunk progress a learned verifier, trained on a per-step testbed's simulator "
+    "labels, predicts for each candidate (`wcd.scores.verifier`; not reward-free).",
+    head="verifier",
+    timed=True,
+)
+def _verifier(ctx: DecisionContext) -> Tensor:
+    assert ctx.verifier is not None  # the planner asks only where there is one
+    c = ctx.candidates
+    return verifier_score(ctx.verifier, c.video, c.actions, ctx.last_real, ctx.last_state, ctx.task)
 
 
 @score(

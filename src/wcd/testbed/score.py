@@ -23,8 +23,9 @@ import torch
 
 from wcd.base.stats import cluster_bootstrap, spearman
 from wcd.scores.demo_progress import ProgressHead
+from wcd.scores.verifier import Verifier
 from wcd.select import SELECTORS, make_selector
-from wcd.testbed.signals import SIGNALS, add_demo_progress
+from wcd.testbed.signals import SIGNALS, add_demo_progress, add_verifier
 from wcd.testbed.store import State
 
 
@@ -82,16 +83,20 @@ def score_states(
     states: list[State],
     progress_head: ProgressHead | None = None,
     progress_weights: Sequence[float] = (),
+    verifier: Verifier | None = None,
 ) -> dict[str, Any]:
     """Every rule's metrics over `states` (see the module docstring); with `progress_head`, the
     demonstration progress it reads in the stored latents is put into every state's record
     first, so the selectors that read it are scored too (wcd-progress also at each of
-    `progress_weights`)."""
+    `progress_weights`); with `verifier`, its score likewise, for the verifier selector."""
     for weight in progress_weights:
         make_selector("wcd-progress", weight)  # refuses a weight it cannot use, before any work
     if progress_head is not None:
         for state in states:
             add_demo_progress(state, progress_head)
+    if verifier is not None:
+        for state in states:
+            add_verifier(state, verifier)
     acc: dict[str, dict[str, dict[str, list[float]]]] = defaultdict(
         lambda: defaultdict(lambda: defaultdict(list))
     )
@@ -180,6 +185,15 @@ def privileged(name: str) -> bool:
     return SIGNALS[name][1]
 
 
+def tag(name: str) -> str:
+    """The rule's name as tables print it: marked where it is not reward-free."""
+    if privileged(name):
+        return f"{name} (privileged)"
+    if name in SELECTORS and SELECTORS[name].trained_on_rewards:
+        return f"{name} (trained on rewards)"
+    return name
+
+
 def score_lines(result: dict[str, Any]) -> list[str]:
     """A plain-text table of `score_states`' result, one rule a line."""
 
@@ -221,6 +235,7 @@ def score_lines(result: dict[str, Any]) -> list[str]:
         )
     lines.append(f"{'rule':<30}" + "".join(f" {title:>24}" for title, _, _ in columns))
     for name, m in result["rules"].items():
-        tag = f"{name}{' (privileged)' if privileged(name) else ''}"
-        lines.append(f"{tag:<30}" + "".join(f" {cell(m, key, pts):>24}" for _, key, pts in columns))
+        lines.append(
+            f"{tag(name):<30}" + "".join(f" {cell(m, key, pts):>24}" for _, key, pts in columns)
+        )
     return lines

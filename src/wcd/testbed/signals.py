@@ -9,7 +9,8 @@ The reward-free scores that are functions of the stored candidates alone (action
 imagined motion) are selectors: `State.record` fills them in where a recording predates them.
 The demonstration progress needs a head, so it is not in `SIGNALS`: `add_demo_progress` writes
 it into a state's record, where the selectors demo-progress and wcd-progress read it as they
-read it live. Backward coherence cannot be computed here: a state stores its own candidates'
+read it live; `add_verifier` does the same for a learned verifier (read by the verifier
+selector; it needs the proprioception that testbeds record since the per-step testbed). Backward coherence cannot be computed here: a state stores its own candidates'
 actions but not the chunk executed before it (the live planner records the score, so testbeds
 built since it exists hold it in their records).
 """
@@ -22,6 +23,7 @@ import numpy as np
 import torch
 
 from wcd.scores.demo_progress import ProgressHead, demo_progress
+from wcd.scores.verifier import Verifier, verifier_score
 from wcd.testbed.store import State
 
 Signal = Callable[[State], np.ndarray]
@@ -69,6 +71,21 @@ def demo_progress_signal(state: State, head: ProgressHead) -> np.ndarray:
 def add_demo_progress(state: State, head: ProgressHead) -> None:
     """Put the head's score into the state's record (its `demo_progress`), replacing any."""
     state.record.scores["demo_progress"] = demo_progress_signal(state, head).tolist()
+
+
+def add_verifier(state: State, verifier: Verifier) -> None:
+    """Put the verifier's score into the state's record (its `verifier`), replacing any."""
+    key = f"{state.key}/state"
+    proprio = torch.as_tensor(state.array("state")) if key in state.arrays.files else None
+    score = verifier_score(
+        verifier,
+        torch.as_tensor(state.array("video")),
+        torch.as_tensor(state.array("actions")),
+        torch.as_tensor(state.array("last_real")),
+        proprio,
+        state.line["task"],
+    )
+    state.record.scores["verifier"] = score.tolist()
 
 
 SIGNALS: dict[str, tuple[Signal, bool]] = {
