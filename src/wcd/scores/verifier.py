@@ -100,7 +100,7 @@ class Verifier(nn.Module):
         c, h, w = shapes.latent
         pool = (max(h // 2, 1), max(w // 2, 1))
         pooled = 8 * pool[0] * pool[1]
-        width = 0
+        width = 0  # of the candidate's own features
         if "imagined" in self.groups:
             self.imagined = nn.Sequential(
                 nn.Conv2d(c, 8, 3, padding=1), nn.SiLU(), nn.AdaptiveAvgPool2d(pool)
@@ -108,14 +108,22 @@ class Verifier(nn.Module):
             width += shapes.frames * pooled
         if "actions" in self.groups:
             width += shapes.actions[0] * shapes.actions[1]
+        context = 0
         if "context" in self.groups:
             self.context = nn.Sequential(
                 nn.Conv2d(c, 8, 3, padding=1), nn.SiLU(), nn.AdaptiveAvgPool2d(pool)
             )
             self.task = nn.Embedding(len(self.tasks), 16)
-            width += pooled + shapes.state + 16
+            context = pooled + shapes.state + 16
+        self.direction: nn.Module | None = None
+        if context and width:
+            # the context's direction in the candidates' feature space: a state's candidates
+            # differ little, so most of what tells them apart is a gradient the state sets
+            self.direction = nn.Sequential(
+                nn.Linear(context, config.hidden), nn.SiLU(), nn.Linear(config.hidden, width)
+            )
         self.mlp = nn.Sequential(
-            nn.Linear(width, config.hidden),
+            nn.Linear(width + context, config.hidden),
             nn.SiLU(),
             nn.Linear(config.hidden, config.hidden),
             nn.SiLU(),
@@ -146,6 +154,8 @@ class Verifier(nn.Module):
             parts.append(x)
         if "actions" in self.groups:
             parts.append(((actions - self.action_mean) / self.action_std).flatten(2))
+        own = torch.cat(parts, dim=2) if parts else None
+        linear = 0.0
         if "context" in self.groups:
             ctx = torch.cat(
                 [
@@ -156,7 +166,9 @@ class Verifier(nn.Module):
                 dim=1,
             )
             parts.append(ctx[:, None].expand(b, n, -1))
-        return self.mlp(torch.cat(parts, dim=2)).squeeze(2)
+            if self.direction is not None and own is not None:
+                linear = (self.direction(ctx)[:, None] * own).sum(dim=2)
+        return self.mlp(torch.cat(parts, dim=2)).squeeze(2) + linear
 
     def task_index(self, task: str) -> int:
         """The embedding row of `task`; a ValueError for a task it was not trained on."""
