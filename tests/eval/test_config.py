@@ -32,7 +32,7 @@ def test_the_fingerprints_of_earlier_sweeps_do_not_change(sweep, fingerprint) ->
 def test_the_new_settings_count_once_they_are_set() -> None:
     base = SweepConfig(variants=("base", "coherence"))
     changes = ({"coherence_actions": 3}, {"progress_weight": 0.5}, {"progress_head": "h"})
-    for change in (*changes, {"verifier": "v"}):
+    for change in (*changes, {"verifier": "v"}, {"proposal": "shared-action"}):
         planner = dataclasses.replace(base.planner, **change)
         changed = dataclasses.replace(base, planner=planner)
         assert changed.fingerprint() != base.fingerprint(), change

@@ -9,6 +9,7 @@ from wcd.config import LATER
 from wcd.online.predictor import PredictorConfig
 from wcd.online.updater import UPDATE_MODES, UpdateMode
 from wcd.scores.demo_progress import ProgressHead, check_progress_head, load_progress_head
+from wcd.scores.proposal import PROPOSALS, Proposal
 from wcd.scores.surprisal import SurprisalConfig
 from wcd.scores.verifier import Verifier, load_verifier
 from wcd.select import Score, Selector, SelectorName, make_selector
@@ -65,6 +66,13 @@ class PlannerConfig:
     """A verifier (the .safetensors file `wcd testbed probe` writes, its .json beside it),
     trained on the backbone's per-step testbed: the verifier selector reads it, and score_all
     records its score when it is given."""
+    proposal: Proposal = field(default="independent", metadata=LATER)
+    """How the N candidates are drawn: independent (video and action noise per candidate, the
+    paper's), shared-action (one action-flow noise for all: they differ only by what they
+    imagine), mean-action (each candidate's actions the mean of proposal_samples action-flow
+    samples conditioned on its imagined future; its path effort is its first sample's)."""
+    proposal_samples: int = field(default=4, metadata=LATER)
+    """mean-action: action-flow samples averaged per imagined future."""
     coherence_actions: int = field(default=2, metadata=LATER)
     """coherence: how many of a candidate's first actions are compared with the last action
     executed of the previous chunk."""
@@ -81,6 +89,12 @@ class PlannerConfig:
                 f"predictor_update must be one of {', '.join(UPDATE_MODES)}, "
                 f"got {self.predictor_update!r}"
             )
+        if self.proposal not in PROPOSALS:
+            raise ValueError(
+                f"proposal must be one of {', '.join(PROPOSALS)}, got {self.proposal!r}"
+            )
+        if self.proposal_samples < 1:
+            raise ValueError(f"proposal_samples must be >= 1, got {self.proposal_samples}")
         if self.coherence_actions < 1:
             raise ValueError(f"coherence_actions must be >= 1, got {self.coherence_actions}")
         # validates the name and the weight

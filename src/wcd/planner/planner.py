@@ -272,6 +272,8 @@ class Planner:
             self._step,
             "surprisal" in needs,
             timings,
+            cfg.proposal,
+            cfg.proposal_samples,
         )
         scores = StepScores(
             n=cfg.n_candidates,

@@ -37,6 +37,7 @@ def propose(
     video_hook: StepHook | None = None,
     video_grad: bool = False,
     video_evaluate: StepEvaluator | None = None,
+    action_samples: int = 1,
 ) -> Candidates:
     """Sample the candidates of one decision step.
 
@@ -44,7 +45,10 @@ def propose(
         model: the backbone.
         cache: its causal cache C_m, shared by all candidates.
         video_noise: [N, K, C, H, W] initial video noise.
-        action_noise: [N, L, A] initial action noise.
+        action_noise: [N * action_samples, L, A] initial action noise, candidate by candidate.
+        action_samples: k, action-flow samples per imagined future; above 1, each candidate's
+            actions are the mean of its k samples (the action flow's own noise averaged away)
+            and its action trace is its first sample's.
         keep_video_states: keep x_r of the video flow (needed by replayed surprisal).
         video_hook, video_grad, video_evaluate: passed to `wcd.flow.sample` for the video flow
             (fused surprisal: a hook with gradients, or an estimator that evaluates the velocity).
@@ -52,9 +56,13 @@ def propose(
     spec = model.spec
     check_latents("video_noise", video_noise, spec.latent_shape)
     check_latents("action_noise", action_noise, spec.action_shape)
-    if video_noise.shape[0] != action_noise.shape[0]:
+    k = int(action_samples)
+    if k < 1:
+        raise ValueError(f"action_samples must be >= 1, got {action_samples}")
+    if video_noise.shape[0] * k != action_noise.shape[0]:
         raise ValueError(
-            f"video_noise and action_noise disagree on N: {video_noise.shape[0]} vs {action_noise.shape[0]}"
+            f"video_noise and action_noise disagree on N: {video_noise.shape[0]} futures with "
+            f"{k} action samples each need {video_noise.shape[0] * k}, got {action_noise.shape[0]}"
         )
     video, video_trace = sample(
         lambda x, s: model.video_velocity(cache, x, s),
@@ -65,13 +73,16 @@ def propose(
         grad=video_grad,
         evaluate=video_evaluate,
     )
-    condition = model.prepare_actions(cache, video)
+    condition = model.prepare_actions(cache, video if k == 1 else video.repeat_interleave(k, 0))
     actions, action_trace = sample(
         lambda x, s: model.action_velocity(condition, x, s),
         action_noise,
         spec.action_schedule,
         keep_states=True,
     )
+    if k > 1:
+        actions = actions.reshape(video.shape[0], k, *actions.shape[1:]).mean(dim=1)
+        action_trace = action_trace.select(torch.arange(0, action_noise.shape[0], k))
     return Candidates(
         video=video, actions=actions, video_trace=video_trace, action_trace=action_trace
     )
