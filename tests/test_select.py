@@ -19,6 +19,8 @@ S = dict(
     coherence=[0.3, 0.05, 0.2, 0.9],
     motion=[-0.1, -0.2, -0.05, -0.6],
     verifier=[0.4, -0.3, 0.2, 0.1],
+    action_consensus=[0.2, 0.1, 0.5, 0.3],
+    latent_consensus=[0.6, 0.2, 0.1, 0.9],
 )
 
 
@@ -86,7 +88,8 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
         make_selector("best")
     assert {"random", "wcd", "oracle", "oracle-progress", "magnitude", "first"} <= set(SELECTORS)
     assert {"demo-progress", "wcd-progress", "coherence", "motion", "verifier"} <= set(SELECTORS)
-    assert len(SELECTORS) == 14
+    assert {"consensus-action", "consensus-latent"} <= set(SELECTORS)
+    assert len(SELECTORS) == 16
 
 
 def test_wcd_progress_adds_the_weighted_demo_progress_to_wcds_fused_score():

@@ -22,6 +22,8 @@ trained on demonstrations alone):
 | wcd-progress  | WCD's fused score + a weighted z-score of demonstration progress | path effort | yes |
 | coherence     | -                                            | distance of the first actions from the last executed one (random at an episode's first step) | - |
 | motion        | most imagined change of the scene (from the last real frame on) | - | - |
+| consensus-action | - | the medoid of the action chunks | - |
+| consensus-latent | the medoid of the imagined futures | - | - |
 
 Not reward-free, and labelled so (`trained_on_rewards`): `verifier`, the most chunk progress a
 verifier predicts from the candidates' imagined latents, actions and context; it is trained on a
@@ -62,6 +64,8 @@ SelectorName = Literal[
     "coherence",
     "motion",
     "verifier",
+    "consensus-action",
+    "consensus-latent",
 ]
 PRIVILEGED_SCORES: frozenset[Score] = privileged_scores()
 """Scores only a simulator that executed every candidate can give (`wcd.planner.HindsightFn`)."""
@@ -371,6 +375,24 @@ class First(Selector):
         return Choice(index=0)
 
 
+class ConsensusAction(_LowestScore):
+    """The medoid of the candidates' action chunks: the action most others agree with."""
+
+    name = "consensus-action"
+    label = "Consensus (actions)"
+    score = "action_consensus"
+    in_default_sweep = False
+
+
+class ConsensusLatent(_LowestScore):
+    """The medoid of the imagined futures: the future most others are compatible with."""
+
+    name = "consensus-latent"
+    label = "Consensus (futures)"
+    score = "latent_consensus"
+    in_default_sweep = False
+
+
 class LearnedVerifier(_LowestScore):
     """The most chunk progress a learned verifier predicts (`wcd.scores.verifier`): trained on
     simulator labels, so not reward-free; needs the verifier file."""
@@ -410,6 +432,8 @@ SELECTORS: dict[str, type[Selector]] = {
         Coherence,
         ImaginedMotion,
         LearnedVerifier,
+        ConsensusAction,
+        ConsensusLatent,
     )
 }
 """Every selector by name, in the paper's order (the order of the evaluation's variants)."""

@@ -19,7 +19,8 @@ def test_a_testbed_stored_before_the_new_planner_settings_still_resumes(tmp_path
     root = write_testbed(tmp_path)  # every group is there: a build has nothing left to run
     config = TestbedConfig(tasks="reach", scenes=("hard",), n=3)
     old = config.to_dict()
-    for key in ("progress_head", "progress_weight", "coherence_actions", "verifier"):
+    later = ("progress_head", "progress_weight", "coherence_actions", "verifier", "proposal")
+    for key in (*later, "proposal_samples"):
         del old["planner"][key]  # what testbed.json held before these settings existed
     for key in ("outcome", "every", "then_base"):
         del old[key]

@@ -26,6 +26,7 @@ import torch
 from torch import Tensor
 
 from wcd.scores.coherence import backward_coherence
+from wcd.scores.consensus import consensus
 from wcd.scores.demo_progress import ProgressHead, demo_progress
 from wcd.scores.effort import path_effort
 from wcd.scores.magnitude import action_magnitude
@@ -184,6 +185,23 @@ def _coherence(ctx: DecisionContext) -> Tensor:
 )
 def _motion(ctx: DecisionContext) -> Tensor:
     return imagined_motion(ctx.candidates.video, ctx.last_real)
+
+
+@score(
+    "action_consensus",
+    "How far each candidate's actions are from the others' (`wcd.scores.consensus`): the "
+    "medoid scores lowest.",
+)
+def _action_consensus(ctx: DecisionContext) -> Tensor:
+    return consensus(ctx.candidates.actions)
+
+
+@score(
+    "latent_consensus",
+    "How far each candidate's imagined future is from the others' (`wcd.scores.consensus`).",
+)
+def _latent_consensus(ctx: DecisionContext) -> Tensor:
+    return consensus(ctx.candidates.video)
 
 
 @score(

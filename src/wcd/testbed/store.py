@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from wcd.record import StepRecord
+from wcd.scores.consensus import consensus
 from wcd.scores.magnitude import action_magnitude
 from wcd.scores.motion import imagined_motion
 from wcd.testbed.build import CONFIG
@@ -39,6 +40,12 @@ class State:
         if record.scores.get("motion") is None:
             video, last = torch.as_tensor(self.array("video")), self.array("last_real")
             record.scores["motion"] = imagined_motion(video, torch.as_tensor(last)).tolist()
+        if record.scores.get("action_consensus") is None:
+            actions = torch.as_tensor(self.array("actions"))
+            record.scores["action_consensus"] = consensus(actions).tolist()
+        if record.scores.get("latent_consensus") is None:
+            video = torch.as_tensor(self.array("video"))
+            record.scores["latent_consensus"] = consensus(video).tolist()
         return record
 
     @property
