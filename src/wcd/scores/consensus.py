@@ -18,8 +18,10 @@ from torch import Tensor
 def consensus(x: Tensor) -> Tensor:
     """Mean squared distance of each candidate to the others: [N, ...] -> [N] float64 (0 for a
     single candidate)."""
-    if x.shape[0] < 2:
-        return torch.zeros(x.shape[0], dtype=torch.float64)
+    n = x.shape[0]
+    if n < 2:
+        return torch.zeros(n, dtype=torch.float64)
     flat = x.detach().to(torch.float64).flatten(1)
-    d = torch.cdist(flat, flat).pow(2) / flat.shape[1]
-    return d.sum(dim=1) / (x.shape[0] - 1)
+    # sum_m |x_n - x_m|^2 = N |x_n - mean|^2 + sum_m |x_m - mean|^2: O(N D), no N x N table
+    centred = (flat - flat.mean(dim=0)).pow(2).sum(dim=1)
+    return (n * centred + centred.sum()) / ((n - 1) * flat.shape[1])

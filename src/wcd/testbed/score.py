@@ -24,23 +24,25 @@ import torch
 from wcd.base.stats import cluster_bootstrap, spearman
 from wcd.scores.demo_progress import ProgressHead
 from wcd.scores.verifier import Verifier
-from wcd.select import SELECTORS, make_selector
+from wcd.select import SELECTORS, StepScores, make_selector
 from wcd.testbed.signals import SIGNALS, add_demo_progress, add_verifier
 from wcd.testbed.store import State
 
 
 def selector_pick(
-    state: State, name: str, progress_weight: float = 1.0
+    state: State, name: str, progress_weight: float = 1.0, scores: StepScores | None = None
 ) -> tuple[int, np.ndarray | None] | None:
     """The selector's pick at the state and the score it minimized ([N], lower better); None
     where the recorded scores do not determine the pick (a uniform draw, a missing score).
-    `progress_weight` is wcd-progress's (`make_selector`)."""
+    `progress_weight` is wcd-progress's (`make_selector`); `scores`, the record's
+    `step_scores()` where the caller has them already."""
     record = state.record
     selector = make_selector(name, progress_weight)
     if selector.uniform(record.warm, record.step == 0):
         return None
     try:
-        choice = selector.choose(record.step_scores(), record.lam, record.warm, torch.Generator())
+        scores = record.step_scores() if scores is None else scores
+        choice = selector.choose(scores, record.lam, record.warm, torch.Generator())
     except ValueError:
         return None
     fused = None if choice.fused is None else choice.fused.detach().numpy().astype(np.float64)
@@ -58,13 +60,14 @@ def rule_picks(
     """Every rule's (pick, score) at the state; wcd-progress also at each of `progress_weights`
     (rules named by `weighted_rule`), so that its weight is chosen on the testbed."""
     out: dict[str, tuple[int, np.ndarray | None]] = {}
+    scores = state.record.step_scores()  # once for every rule
     for name, cls in SELECTORS.items():
         if cls.variant:
-            pick = selector_pick(state, name)
+            pick = selector_pick(state, name, scores=scores)
             if pick is not None:
                 out[name] = pick
     for weight in progress_weights:
-        pick = selector_pick(state, "wcd-progress", weight)
+        pick = selector_pick(state, "wcd-progress", weight, scores)
         if pick is not None:
             out[weighted_rule(weight)] = pick
     for name, (signal, _) in SIGNALS.items():

@@ -49,16 +49,14 @@ def moving_hindsight(state: State, quantile: float = 0.75) -> np.ndarray:
     quarter of |real - last real| per branch and frame), so that the static background, which
     every candidate predicts alike, does not dominate it."""
     video, real = state.array("video"), state.array("real")
-    change = np.abs(real - state.array("last_real"))
-    out = np.empty(len(video))
-    for i in range(len(video)):
-        ok = np.isfinite(change[i])
-        if not ok.any():
-            out[i] = np.nan
-            continue
-        moving = ok & (change[i] >= np.quantile(change[i][ok], quantile))
-        out[i] = float(((video[i] - real[i])[moving] ** 2).mean())
-    return out
+    change = np.abs(real - state.array("last_real")).reshape(len(video), -1)
+    ended = ~np.isfinite(change).any(axis=1)
+    with np.errstate(invalid="ignore"):
+        cut = np.nanquantile(np.where(ended[:, None], 0.0, change), quantile, axis=1)
+    moving = np.isfinite(change) & (change >= cut[:, None])
+    error = ((video - real).reshape(len(video), -1) ** 2) * moving
+    out = np.where(moving, error, 0.0).sum(axis=1) / np.maximum(moving.sum(axis=1), 1)
+    return np.where(ended, np.nan, out)
 
 
 def demo_progress_signal(state: State, head: ProgressHead) -> np.ndarray:

@@ -28,6 +28,8 @@ class State:
     """The group's npz file (opened lazily by numpy)."""
     key: str
     """This state's prefix in `arrays`."""
+    _loaded: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    """Arrays read so far (an npz member is decompressed on every read)."""
 
     @cached_property
     def record(self) -> StepRecord:
@@ -94,7 +96,9 @@ class State:
         """video [N, K, C, H, W] (imagined), real [N, K, C, H, W] (NaN past a branch's end),
         actions [N, L, A], last_real [C, H, W], state [S] (the proprioception at the decision;
         testbeds built since it is recorded)."""
-        return np.asarray(self.arrays[f"{self.key}/{name}"])
+        if name not in self._loaded:
+            self._loaded[name] = np.asarray(self.arrays[f"{self.key}/{name}"])
+        return self._loaded[name]
 
 
 def load_states(root: str | Path) -> list[State]:
