@@ -21,6 +21,8 @@ S = dict(
     verifier=[0.4, -0.3, 0.2, 0.1],
     action_consensus=[0.2, 0.1, 0.5, 0.3],
     latent_consensus=[0.6, 0.2, 0.1, 0.9],
+    lookahead_motion=[-0.3, -0.1, -0.6, -0.2],
+    lookahead_progress=[-0.5, -0.4, -0.1, -0.7],
 )
 
 
@@ -88,8 +90,10 @@ def test_a_missing_score_and_an_unknown_selector_are_clear_errors():
         make_selector("best")
     assert {"random", "wcd", "oracle", "oracle-progress", "magnitude", "first"} <= set(SELECTORS)
     assert {"demo-progress", "wcd-progress", "coherence", "motion", "verifier"} <= set(SELECTORS)
-    assert {"consensus-action", "consensus-latent"} <= set(SELECTORS)
-    assert len(SELECTORS) == 16
+    assert {"consensus-action", "consensus-latent", "lookahead", "lookahead-motion"} <= set(
+        SELECTORS
+    )
+    assert len(SELECTORS) == 18
 
 
 def test_wcd_progress_adds_the_weighted_demo_progress_to_wcds_fused_score():

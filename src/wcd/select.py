@@ -24,6 +24,8 @@ trained on demonstrations alone):
 | motion        | most imagined change of the scene (from the last real frame on) | - | - |
 | consensus-action | - | the medoid of the action chunks | - |
 | consensus-latent | the medoid of the imagined futures | - | - |
+| lookahead     | demonstration progress at the end of the future imagined `lookahead_chunks` chunks ahead (a learned head) | - | - |
+| lookahead-motion | most imagined change over the future imagined `lookahead_chunks` chunks ahead | - | - |
 
 Not reward-free, and labelled so (`trained_on_rewards`): `verifier`, the most chunk progress a
 verifier predicts from the candidates' imagined latents, actions and context; it is trained on a
@@ -66,6 +68,8 @@ SelectorName = Literal[
     "verifier",
     "consensus-action",
     "consensus-latent",
+    "lookahead",
+    "lookahead-motion",
 ]
 PRIVILEGED_SCORES: frozenset[Score] = privileged_scores()
 """Scores only a simulator that executed every candidate can give (`wcd.planner.HindsightFn`)."""
@@ -393,6 +397,25 @@ class ConsensusLatent(_LowestScore):
     in_default_sweep = False
 
 
+class Lookahead(_LowestScore):
+    """Furthest along the demonstrations at the end of the future imagined further
+    (`wcd.scores.lookahead`; reward-free; needs the head and a backbone that imagines ahead)."""
+
+    name = "lookahead"
+    label = "Lookahead (demo-progress)"
+    score = "lookahead_progress"
+    in_default_sweep = False
+
+
+class LookaheadMotion(_LowestScore):
+    """Most imagined change over the future imagined further (reward-free)."""
+
+    name = "lookahead-motion"
+    label = "Lookahead (motion)"
+    score = "lookahead_motion"
+    in_default_sweep = False
+
+
 class LearnedVerifier(_LowestScore):
     """The most chunk progress a learned verifier predicts (`wcd.scores.verifier`): trained on
     simulator labels, so not reward-free; needs the verifier file."""
@@ -434,6 +457,8 @@ SELECTORS: dict[str, type[Selector]] = {
         LearnedVerifier,
         ConsensusAction,
         ConsensusLatent,
+        Lookahead,
+        LookaheadMotion,
     )
 }
 """Every selector by name, in the paper's order (the order of the evaluation's variants)."""

@@ -43,7 +43,7 @@ def test_the_new_settings_count_once_they_are_set() -> None:
 
 def test_the_reward_free_variants_run_only_when_named_and_need_their_head() -> None:
     new = ("demo-progress", "wcd-progress", "coherence", "motion", "verifier")
-    new += ("consensus-action", "consensus-latent")
+    new += ("consensus-action", "consensus-latent", "lookahead", "lookahead-motion")
     assert all(v in VARIANTS for v in new) and not set(new) & set(DEFAULT_VARIANTS)
     assert SweepConfig().variants == DEFAULT_VARIANTS
     assert tuple(v for v in VARIANTS if v not in new) == DEFAULT_VARIANTS

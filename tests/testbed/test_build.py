@@ -19,11 +19,12 @@ def test_a_testbed_stored_before_the_new_planner_settings_still_resumes(tmp_path
     root = write_testbed(tmp_path)  # every group is there: a build has nothing left to run
     config = TestbedConfig(tasks="reach", scenes=("hard",), n=3)
     old = config.to_dict()
-    later = ("progress_head", "progress_weight", "coherence_actions", "verifier", "proposal")
-    for key in (*later, "proposal_samples"):
-        del old["planner"][key]  # what testbed.json held before these settings existed
-    for key in ("outcome", "every", "then_base"):
-        del old[key]
+    # what testbed.json held before the settings added since existed
+    for cls, part in ((PlannerConfig, old["planner"]), (TestbedConfig, old)):
+        for f in dataclasses.fields(cls):
+            if f.metadata.get("later"):
+                del part[f.name]
+    assert "progress_head" not in old["planner"] and "outcome" not in old
     (root / CONFIG).write_text(json.dumps(old))
     assert build_testbed(config, root, progress=False)["built"] == {}
     changed = dataclasses.replace(config, planner=PlannerConfig(coherence_actions=3))

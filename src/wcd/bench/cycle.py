@@ -18,6 +18,8 @@ are over the timed cycles after one warm-up cycle each.
                 predictor update
     wcd-post-dfr WCD after warm-up with a deferred predictor update: it trains after the
                 decision, while the chunk would execute (here: the next cycle's set-up)
+    lookahead-h2 lookahead-motion, N = 8, each candidate imagined H = 2 chunks ahead (and
+    lookahead-h3, H = 3), no predictor; on backbones that declare `imagines_ahead`
 
 `wcd.bench.latency` (TinyWAM on Meta-World) and `wcd.bench.lingbot_latency` (LingBot-VA's
 transformer) both build on this module and on nothing of each other; `wcd.commands.bench` runs
@@ -108,6 +110,12 @@ def plain(n: int) -> PlannerConfig:
 def oracle(n: int) -> PlannerConfig:
     """Oracle-N with no predictor: its cost over best-of-N is the branching alone."""
     return planner_config("oracle", n, train_predictor=False)
+
+
+def lookahead(n: int, chunks: int) -> PlannerConfig:
+    """Imagined lookahead (its motion rule, which needs no head) over `chunks` chunks, no
+    predictor: its cost over best-of-N is imagining each candidate further."""
+    return planner_config("lookahead-motion", n, train_predictor=False, lookahead_chunks=chunks)
 
 
 CHEAP_SURPRISAL = SurprisalConfig(mode="finite-difference", probe_steps=(-2, -1))
@@ -256,6 +264,11 @@ def configurations(
     ]
     if hindsight is not None:
         configs.insert(4, Config("oracle", Planner(wam, oracle(8)), hindsight))
+    if wam.spec.imagines_ahead:
+        configs += [
+            Config("lookahead-h2", Planner(wam, lookahead(8, 2))),
+            Config("lookahead-h3", Planner(wam, lookahead(8, 3))),
+        ]
     for config in configs:
         if config.name.startswith("wcd-post"):
             warm_up(config.planner, obs, task)
@@ -271,6 +284,8 @@ def ratios(medians: dict[str, float], prefix: str = "") -> dict[str, float]:
         "oracle_over_bestof8": ("oracle", "bestof8"),
         "wcd_prewarm_fast_over_bestof8": ("wcd-pre-fast", "bestof8"),
         "wcd_postwarm_deferred_over_bestof8": ("wcd-post-dfr", "bestof8"),
+        "lookahead_h2_over_bestof8": ("lookahead-h2", "bestof8"),
+        "lookahead_h3_over_bestof8": ("lookahead-h3", "bestof8"),
     }
     return {
         prefix + name: medians[a] / medians[b]

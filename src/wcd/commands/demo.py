@@ -81,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
     from wcd.planner import Planner, PlannerConfig, selector_needs
     from wcd.rollout.agents import PlannerAgent, make_env
     from wcd.rollout.loop import run_episode
+    from wcd.scores.registry import reads_head
     from wcd.select import SELECTORS, SelectorName, make_selector
     from wcd.wam.tiny import load_model
 
@@ -122,9 +123,9 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"{name!r} reads the simulator; wcd demo runs reward-free selectors")
         try:
             selector = cast(SelectorName, name)  # PlannerConfig refuses an unknown name
-            reads_head = "demo_progress" in selector_needs(make_selector(name))
+            with_head = reads_head(selector_needs(make_selector(name)), "progress")
             config = PlannerConfig(
-                n_candidates=opts.n, selector=selector, progress_head=head if reads_head else None
+                n_candidates=opts.n, selector=selector, progress_head=head if with_head else None
             )
             agents[name] = PlannerAgent(Planner(wam, config), keep=keep)
         except (ValueError, FileNotFoundError) as exc:

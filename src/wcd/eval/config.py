@@ -22,6 +22,7 @@ from wcd.base.seeds import derive_seed
 from wcd.config import LATER, stored_dict
 from wcd.eval.protocol import PROTOCOL_SCENE, Protocol, load_protocol
 from wcd.planner import PlannerConfig
+from wcd.scores.registry import reads_head
 from wcd.select import SELECTORS, make_selector
 
 BASE = "base"
@@ -117,7 +118,7 @@ class SweepConfig:
             headless = [
                 v
                 for v in self.variants
-                if "demo_progress" in make_selector(VARIANTS[v][0]).needs(True)
+                if reads_head(make_selector(VARIANTS[v][0]).needs(True), "progress")
             ]
             if headless:
                 raise ValueError(

@@ -10,6 +10,7 @@ from wcd.online.predictor import PredictorConfig
 from wcd.online.updater import UPDATE_MODES, UpdateMode
 from wcd.scores.demo_progress import ProgressHead, check_progress_head, load_progress_head
 from wcd.scores.proposal import PROPOSALS, Proposal
+from wcd.scores.registry import reads_head
 from wcd.scores.surprisal import SurprisalConfig
 from wcd.scores.verifier import Verifier, load_verifier
 from wcd.select import Score, Selector, SelectorName, make_selector
@@ -73,6 +74,9 @@ class PlannerConfig:
     samples conditioned on its imagined future; its path effort is its first sample's)."""
     proposal_samples: int = field(default=4, metadata=LATER)
     """mean-action: action-flow samples averaged per imagined future."""
+    lookahead_chunks: int = field(default=2, metadata=LATER)
+    """lookahead and lookahead-motion: H, the chunks each candidate's future is imagined over
+    (its own and H - 1 more, `wcd.scores.lookahead`)."""
     coherence_actions: int = field(default=2, metadata=LATER)
     """coherence: how many of a candidate's first actions are compared with the last action
     executed of the previous chunk."""
@@ -95,6 +99,8 @@ class PlannerConfig:
             )
         if self.proposal_samples < 1:
             raise ValueError(f"proposal_samples must be >= 1, got {self.proposal_samples}")
+        if self.lookahead_chunks < 1:
+            raise ValueError(f"lookahead_chunks must be >= 1, got {self.lookahead_chunks}")
         if self.coherence_actions < 1:
             raise ValueError(f"coherence_actions must be >= 1, got {self.coherence_actions}")
         # validates the name and the weight
@@ -117,8 +123,8 @@ def progress_head_for(
         check_progress_head(head, model)
     elif config.progress_head is not None:
         head = load_progress_head(config.progress_head, model)
-    if head is None and "demo_progress" in selector_needs(
-        make_selector(config.selector, config.progress_weight)
+    if head is None and reads_head(
+        selector_needs(make_selector(config.selector, config.progress_weight)), "progress"
     ):
         raise ValueError(
             f"selector {config.selector!r} needs a demonstration-progress head: set "

@@ -22,7 +22,7 @@ from wcd.record import StepRecord
 from wcd.scores.demo_progress import ProgressHead
 from wcd.scores.features import Features, candidate_features, feature_dims
 from wcd.scores.proposal import sample_candidates
-from wcd.scores.registry import SCORES, DecisionContext
+from wcd.scores.registry import LOOKAHEAD_SCORES, SCORES, DecisionContext, reads_head
 from wcd.select import (
     PRIVILEGED_SCORES,
     Choice,
@@ -71,9 +71,14 @@ class Planner:
         self.progress_head = progress_head_for(model, self.config, progress_head)
         # the head is read when the selector needs it, or for score_all
         self._reads_head = self.progress_head is not None and (
-            self.config.score_all or "demo_progress" in selector_needs(self.selector)
+            self.config.score_all or reads_head(selector_needs(self.selector), "progress")
         )
         self.verifier = verifier_for(model, self.config)
+        if selector_needs(self.selector) & LOOKAHEAD_SCORES and not model.spec.imagines_ahead:
+            raise ValueError(
+                f"selector {self.config.selector!r} imagines ahead; the backbone "
+                f"{model.spec.name} does not declare imagines_ahead"
+            )
         self.dims = feature_dims(model.spec)
         if store is not None and store.dims != self.dims:
             raise ValueError(
@@ -358,6 +363,11 @@ class Planner:
             progress_head=self.progress_head,
             verifier=self.verifier,
             last_state=self._last_state,
+            model=self.model,
+            cache=self._cache,
+            seed=self._episode_seed,
+            step=self._step,
+            lookahead_chunks=self.config.lookahead_chunks,
             effort_eps=self.config.effort_eps,
             coherence_actions=self.config.coherence_actions,
         )

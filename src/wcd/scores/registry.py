@@ -20,7 +20,8 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal
+from functools import cached_property
+from typing import Any, Literal
 
 import torch
 from torch import Tensor
@@ -29,10 +30,11 @@ from wcd.scores.coherence import backward_coherence
 from wcd.scores.consensus import consensus
 from wcd.scores.demo_progress import ProgressHead, demo_progress
 from wcd.scores.effort import path_effort
+from wcd.scores.lookahead import imagine_ahead
 from wcd.scores.magnitude import action_magnitude
 from wcd.scores.motion import imagined_motion
 from wcd.scores.verifier import Verifier, verifier_score
-from wcd.wam.protocol import Candidates
+from wcd.wam.protocol import Candidates, WorldActionModel
 
 Score = str
 """A name in `SCORES`."""
@@ -59,6 +61,24 @@ class DecisionContext:
     """`PlannerConfig.effort_eps`."""
     coherence_actions: int
     """`PlannerConfig.coherence_actions`."""
+    model: WorldActionModel | None = None
+    """The backbone and the decision's cache, episode seed and step: what the lookahead
+    imagines further from (None where a score is computed without them)."""
+    cache: Any = None
+    seed: int = 0
+    step: int = 0
+    lookahead_chunks: int = 2
+    """`PlannerConfig.lookahead_chunks`."""
+
+    @cached_property
+    def ahead(self) -> Tensor:
+        """[N, H K, C, H, W] each candidate imagined `lookahead_chunks` chunks ahead, once a
+        decision whichever lookahead score asks (`wcd.scores.lookahead`)."""
+        if self.model is None:
+            raise ValueError("the lookahead needs the backbone and the decision's cache")
+        return imagine_ahead(
+            self.model, self.cache, self.candidates, self.lookahead_chunks, self.seed, self.step
+        )
 
 
 @dataclass(frozen=True)
@@ -205,9 +225,43 @@ def _latent_consensus(ctx: DecisionContext) -> Tensor:
 
 
 @score(
+    "lookahead_motion",
+    "Minus how much each candidate's future moves over lookahead_chunks imagined chunks "
+    "(`wcd.scores.lookahead`); costly, so computed only where a selector reads it.",
+    score_all=False,
+    timed=True,
+)
+def _lookahead_motion(ctx: DecisionContext) -> Tensor:
+    return imagined_motion(ctx.ahead, ctx.last_real)
+
+
+@score(
+    "lookahead_progress",
+    "Minus the demonstration progress of the last frame each candidate's future reaches over "
+    "lookahead_chunks imagined chunks; computed only where a selector reads it.",
+    head="progress",
+    score_all=False,
+    timed=True,
+)
+def _lookahead_progress(ctx: DecisionContext) -> Tensor:
+    assert ctx.progress_head is not None
+    return demo_progress(ctx.progress_head, ctx.ahead, ctx.task)
+
+
+@score(
     "smoothness",
     "Mean squared change between consecutive actions of each candidate's chunk (lower: "
     "smoother), for analysis; no selector reads it yet.",
 )
 def _smoothness(ctx: DecisionContext) -> Tensor:
     return ctx.candidates.actions.to(torch.float64).diff(dim=1).pow(2).mean(dim=(1, 2))
+
+
+LOOKAHEAD_SCORES = frozenset({"lookahead_motion", "lookahead_progress"})
+"""Scores that imagine ahead (a backbone must declare `WAMSpec.imagines_ahead`)."""
+
+
+def reads_head(needs: set[str] | frozenset[str], head: str) -> bool:
+    """Whether any of the scores `needs` is computable only with the learned `head` (progress
+    or verifier)."""
+    return any(SCORES[name].head == head for name in needs if name in SCORES)

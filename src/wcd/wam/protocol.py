@@ -17,6 +17,7 @@ Shapes used throughout:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -65,6 +66,10 @@ class WAMSpec:
     camera: str | None = None
     """The camera the backbone's training frames came from (e.g. a Meta-World camera name);
     episode runners render observations with it. None: unknown, the runner's own default."""
+    imagines_ahead: bool = False
+    """Whether an imagined chunk and its actions may be committed to a copy of the cache like
+    real observations without proprioception (the backbone keeps the last), so that the next
+    chunk is imagined from it: what the lookahead rules need (`wcd.scores.lookahead`)."""
     first_chunk_holds_observation: bool = False
     """Whether latent frame 0 of an episode's first chunk is the initial observation itself
     (LingBot-VA pins it), so that the first chunk imagines K - 1 new frames and its actions for
@@ -235,6 +240,18 @@ class ObservationComposer(Protocol):
     def compose_observation(self, images: dict[str, np.ndarray]) -> np.ndarray:
         """One frame's camera images {key: uint8 [H_i, W_i, 3]} -> one frame of
         `spec.frame_shape`; raises ValueError for an image it cannot use."""
+        ...
+
+
+@runtime_checkable
+class CacheStacking(Protocol):
+    """Optional backbone behaviour: several caches stacked into one whose row n conditions row
+    n of a batch, so that candidates branched into caches of their own (the imagined
+    lookahead) are sampled in one batch instead of one by one."""
+
+    def stack_caches(self, caches: Sequence[Cache]) -> Cache:
+        """One cache for a batch of len(caches) rows, row n conditioned on caches[n]; sampling
+        with it takes exactly that many candidates."""
         ...
 
 

@@ -6,6 +6,7 @@ causal cache (`TinyCache`), encoding, the two velocity fields and committing rea
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -13,7 +14,7 @@ import torch
 from torch import Tensor
 
 from wcd.flow import FlowSchedule
-from wcd.wam.protocol import WAMSpec
+from wcd.wam.protocol import CacheStacking, WAMSpec
 from wcd.wam.tiny.model import TinyWAMNet
 
 
@@ -38,6 +39,8 @@ class TinyCache:
     """[1, d] task, proprioception and last-chunk context."""
     history_map: Tensor | None = None
     """[1, w, s, s] the video flow's first-layer response to `history`."""
+    stacked: bool = False
+    """Several caches stacked for one batch (`TinyWAM.stack_caches`): [N, ...] above."""
 
 
 @dataclass
@@ -47,7 +50,7 @@ class TinyActionCondition:
     feature: Tensor
 
 
-class TinyWAM:
+class TinyWAM(CacheStacking):
     """The built-in World Action Model over a trained `TinyWAMNet` (see the module docstring).
 
     Args:
@@ -78,6 +81,8 @@ class TinyWAM:
             frame_dtype="uint8",
             frames_per_latent=1,
             camera=camera,
+            # commit keeps the last proprioception when given none
+            imagines_ahead=True,
         )
 
     @property
@@ -130,6 +135,8 @@ class TinyWAM:
         executed_actions: Tensor | None,
     ) -> TinyCache:
         cfg, dtype = self.cfg, self.net.latent_mean.dtype
+        if cache.stacked:
+            raise ValueError("a stack of caches is for sampling; commit to each cache")
         if latents.ndim != 4 or tuple(latents.shape[1:]) != self.spec.latent_shape[1:]:
             raise ValueError(
                 f"latents must be [T, {', '.join(map(str, self.spec.latent_shape[1:]))}], "
@@ -174,6 +181,22 @@ class TinyWAM:
         # `commit` sets the three together
         assert cache.history_map is not None and cache.ctx is not None
         return cache.history, cache.history_map, cache.ctx
+
+    def stack_caches(self, caches: Sequence[TinyCache]) -> TinyCache:
+        """`CacheStacking`: the flows' conditioning of each cache as one batch (row n from
+        caches[n]); the flows' `expand` to N keeps rows as they are when N is the stack's size.
+        The stack is for sampling only: committing to it is refused."""
+        parts = [self._require(c) for c in caches]
+        if not parts or len({c.task_index for c in caches}) != 1:
+            raise ValueError("stack_caches takes caches of one task")
+        return TinyCache(
+            task=caches[0].task,
+            task_index=caches[0].task_index,
+            history=torch.cat([h for h, _, _ in parts]),
+            history_map=torch.cat([m for _, m, _ in parts]),
+            ctx=torch.cat([c for _, _, c in parts]),
+            stacked=True,
+        )
 
     # -- the two flows ----------------------------------------------------------------------
     def video_velocity(self, cache: TinyCache, x: Tensor, sigma: float) -> Tensor:

@@ -1,0 +1,77 @@
+"""Imagined lookahead on the reference TinyWAM: each candidate's future imagined further."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tests.conftest import mixture_backbone
+from wcd.planner import Planner, PlannerConfig
+from wcd.scores.lookahead import imagine_ahead
+from wcd.scores.motion import imagined_motion
+from wcd.wam import Observation
+from wcd.wam.protocol import CacheStacking
+from wcd.wam.tiny import REFERENCE_DIR
+
+pytestmark = pytest.mark.skipif(
+    not (REFERENCE_DIR / "model.safetensors").exists(), reason="needs the reference TinyWAM"
+)
+
+
+class OneByOne:
+    """The reference TinyWAM without `stack_caches`: the lookahead imagines branch by branch."""
+
+    def __init__(self, wam) -> None:
+        self._wam = wam
+
+    def __getattr__(self, name):
+        if name == "stack_caches":
+            raise AttributeError(name)
+        return getattr(self._wam, name)
+
+
+@pytest.fixture(scope="module")
+def decision():
+    from wcd.wam.tiny import load_model
+
+    torch.set_num_threads(1)
+    wam = load_model()
+    planner = Planner(wam, PlannerConfig(n_candidates=4, selector="lookahead-motion"))
+    planner.reset("drawer-close", seed=3)
+    rng = np.random.default_rng(0)
+    frame = rng.integers(0, 255, (1, *wam.spec.frame_shape), dtype=np.uint8)
+    d = planner.act(Observation(frames=frame, state=np.zeros((1, 4), np.float32)))
+    return wam, planner, d
+
+
+def test_the_batched_lookahead_is_the_one_by_one_lookahead(decision) -> None:
+    wam, planner, d = decision
+    assert isinstance(wam, CacheStacking) and not isinstance(OneByOne(wam), CacheStacking)
+    for chunks in (1, 2, 3):
+        batched = imagine_ahead(wam, planner.cache, d.candidates, chunks, 3, 0)
+        alone = imagine_ahead(OneByOne(wam), planner.cache, d.candidates, chunks, 3, 0)
+        k = wam.spec.frames_per_chunk
+        assert batched.shape == (4, chunks * k, *wam.spec.latent_shape[1:])
+        assert torch.allclose(batched, alone, atol=1e-4)
+        # the horizon starts with each candidate's own imagined chunk
+        assert torch.equal(batched[:, :k], d.candidates.video.to(batched.dtype))
+    # the futures imagined further differ by candidate, and by horizon
+    two = imagine_ahead(wam, planner.cache, d.candidates, 2, 3, 0)
+    assert not torch.allclose(two[0, k:], two[1, k:])
+
+
+def test_the_lookahead_motion_rule_scores_the_whole_horizon(decision) -> None:
+    wam, planner, d = decision
+    ahead = imagine_ahead(wam, planner.cache, d.candidates, 2, 3, 0)
+    expected = imagined_motion(ahead, planner.last_real)
+    assert d.record.scores["lookahead_motion"] == pytest.approx(expected.tolist(), rel=1e-5)
+    assert d.record.chosen == int(torch.argmin(expected))
+    assert d.record.scores["lookahead_motion"] != d.record.scores["motion"]
+
+
+def test_a_backbone_that_does_not_imagine_ahead_is_refused() -> None:
+    with pytest.raises(ValueError, match="does not declare imagines_ahead"):
+        Planner(mixture_backbone(steps=4), PlannerConfig(selector="lookahead-motion"))
+    with pytest.raises(ValueError, match="needs a demonstration-progress head"):
+        Planner(mixture_backbone(steps=4), PlannerConfig(selector="lookahead"))
