@@ -112,6 +112,8 @@ def rankdata(x: Sequence[float] | npt.NDArray[np.floating]) -> np.ndarray:
     ranks = np.empty(len(v), dtype=np.float64)
     ranks[order] = np.arange(1, len(v) + 1)
     sorted_v = v[order]
+    if not (sorted_v[1:] == sorted_v[:-1]).any():
+        return ranks  # no ties (the usual case): nothing to average
     i = 0
     while i < len(v):
         j = i

@@ -51,8 +51,11 @@ def moving_hindsight(state: State, quantile: float = 0.75) -> np.ndarray:
     video, real = state.array("video"), state.array("real")
     change = np.abs(real - state.array("last_real")).reshape(len(video), -1)
     ended = ~np.isfinite(change).any(axis=1)
-    with np.errstate(invalid="ignore"):
-        cut = np.nanquantile(np.where(ended[:, None], 0.0, change), quantile, axis=1)
+    if np.isfinite(change).all():  # every branch ran its whole chunk: the fast quantile
+        cut = np.quantile(change, quantile, axis=1)
+    else:
+        with np.errstate(invalid="ignore"):
+            cut = np.nanquantile(np.where(ended[:, None], 0.0, change), quantile, axis=1)
     moving = np.isfinite(change) & (change >= cut[:, None])
     error = ((video - real).reshape(len(video), -1) ** 2) * moving
     out = np.where(moving, error, 0.0).sum(axis=1) / np.maximum(moving.sum(axis=1), 1)
