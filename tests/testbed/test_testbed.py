@@ -29,16 +29,21 @@ SMALL = TestbedConfig(
 )
 
 
-@pytest.fixture(scope="module")
-def testbed(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("testbed")
+def built(tmp_path_factory, name: str, config: TestbedConfig) -> Path:
+    """A testbed of `config` built in a fresh folder, on one thread."""
+    root = tmp_path_factory.mktemp(name)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        build_testbed(SMALL, root, workers=1, progress=False)
+        build_testbed(config, root, workers=1, progress=False)
     finally:
         torch.set_num_threads(threads)
     return root
+
+
+@pytest.fixture(scope="module")
+def testbed(tmp_path_factory) -> Path:
+    return built(tmp_path_factory, "testbed", SMALL)
 
 
 def test_every_state_holds_its_branches_and_branch_zero_is_the_base_episode(testbed) -> None:
@@ -138,14 +143,7 @@ PER_STEP = TestbedConfig(
 
 @pytest.fixture(scope="module")
 def per_step(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("per-step")
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        build_testbed(PER_STEP, root, workers=1, progress=False)
-    finally:
-        torch.set_num_threads(threads)
-    return root
+    return built(tmp_path_factory, "per-step", PER_STEP)
 
 
 def test_a_per_step_testbed_holds_every_decision_and_each_chunks_progress(per_step) -> None:

@@ -200,24 +200,13 @@ def lookahead_branches(
     current state; a branch stops where its task succeeds or its episode ends. The environment
     is put back after."""
     out = []
-    snap = env.snapshot()
-    try:
-        for i in range(candidates.n):
-            env.restore(snap)
-            agent = base.fork()
-            actions = candidates.actions[i].detach().to(torch.float32).numpy()
-            executed: list[ChunkResult] = []
-            while True:
-                outcome = execute(env, actions, agent)
-                executed.append(outcome.chunk)
-                chunk = outcome.chunk
-                if len(executed) > chunks or chunk.done or chunk.successes.any():
-                    break
-                agent.observe(outcome)
-                actions = agent.act()
-            out.append(chunks_progress(executed))
-    finally:
-        env.restore(snap)
+    for outcome in each_branch(env, candidates.actions, base):
+        agent, executed = base.fork(), [outcome.chunk]
+        while len(executed) <= chunks and not (outcome.chunk.done or outcome.chunk.successes.any()):
+            agent.observe(outcome)
+            outcome = execute(env, agent.act(), agent)
+            executed.append(outcome.chunk)
+        out.append(chunks_progress(executed))
     return out
 
 

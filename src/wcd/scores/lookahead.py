@@ -51,45 +51,23 @@ def imagine_ahead(
     if chunks < 1:
         raise ValueError(f"the lookahead needs chunks >= 1, got {chunks}")
     n = candidates.n
-    if isinstance(model, CacheStacking):
-        return _ahead_in_one_batch(model, cache, candidates, chunks, seed, step)
-    out = []
-    for i in range(n):
-        branch = cache
-        video, actions = candidates.video[i], candidates.actions[i]
-        frames = [video.detach()]
-        for h in range(1, chunks):
-            branch = model.commit(branch, video.detach(), None, actions.detach())
-            last = h == chunks - 1
-            ahead, ahead_actions = _next_chunk(
-                model, branch, seed, step, n, h, last, slice(i, i + 1)
-            )
-            video = ahead[0]
-            actions = actions if last else ahead_actions[0]
-            frames.append(video.detach())
-        out.append(torch.cat(frames, dim=0))
-    return torch.stack(out)
-
-
-def _ahead_in_one_batch(
-    model: WorldActionModel,
-    cache: object,
-    candidates: Candidates,
-    chunks: int,
-    seed: int,
-    step: int,
-) -> Tensor:
-    """`imagine_ahead` with the N branches stacked into one cache per chunk (`CacheStacking`):
-    the same draws as one by one, sampled in one batch."""
-    assert isinstance(model, CacheStacking)
-    n = candidates.n
     branches = [cache] * n
     video, actions = candidates.video.detach(), candidates.actions.detach()
     frames = [video]
     for h in range(1, chunks):
         branches = [model.commit(b, video[i], None, actions[i]) for i, b in enumerate(branches)]
-        stacked = model.stack_caches(branches)
-        video, actions = _next_chunk(model, stacked, seed, step, n, h, h == chunks - 1)
+        last = h == chunks - 1
+        if isinstance(model, CacheStacking):  # the N branches in one batch
+            video, actions = _next_chunk(
+                model, model.stack_caches(branches), seed, step, n, h, last
+            )
+        else:
+            rows = [
+                _next_chunk(model, b, seed, step, n, h, last, slice(i, i + 1))
+                for i, b in enumerate(branches)
+            ]
+            video = torch.cat([v for v, _ in rows])
+            actions = torch.cat([a for _, a in rows])
         frames.append(video)
     return torch.cat(frames, dim=1)
 
