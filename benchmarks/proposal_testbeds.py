@@ -5,10 +5,11 @@
     python benchmarks/proposal_testbeds.py independent=runs/step-tune shared-action=runs/step-shared
 
 Each argument names a proposal (`--planner.proposal`) and its per-step testbed, all built on the
-same split and backbone. Under the independent and shared-action proposals candidate 0 is Base's
-own sample, so their Base episodes, and with them their decision states, are the same: states are
-paired by id, and only the states every testbed holds are compared (the first testbed's extra
-episodes are left out). Per proposal:
+same split and backbone. States are paired by id (task, scene, episode seed, decision step), and
+only the states every testbed holds are compared (the first testbed's extra episodes are left
+out). Under the independent and shared-action proposals candidate 0 is Base's own sample, so
+their Base episodes and decision states are the same; under mean-action the Base episode is
+another, so its states share only the episode's initial state and the step index. Per proposal:
 
 - **headroom**: the progress oracle's gain per chunk over a random pick (best minus mean chunk
   progress of a state), and the median within-state spread of the chunk progress;
