@@ -166,12 +166,6 @@ def _lost_worker_errors(ray: Any) -> tuple[type[BaseException], ...]:
     return tuple(getattr(exc, n) for n in names if hasattr(exc, n))
 
 
-LOOPBACK = "127.0.0.1"
-"""The address a sweep's own local Ray is asked to bind to. Ray on Linux replaces a loopback
-node address by the machine's outward one unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` is set
-before ray is imported (the tests set it; docs/install.md)."""
-
-
 def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None) -> None:
     """One Ray actor per group (at most `workers` alive at once), results in completion order."""
     sweep, groups, pilots, root = work.sweep, work.groups, work.pilots, work.root
@@ -187,12 +181,15 @@ def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None
         else:
             # "local": a Ray of this sweep's own, even where another cluster runs on this machine
             # (plain ray.init() would join the one last started here), reachable from this
-            # machine only (Ray's default is the address of the machine's outward interface)
+            # machine only (Ray's default is the address of the machine's outward interface).
+            # Ray on Linux replaces a loopback node address by the machine's outward one unless
+            # RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0 is set before ray is imported (the tests set
+            # it; docs/install.md).
             ray.init(
                 address="local",
                 num_cpus=workers * sweep.threads,
                 include_dashboard=False,
-                _node_ip_address=LOOPBACK,
+                _node_ip_address="127.0.0.1",
             )
     # Any: Ray's annotations type an actor handle's methods as the plain methods, without the
     # `.remote` that Ray adds to them at run time
