@@ -24,7 +24,7 @@ exploration, random choices). Candidate n is drawn from its own seed, so the can
 N = 1 run are candidate 0 of every N > 1 run with the same episode seed.
 
 The package: `config` (`PlannerConfig`), `decision` (what a simulator gives the planner and
-what the planner returns) and `planner` (`Planner`).
+what the planner returns), `scoring` (which scores a step computes) and `planner` (`Planner`).
 """
 
 from wcd.planner.config import PlannerConfig, progress_head_for, selector_needs

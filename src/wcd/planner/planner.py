@@ -18,6 +18,7 @@ from wcd.online.store import TaskStateStore
 from wcd.online.updater import PredictorUpdater, Trained
 from wcd.planner.config import PlannerConfig, progress_head_for, selector_needs, verifier_for
 from wcd.planner.decision import Decision, HindsightFn, PlannerPosition, privileged_scores
+from wcd.planner.scoring import computable, compute_context_scores
 from wcd.record import StepRecord
 from wcd.scores.demo_progress import ProgressHead
 from wcd.scores.features import Features, candidate_features, feature_dims
@@ -264,7 +265,8 @@ class Planner:
         warm = self.state.warm
         needs: set[Score] = set(self.selector.needs(warm))
         if cfg.score_all:
-            needs |= self._computable(warm, hindsight is not None)
+            heads = {"progress": self.progress_head, "verifier": self.verifier}
+            needs |= computable(heads, warm, hindsight is not None)
         if needs & PRIVILEGED_SCORES and hindsight is None:
             raise ValueError(f"selector {cfg.selector!r} needs the privileged hindsight hook")
 
@@ -323,27 +325,6 @@ class Planner:
         actions = candidates.actions[choice.index].detach().to(torch.float32).numpy()
         return Decision(actions=actions, record=record, candidates=candidates)
 
-    def _has_head(self, head: str | None) -> bool:
-        """Whether the learned head a score needs (if any) is there."""
-        if head == "progress":
-            return self.progress_head is not None
-        if head == "verifier":
-            return self.verifier is not None
-        return True
-
-    def _computable(self, warm: bool, hook: bool) -> set[Score]:
-        """The scores `score_all` computes at this step: every registered one it can."""
-        out = set()
-        for name, spec in SCORES.items():
-            if not spec.score_all or not self._has_head(spec.head):
-                continue
-            if (spec.source == "predictor" and not warm) or (
-                spec.source == "privileged" and not hook
-            ):
-                continue
-            out.add(name)
-        return out
-
     def _score(
         self,
         candidates: Candidates,
@@ -371,12 +352,7 @@ class Planner:
             effort_eps=self.config.effort_eps,
             coherence_actions=self.config.coherence_actions,
         )
-        for name, spec in SCORES.items():
-            if name in needs and spec.compute is not None:
-                t0 = time.perf_counter()
-                scores.set(name, spec.compute(context))
-                if spec.timed:
-                    timings[name] = time.perf_counter() - t0
+        compute_context_scores(context, scores, needs, timings)
         t0 = time.perf_counter()
         features = candidate_features(candidates, self._last_real)
         timings["features"] = time.perf_counter() - t0
