@@ -24,7 +24,6 @@ each proposal's oracle gain over the first's.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 import numpy as np
@@ -33,17 +32,13 @@ import torch
 from wcd.base.stats import cluster_bootstrap
 from wcd.scores.verifier import VerifierConfig
 from wcd.testbed.probe import evaluate, probe_data, split_episodes, train_verifier
-from wcd.testbed.store import State, load_states
+from wcd.testbed.store import State, load_states, testbed_checkpoint
 
 
 def _tasks(root: str) -> tuple[str, ...]:
-    from pathlib import Path
-
     from wcd.eval.runner import load_backbone
-    from wcd.testbed.build import CONFIG
 
-    checkpoint = json.loads((Path(root) / CONFIG).read_text()).get("checkpoint")
-    return tuple(load_backbone(checkpoint).tasks)
+    return tuple(load_backbone(testbed_checkpoint(root)).tasks)
 
 
 def _interval(values: dict[str, list[float]]) -> str:

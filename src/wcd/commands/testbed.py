@@ -25,7 +25,7 @@ import argparse
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import Any, TypeVar
 
 from wcd.cli import UserError, at_least, parsed_config
 from wcd.config import POSITIONAL, add_config_args
@@ -33,10 +33,6 @@ from wcd.scores.verifier import VerifierConfig
 from wcd.testbed.config import TestbedConfig
 
 T = TypeVar("T")
-
-if TYPE_CHECKING:
-    from wcd.scores.demo_progress import ProgressHead
-    from wcd.scores.verifier import Verifier
 
 
 @dataclass(frozen=True)
@@ -131,6 +127,8 @@ def _build(args: argparse.Namespace) -> int:
 def _score(args: argparse.Namespace) -> int:
     from wcd.base.atomic import atomic_write_json
     from wcd.base.jsonable import jsonable
+    from wcd.scores.demo_progress import load_progress_head
+    from wcd.scores.verifier import load_verifier
     from wcd.testbed.score import score_lines, score_states
     from wcd.testbed.store import load_states
 
@@ -145,8 +143,10 @@ def _score(args: argparse.Namespace) -> int:
     weights = list(opts.progress_weights)
     if weights and not opts.progress_head:
         raise UserError("--progress_weights needs --progress_head (wcd-progress reads its scores)")
-    head = _progress_head(opts.root, opts.progress_head) if opts.progress_head else None
-    verifier = _verifier(opts.root, opts.verifier) if opts.verifier else None
+    # the heads are checked against the backbone the testbed was built with (loaded once)
+    model = _backbone(opts.root) if opts.progress_head or opts.verifier else None
+    head = _checked(load_progress_head, opts.progress_head, model) if opts.progress_head else None
+    verifier = _checked(load_verifier, opts.verifier, model) if opts.verifier else None
     try:
         result = score_states(states, head, weights, verifier)
     except ValueError as exc:
@@ -159,20 +159,6 @@ def _score(args: argparse.Namespace) -> int:
     return 0
 
 
-def _verifier(root: str, path: str) -> Verifier:
-    """The verifier at `path`, checked against the backbone the testbed at `root` was built with."""
-    from wcd.scores.verifier import load_verifier
-
-    return _checked(load_verifier, path, _backbone(root))
-
-
-def _progress_head(root: str, path: str) -> ProgressHead:
-    """The head at `path`, checked against the backbone the testbed at `root` was built with."""
-    from wcd.scores.demo_progress import load_progress_head
-
-    return _checked(load_progress_head, path, _backbone(root))
-
-
 def _checked(load: Callable[[str, Any], T], path: str, model: Any) -> T:
     """`load(path, model)`, its errors as the user's."""
     try:
@@ -182,16 +168,12 @@ def _checked(load: Callable[[str, Any], T], path: str, model: Any) -> T:
 
 
 def _checkpoint(root: str) -> str | None:
-    """The checkpoint the testbed at `root` was built with (None: the reference)."""
-    import json
-    from pathlib import Path
+    from wcd.testbed.store import testbed_checkpoint
 
-    from wcd.testbed.build import CONFIG
-
-    path = Path(root) / CONFIG
-    if not path.exists():
-        raise UserError(f"{root} is not a testbed (no {CONFIG}); run wcd testbed build")
-    return json.loads(path.read_text()).get("checkpoint")
+    try:
+        return testbed_checkpoint(root)
+    except FileNotFoundError as exc:
+        raise UserError(str(exc)) from None
 
 
 def _backbone(root: str) -> Any:

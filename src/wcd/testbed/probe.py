@@ -81,7 +81,7 @@ def probe_data(states: Sequence[State], tasks: Sequence[str]) -> ProbeData:
     """Stack the states of a testbed built since states record the proprioception."""
     if not states:
         raise ValueError("no decision states to probe")
-    if f"{states[0].key}/state" not in states[0].arrays.files:
+    if not states[0].has("state"):
         raise ValueError("the testbed predates recorded proprioception; build it again")
     index = {t: i for i, t in enumerate(tasks)}
     unknown = sorted({s.line["task"] for s in states} - set(index))

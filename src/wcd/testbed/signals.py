@@ -76,8 +76,7 @@ def add_demo_progress(state: State, head: ProgressHead) -> None:
 
 def add_verifier(state: State, verifier: Verifier) -> None:
     """Put the verifier's score into the state's record (its `verifier`), replacing any."""
-    key = f"{state.key}/state"
-    proprio = torch.as_tensor(state.array("state")) if key in state.arrays.files else None
+    proprio = torch.as_tensor(state.array("state")) if state.has("state") else None
     score = verifier_score(
         verifier,
         torch.as_tensor(state.array("video")),

@@ -92,6 +92,10 @@ class State:
         chunk = [bool(b["chunk_success"]) for b in self.line["branches"]]
         return any(chunk) and not all(chunk)
 
+    def has(self, name: str) -> bool:
+        """Whether the state stores the array `name` (older testbeds lack some)."""
+        return f"{self.key}/{name}" in self.arrays.files
+
     def array(self, name: str) -> np.ndarray:
         """video [N, K, C, H, W] (imagined), real [N, K, C, H, W] (NaN past a branch's end),
         actions [N, L, A], last_real [C, H, W], state [S] (the proprioception at the decision;
@@ -99,6 +103,14 @@ class State:
         if name not in self._loaded:
             self._loaded[name] = np.asarray(self.arrays[f"{self.key}/{name}"])
         return self._loaded[name]
+
+
+def testbed_checkpoint(root: str | Path) -> str | None:
+    """The checkpoint the testbed in `root` was built with (None: the shipped reference)."""
+    path = Path(root) / CONFIG
+    if not path.exists():
+        raise FileNotFoundError(f"{root} is not a testbed (no {CONFIG}); run wcd testbed build")
+    return json.loads(path.read_text()).get("checkpoint")
 
 
 def load_states(root: str | Path) -> list[State]:
