@@ -6,6 +6,7 @@
       episodes.jsonl      one line per finished episode (see `wcd.eval.runner.episode_record`)
       pilot.jsonl         one line per branched prefix (the pilot)
       summary.json        success per variant, N and scene, written at the end of a sweep
+      protocol.json       the protocol file of a sweep over protocol scenes, as it ran
       state/<group>/after-<k>/   the group's online state after k episodes (for resumption)
 
 Appends are one ``write`` of a whole line under an exclusive ``flock``, then flush and fsync:
@@ -37,6 +38,8 @@ PILOT = "pilot.jsonl"
 SWEEP = "sweep.json"
 HORIZONS = "horizons.json"
 SUMMARY = "summary.json"
+PROTOCOL_COPY = "protocol.json"
+"""The copy of the protocol file a sweep over protocol scenes ran (`wcd.eval.sweep`)."""
 
 
 def _repair_tail(fd: int) -> None:

@@ -18,7 +18,7 @@ from typing import Any
 
 from wcd.eval.config import EXPERT_BUDGET, SweepConfig, groups
 from wcd.eval.runner import expert_lengths, horizon_groups, load_backbone, pilot_jobs
-from wcd.eval.store import HORIZONS, SUMMARY, ResultsStore, write_json
+from wcd.eval.store import HORIZONS, PROTOCOL_COPY, SUMMARY, ResultsStore, write_json
 
 
 class _LineCounter:
@@ -55,9 +55,6 @@ def resolve_sweep_tasks(sweep: SweepConfig) -> tuple[str, ...]:
     if sweep.planner.progress_head is not None:
         load_progress_head(sweep.planner.progress_head, backbone)
     return tasks
-
-
-PROTOCOL_COPY = "protocol.json"
 
 
 def _keep_protocol(root: Path, path: str) -> None:
