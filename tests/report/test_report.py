@@ -48,6 +48,22 @@ def test_wcd_report_command(results: Path, tmp_path: Path) -> None:  # noqa: F81
     )
     assert done.returncode == 0, done.stderr
     assert (out / "report.md").exists() and (out / "report.json").exists()
+    lines = tmp_path / "lines"
+    done = subprocess.run(
+        [*WCD, "report", str(results), "--outcomes", str(lines), "--out", str(tmp_path / "r2")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    assert len((lines / "episodes.jsonl").read_text().splitlines()) == 60
+    own = subprocess.run(
+        [*WCD, "report", str(results), "--outcomes", str(results)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert own.returncode == 2 and "replace its own" in own.stderr
     missing = subprocess.run(
         [*WCD, "report", str(tmp_path / "nothing")],
         capture_output=True,
@@ -88,8 +104,16 @@ def test_report_parts_agree(results: Path) -> None:  # noqa: F811
 
     from wcd.report import build_report
 
+    from wcd.report.claims import claims_section
+
     path = build_report(results)
-    assert path.read_text() == part.text()
+    claims = claims_section([results])
+    assert path.read_text() == render(data, claims=claims).text()
+    # the folder ran WCD and Base on hard scenes only: of the claims, only no-harm on Hard is
+    # measured, on the 30 pairs of its lines
+    (hard,) = [line for line in claims if "standard Hard scenes" in line]
+    assert "30 pairs" in hard and "not run" not in hard
+    assert sum("**not run**" in line for line in claims) == 6
 
     def no_constant(name: str) -> None:
         raise AssertionError(f"report.json holds {name}")

@@ -6,18 +6,23 @@ path = build_report("runs/mt10-hard")          # runs/mt10-hard/report/report.md
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from wcd.eval.store import EPISODES, PILOT
+from wcd.report.claims import claims_section
 from wcd.report.document import FIGURES
 from wcd.report.json_file import write_report_json
 from wcd.report.markdown import render
 from wcd.report.results import analyse
 
 
-def build_report(root: str | Path, out: str | Path | None = None) -> Path:
+def build_report(
+    root: str | Path, out: str | Path | None = None, also: Sequence[str | Path] = ()
+) -> Path:
     """Write report.md, report.json and figures/ for the results folder `root`; returns the
-    path of report.md (default folder: `root`/report)."""
+    path of report.md (default folder: `root`/report). The paper's claims are measured on
+    `root`, then on the folders `also` (`wcd.report.claims`)."""
     root = Path(root)
     if not (root / EPISODES).exists() and not (root / PILOT).exists():
         raise FileNotFoundError(f"{root} holds no {EPISODES} or {PILOT}")
@@ -26,7 +31,7 @@ def build_report(root: str | Path, out: str | Path | None = None) -> Path:
     figures.mkdir(parents=True, exist_ok=True)
     data = analyse(root)
     write_report_json(data, out / "report.json")
-    part = render(data)
+    part = render(data, claims=claims_section([root, *also]))
     for figure in part.figures:
         figure.draw(figures / figure.filename)
     path = out / "report.md"

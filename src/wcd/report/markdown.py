@@ -7,6 +7,8 @@ part.text()                                  # the Markdown
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 from wcd.report.cells import diff_cell, num, pct, table
 from wcd.report.diagnostics import (
     early_error_section,
@@ -22,9 +24,10 @@ from wcd.report.scenes import scene_section
 __all__ = ["diff_cell", "pct", "render"]
 
 
-def render(data: ReportData) -> Part:
-    """The whole report: header, horizon groups, success per scene, then the diagnostics."""
-    part = Part(_header(data) + _horizons(data))
+def render(data: ReportData, claims: Sequence[str] = ()) -> Part:
+    """The whole report: header, the lines `claims` (the paper's claims, tested:
+    `wcd.report.claims`), horizon groups, success per scene, then the diagnostics."""
+    part = Part(_header(data) + list(claims) + _horizons(data))
     for scene, sd in data.scenes.items():
         part.extend(scene_section(scene, sd, data.n_main))
     for section in (
