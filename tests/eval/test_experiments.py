@@ -10,7 +10,7 @@ import pytest
 from wcd.cli import main
 from wcd.commands.eval import EvalArgs, add_arguments, eval_args
 from wcd.config import normalize_options
-from wcd.eval.experiments import EXPERIMENTS, REFERENCE_HEAD
+from wcd.eval.experiments import EXPERIMENTS, REFERENCE_HEAD, REFERENCE_PROTOCOL
 
 LEAN = "--sweep.hindsight_all false --sweep.score_all false --sweep.pilot_seeds 0"
 MT10_HARD = "--sweep.tasks mt10 --sweep.scenes hard"
@@ -39,6 +39,11 @@ REPLACED = {
     "v2-easy": f"--sweep.tasks mt10 --sweep.scenes easy --sweep.variants "
     f"base,random,wcd,motion,oracle-progress --sweep.n 8 --sweep.episodes 10 {LEAN} "
     f"--sweep.planner.progress_head {REFERENCE_HEAD}",
+    "protocol-v2": f"--sweep.tasks mt10 --sweep.scenes protocol --sweep.protocol {REFERENCE_PROTOCOL} "
+    f"--sweep.variants base,random,wcd --sweep.n 8 --sweep.episodes 143 {LEAN}",
+    "protocol-v2-ablation": f"--sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,action,surprisal,"
+    f"predictor,wcd,motion,oracle-progress --sweep.n 8 --sweep.episodes 72 {LEAN}",
     "reward-free": "--sweep.variants base,random,demo-progress,wcd-progress,coherence "
     f"--sweep.planner.progress_head {REFERENCE_HEAD}",
 }
@@ -54,6 +59,8 @@ FINGERPRINTS = {
     "oracles-v2": "a0448bf87b448f4e",
     "v2-hard": "5524ea23a05b92f1",
     "v2-easy": "a61ff132d4f61509",
+    "protocol-v2": "100fc6a44d8ccc98",
+    "protocol-v2-ablation": "9f8b82706c29a19b",
     "reward-free": "c2ea2b14724d5c6e",
 }
 """The fingerprints those command lines gave when the names replaced them: their results folders

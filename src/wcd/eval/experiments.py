@@ -15,6 +15,9 @@ from wcd.eval.config import SweepConfig
 from wcd.planner import PlannerConfig
 
 REFERENCE_HEAD = "src/wcd/wam/tiny/reference/progress_head.safetensors"
+REFERENCE_PROTOCOL = "protocols/tinywam-v2.json"
+"""The reference backbone's calibrated protocol (`wcd calibrate`), relative to the repository
+root like `REFERENCE_HEAD`."""
 """The shipped demonstration-progress head, as the sweeps of docs/results/sweeps.md named it
 (relative to the repository root: the path enters the fingerprint as written)."""
 
@@ -60,6 +63,16 @@ _V2_HARD = _sweep(
     n=(8,),
     episodes=20,
     planner=PlannerConfig(progress_head=REFERENCE_HEAD),
+    **_LEAN,
+)
+
+_PROTOCOL_V2 = _sweep(
+    tasks="mt10",
+    scenes=("protocol",),
+    protocol=REFERENCE_PROTOCOL,
+    variants=("base", "random", "wcd"),
+    n=(8,),
+    episodes=143,
     **_LEAN,
 )
 
@@ -118,6 +131,29 @@ EXPERIMENTS: dict[str, Experiment] = {
             scenes=("easy",),
             variants=("base", "random", "wcd", "motion", "oracle-progress"),
             episodes=10,
+        ),
+    ),
+    "protocol-v2": Experiment(
+        "the main contrasts on the reference's calibrated protocol: Base, Random-N and WCD, "
+        "N = 8, 143 episodes per task (docs/results/protocol.md)",
+        _PROTOCOL_V2,
+    ),
+    "protocol-v2-ablation": Experiment(
+        "the paper's module ablation, motion and Progress-Oracle-N on the same protocol, 72 "
+        "episodes per task (docs/results/protocol.md)",
+        dataclasses.replace(
+            _PROTOCOL_V2,
+            variants=(
+                "base",
+                "random",
+                "action",
+                "surprisal",
+                "predictor",
+                "wcd",
+                "motion",
+                "oracle-progress",
+            ),
+            episodes=72,
         ),
     ),
     "reward-free": Experiment(
