@@ -78,3 +78,21 @@ def test_bad_inputs_are_refused_before_the_agent_sees_them() -> None:
     action = driver.step("reach", 0, image, np.zeros(4))
     assert action.shape == (4,) and np.isfinite(action).all() and driver.started
     assert E.CAMERAS  # the simulator package was importable: the GL backend was chosen
+
+
+def test_a_first_chunk_that_holds_the_observation_runs_without_frame_0s_actions() -> None:
+    """`HeldFrame` on its own (LingBot-VA, whose spec holds the observation, cannot run in CI;
+    `tests/lerobot_policy_wcd/test_lingbot_checkpoint.py` runs it through the plugin)."""
+    from types import SimpleNamespace
+
+    from wcd.rollout.agents import HeldFrame
+
+    chunk = np.arange(16, dtype=np.float32).reshape(8, 2)
+    holds = HeldFrame(SimpleNamespace(spec=SimpleNamespace(first_chunk_holds_observation=True)), 4)
+    np.testing.assert_array_equal(holds.first_chunk(chunk), chunk[4:])
+    # what ran goes back behind frame 0's actions, once: later chunks are committed as run
+    np.testing.assert_array_equal(holds.executed(chunk[4:7]), chunk[:7])
+    np.testing.assert_array_equal(holds.executed(chunk[:3]), chunk[:3])
+    plain = HeldFrame(SimpleNamespace(spec=SimpleNamespace(first_chunk_holds_observation=False)), 4)
+    np.testing.assert_array_equal(plain.first_chunk(chunk), chunk)
+    np.testing.assert_array_equal(plain.executed(chunk[:5]), chunk[:5])

@@ -51,6 +51,32 @@ def make_env(model: WorldActionModel, task: str, **overrides: Any) -> MetaWorldE
     return MetaWorldEnv(task, **overrides)
 
 
+class HeldFrame:
+    """The actions of latent frame 0 of an episode's first chunk, for a backbone that pins that
+    frame to the initial observation (`WAMSpec.first_chunk_holds_observation`, LingBot-VA):
+    they are never executed (LingBot-VA's clients skip them), yet the backbone commits the
+    chunk's actions frame by frame, so they go back in front of what was executed."""
+
+    def __init__(self, model: WorldActionModel, stride: int) -> None:
+        self.on = model.spec.first_chunk_holds_observation
+        self.stride = stride
+        self.actions: np.ndarray | None = None
+
+    def first_chunk(self, actions: np.ndarray) -> np.ndarray:
+        """The first chunk's actions to execute: all but frame 0's, when held."""
+        if not self.on:
+            return actions
+        self.actions = np.asarray(actions)[: self.stride]
+        return np.asarray(actions)[self.stride :]
+
+    def executed(self, executed: np.ndarray) -> np.ndarray:
+        """The executed actions as the backbone commits them (frame 0's in front, once)."""
+        if self.actions is None:
+            return executed
+        held, self.actions = self.actions, None
+        return np.concatenate([held, np.asarray(executed, dtype=held.dtype)])
+
+
 @dataclass
 class DecisionLog:
     """One decision step of an episode, as run."""
@@ -79,8 +105,11 @@ class PlannerAgent(Agent):
     def __init__(
         self, planner: Planner, *, keep: bool = False, hindsight: HindsightFn | None = None
     ) -> None:
-        super().__init__(*chunk_geometry(planner.model))
+        super().__init__(
+            *chunk_geometry(planner.model), per_latent=planner.model.spec.frames_per_latent
+        )
         self.planner, self.keep, self.hindsight = planner, keep, hindsight
+        self.held = HeldFrame(planner.model, self.stride)
         self._decisions: list[DecisionLog] = []
         self._decision: Decision | None = None
         self._before: np.ndarray = np.zeros((0, 0, 3), np.uint8)
@@ -97,14 +126,22 @@ class PlannerAgent(Agent):
         self.planner.reset(task, seed=seed)
         self._before = image
         first = Observation(frames=image[None], state=state[None])
-        return self._act(first)
+        return self.held.first_chunk(self._act(first))
 
     def observe(self, outcome: ChunkOutcome) -> None:
         assert self._decision is not None, "observe() before start()"
         key_frames = outcome.key_frames
+        if not len(key_frames):
+            # the episode ended before the chunk's first whole latent frame (a backbone whose
+            # latent frame stands for several real ones): nothing to audit, nothing follows
+            self._before = outcome.chunk.frames[-1]
+            return
+        # one state per key frame; a backbone that takes none (LingBot-VA) gets none, since
+        # its latent frames stand for several key frames each
+        states = outcome.key_states if self.planner.model.spec.state_dim else None
         record = self.planner.observe(
-            Observation(frames=key_frames, state=outcome.key_states),
-            executed_actions=outcome.executed,
+            Observation(frames=key_frames, state=states),
+            executed_actions=self.held.executed(outcome.executed),
             trailing=outcome.trailing,
         )
         keep = self.keep
@@ -143,8 +180,9 @@ class BaseAgent(Agent):
     """
 
     def __init__(self, model: WorldActionModel) -> None:
-        super().__init__(*chunk_geometry(model))
+        super().__init__(*chunk_geometry(model), per_latent=model.spec.frames_per_latent)
         self.model = model
+        self.held = HeldFrame(model, self.stride)
         self.cache: Cache = None
         self.seed = 0
         self.step = 0
@@ -159,15 +197,17 @@ class BaseAgent(Agent):
         self.seed, self.step, self.sampling_seconds = int(seed), 0, []
         latents, cache = encode_observation(model, model.reset(task), image[None])
         self.cache = model.commit(cache, latents, torch.as_tensor(state[None]), None)
-        return self.act()
+        return self.held.first_chunk(self.act())
 
     def observe(self, outcome: ChunkOutcome) -> None:
+        if not len(outcome.key_frames):
+            return  # ended before the chunk's first whole latent frame: nothing follows
         latents, cache = encode_observation(self.model, self.cache, outcome.key_frames)
         self.cache = self.model.commit(
             cache,
             latents,
             torch.as_tensor(outcome.key_states),
-            torch.as_tensor(outcome.executed),
+            torch.as_tensor(self.held.executed(outcome.executed)),
         )
         self.step += 1
         self.last_latents = latents

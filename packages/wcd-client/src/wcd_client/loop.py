@@ -118,6 +118,8 @@ class Agent:
     Args:
         stride: control steps per imagined latent frame (chunk_length / frames_per_chunk).
         frames: K, key frames per chunk.
+        per_latent: real frames each latent frame stands for (the backbone's
+            `frames_per_latent`; 1 for most, LingBot-VA's 4), the frames up to each key frame.
     """
 
     whole_chunks = False
@@ -127,11 +129,14 @@ class Agent:
     reads_trailing = False
     """Whether `observe` honours `ChunkOutcome.trailing` (an audit of the last key frames)."""
 
-    def __init__(self, stride: int, frames: int) -> None:
+    def __init__(self, stride: int, frames: int, per_latent: int = 1) -> None:
         if stride < 1 or frames < 1:
             raise ValueError(f"stride and frames must be >= 1, got {stride} and {frames}")
+        if not 1 <= per_latent <= stride:
+            raise ValueError(f"per_latent must be in [1, stride={stride}], got {per_latent}")
         self.stride = stride
         self.frames = frames
+        self.per_latent = per_latent
 
     def start(self, task: str, seed: int, image: np.ndarray, state: np.ndarray) -> np.ndarray:
         """Begin an episode of `task` from its first observation (image uint8 [H, W, 3], state
@@ -151,7 +156,7 @@ class Agent:
 
     def key_frames(self, n: int) -> list[int]:
         """Indices of the key frames among the n frames observed along an executed chunk."""
-        return key_frame_indices(n, self.stride, self.frames)
+        return key_frame_indices(n, self.stride, self.frames, self.per_latent)
 
 
 @dataclass(frozen=True)

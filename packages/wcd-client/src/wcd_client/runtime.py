@@ -46,8 +46,8 @@ class RemoteEpisode:
 class _ClientAgent(Agent):
     """What both dialects share: a client, the chosen indices, records and round trips."""
 
-    def __init__(self, client: PolicyClient, stride: int, frames: int) -> None:
-        super().__init__(stride, frames)
+    def __init__(self, client: PolicyClient, stride: int, frames: int, per_latent: int = 1) -> None:
+        super().__init__(stride, frames, per_latent)
         self.client = client
         self.chosen: list[int] = []
         self.records: list[dict[str, Any]] = []
@@ -96,7 +96,10 @@ class RemoteAgent(_ClientAgent):
     def __init__(self, client: PolicyClient) -> None:
         meta = client.metadata
         k = int(meta["frames_per_chunk"])
-        super().__init__(client, int(meta["chunk_length"]) // k, k)
+        # a server of a backbone whose latent frame stands for several real ones (LingBot-VA)
+        # takes all of them; older servers announce no frames_per_latent: one
+        per_latent = int(meta.get("frames_per_latent", 1))
+        super().__init__(client, int(meta["chunk_length"]) // k, k, per_latent)
 
     def start(self, task: str, seed: int, image: np.ndarray, state: np.ndarray) -> np.ndarray:
         self._begin()

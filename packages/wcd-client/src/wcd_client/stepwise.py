@@ -82,7 +82,7 @@ class StepwiseAgent:
         host executes them itself, and its next observation is the one after the last."""
         if self._chunk is None:
             raise RuntimeError("no episode is running")
-        if not self.agent.reads_trailing:
+        if not self.agent.reads_trailing or self.agent.per_latent > 1:
             raise NotImplementedError(
                 f"{type(self.agent).__name__} cannot audit a chunk from its last frame only: "
                 "ask for one action per observation instead"
