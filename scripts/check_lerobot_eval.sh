@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # WCD from LeRobot 0.6.1's own commands: lerobot-eval with --policy.type=wcd (the plugin in
-# packages/lerobot-policy-wcd) on --env.type=wcd_metaworld, Base and WCD, one episode each;
-# the tests that need LeRobot (wcd's LingBot-VA adapter against LeRobot's own loop).
+# packages/lerobot-policy-wcd) on --env.type=wcd_metaworld, Base and WCD, one episode each, and
+# WCD over a LeRobot LingBot-VA checkpoint folder (a tiny random one); the tests that need
+# LeRobot (wcd's LingBot-VA adapter against LeRobot's own loop, the plugin over a checkpoint).
 #
 #   bash scripts/check_lerobot_eval.sh            builds or reuses the venv, then checks
 #   WCD_LEROBOT_VENV=/path/venv bash scripts/check_lerobot_eval.sh
@@ -30,7 +31,7 @@ result() { # name ok(0/1) detail [log]
 py312=$(ls -d /root/.pyenv/versions/3.12*/bin/python3.12 2>/dev/null | head -n 1)
 py312=${py312:-$(command -v python3.12)}
 start=$(date +%s)
-if ! "$venv/bin/python" -c 'import lerobot' >/dev/null 2>&1; then
+if ! "$venv/bin/python" -c 'import lerobot, diffusers' >/dev/null 2>&1; then  # lingbot-va's extra too
   {
     "$py312" -m venv "$venv" &&
       "$venv/bin/python" -m pip install -q --upgrade pip &&
@@ -89,6 +90,31 @@ PY
   result "eval-$variant" $ok "lerobot-eval --policy.n_candidates=$n, 1 episode: $detail" \
     "$out/$variant.log"
 done
+
+# the plugin over a LeRobot LingBot-VA checkpoint folder (a tiny random one, saved by LeRobot's
+# own save_pretrained with its postprocessor and a local wan_pretrained_path; no download)
+"$venv/bin/python" -c "
+import sys; from pathlib import Path
+sys.path.insert(0, '.')
+from tests.lerobot_policy_wcd.test_lingbot_checkpoint import save_tiny_checkpoint
+print(save_tiny_checkpoint(Path(sys.argv[1])))" "$out/lingbot" >"$out/lingbot-save.log" 2>&1
+ok=$?
+if [ $ok = 0 ]; then
+  "$venv/bin/lerobot-eval" --policy.type=wcd --policy.backbone="$out/lingbot/ckpt" \
+    --policy.n_candidates=2 --policy.device=cpu --env.type=wcd_metaworld --env.task=drawer-close \
+    --env.scene=easy --env.max_steps=40 --eval.batch_size=1 --eval.n_episodes=1 \
+    --eval.use_async_envs=false --seed=7 --output_dir="$out/lingbot-eval" \
+    >"$out/lingbot-eval.log" 2>&1
+  ok=$?
+fi
+detail=""
+[ $ok = 0 ] && detail=$("$venv/bin/python" -c "
+import json, sys
+o = json.load(open(sys.argv[1]))['overall']
+assert o['n_episodes'] == 1, o
+print(f'{o[\"eval_ep_s\"]:.1f} s per episode')" "$out/lingbot-eval/eval_info.json") || ok=1
+result eval-lingbot $ok "lerobot-eval --policy.backbone=<LingBot-VA checkpoint>, 1 episode: $detail" \
+  "$out/lingbot-eval.log"
 
 rm -rf "$out"
 if [ $failures -gt 0 ]; then

@@ -143,3 +143,58 @@ def test_batches_of_several_episodes_or_without_features_are_refused() -> None:
     }
     with pytest.raises(ValueError, match="states of 4"):
         policy.select_action(one)
+
+
+class _TwoCamerasInRobotUnits:
+    """The reference TinyWAM behind the two optional behaviours LingBot-VA has: actions in
+    units of its own (robot = 2 x model + 0.25) and a frame composed from two cameras (the
+    left half of one beside the right half of the other). LingBot-VA itself cannot run in CI
+    (its source and weights are absent); `scripts/check_lerobot_eval.sh` runs the plugin over
+    LeRobot's LingBot-VA (`tests/lerobot_policy_wcd/test_lingbot_checkpoint.py`)."""
+
+    observation_keys = ("observation.images.left", "observation.images.right")
+
+    def __init__(self) -> None:
+        self.inner = load_model()
+        self.composed: list[np.ndarray] = []
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
+
+    def to_robot_actions(self, actions: np.ndarray) -> np.ndarray:
+        return (2.0 * np.asarray(actions) + 0.25).astype(np.float32)
+
+    def from_robot_actions(self, actions: np.ndarray) -> np.ndarray:
+        return ((np.asarray(actions) - 0.25) / 2.0).astype(np.float32)
+
+    def compose_observation(self, images: dict[str, np.ndarray]) -> np.ndarray:
+        assert list(images) == list(self.observation_keys)
+        left, right = (images[k] for k in self.observation_keys)
+        frame = np.concatenate([left[:, :32], right[:, 32:]], axis=1)
+        self.composed.append(frame)
+        return frame
+
+
+def test_a_backbone_in_its_own_units_is_served_in_the_robots() -> None:
+    wam = _TwoCamerasInRobotUnits()
+    policy = LeRobotPlanner(wam, CONFIG, task_resolver(tuple(wam.tasks)))
+    planned = PlannerAgent(Planner(wam, CONFIG))
+    rng = np.random.default_rng(0)
+    left, right = (rng.integers(0, 256, (1, 64, 64, 3), dtype=np.uint8) for _ in range(2))
+    state = rng.normal(size=(1, wam.spec.state_dim)).astype(np.float32)
+    batch = {
+        "observation.images.left": torch.from_numpy(left),
+        "observation.images.right": torch.from_numpy(right).permute(0, 3, 1, 2).float() / 255.0,
+        "observation.state": torch.from_numpy(state),
+        "task": ["reach"],
+    }
+    chunk = policy.predict_action_chunk(batch)
+    composed = np.concatenate([left[0, :, :32], right[0, :, 32:]], axis=1)
+    np.testing.assert_array_equal(wam.composed[0], composed)
+    # the same decision from the composed frame, in the model's units, mapped to the robot's
+    model_units = planned.start("reach", CONFIG.seed, composed, state[0])
+    np.testing.assert_allclose(chunk[0].numpy(), 2.0 * model_units + 0.25, rtol=1e-6)
+    missing = {k: v for k, v in batch.items() if k != "observation.images.right"}
+    policy.reset()
+    with pytest.raises(KeyError, match=r"observation\.images\.right"):
+        policy.select_action(missing)

@@ -103,7 +103,6 @@ def test_report_parts_agree(results: Path) -> None:  # noqa: F811
     assert linked == [f.filename for f in part.figures] and len(set(linked)) == len(linked)
 
     from wcd.report import build_report
-
     from wcd.report.claims import claims_section
 
     path = build_report(results)

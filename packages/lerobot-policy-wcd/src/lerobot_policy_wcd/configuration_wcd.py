@@ -22,7 +22,9 @@ class WCDConfig(PreTrainedConfig):
     """WCD's planner settings; everything else is the backbone's."""
 
     backbone: str = "reference"
-    """A TinyWAM folder (``wcd train``'s run folder), or ``reference``: the shipped one."""
+    """A TinyWAM folder (``wcd train``'s run folder), ``reference`` (the shipped TinyWAM), or
+    a LeRobot LingBot-VA checkpoint folder (``lerobot-train``'s, with its postprocessor; its
+    cameras are read under its own ``obs_cam_keys`` and its actions served in robot units)."""
     n_candidates: int = 8
     """Candidates sampled and ranked per chunk (1: the base policy, whatever the selector)."""
     selector: str = "wcd"

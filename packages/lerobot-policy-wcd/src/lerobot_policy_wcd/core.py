@@ -9,9 +9,11 @@ audit the imagination (and train the online predictor) when the next chunk is ch
 the audit LeRobot's loop makes possible without any change to it.
 
 A batch is LeRobot's: ``observation.image`` float [B, 3, H, W] in [0, 1] (or uint8 [B, H, W, 3]),
-``observation.state`` [B, S], ``task`` list[str] (the task's instruction or name). One planner
-runs one episode at a time, so B must be 1 (``--eval.batch_size=1``), as for LeRobot's own
-LingBot-VA.
+``observation.state`` [B, S], ``task`` list[str] (the task's instruction or name). A backbone
+that composes several cameras (LingBot-VA) reads its own camera keys instead and needs no state;
+one whose actions live in its own units has them mapped to the robot's before they are served.
+One planner runs one episode at a time, so B must be 1 (``--eval.batch_size=1``), as for
+LeRobot's own LingBot-VA.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import torch.nn.functional as F
 
 from wcd.planner import Planner, PlannerConfig
 from wcd.rollout.agents import PlannerAgent
-from wcd.wam.protocol import RobotActionTransform, WorldActionModel
+from wcd.wam.protocol import ObservationComposer, RobotActionTransform, WorldActionModel
 from wcd_client.stepwise import StepwiseAgent
 
 IMAGE_KEY = "observation.image"
@@ -59,9 +61,9 @@ def task_resolver(
     return resolve
 
 
-def frame_from_batch(image: Any, shape: tuple[int, ...], resize: bool) -> np.ndarray:
-    """Row 0 of a batch's image (float [1, 3, H, W] in [0, 1], or uint8 [1, H, W, 3]) as the
-    backbone's uint8 [h, w, 3] frame; resized (area) to it when `resize`, else a ValueError."""
+def _image_tensor(image: Any) -> torch.Tensor:
+    """Row 0 of a batch's image (float [1, 3, H, W] in [0, 1], or uint8 [1, H, W, 3]) as float
+    [1, 3, H, W] in [0, 1]; a ValueError for any other layout or a non-finite value."""
     x = torch.as_tensor(image).detach().cpu()  # LeRobot moves batches to --policy.device
     if x.ndim != 4 or x.shape[0] != 1:
         raise ValueError(f"an image batch must be [1, ...], got {tuple(x.shape)}")
@@ -74,6 +76,24 @@ def frame_from_batch(image: Any, shape: tuple[int, ...], resize: bool) -> np.nda
     x = x.float()
     if not torch.isfinite(x).all():
         raise ValueError("the image holds non-finite values")
+    return x
+
+
+def _to_uint8(x: torch.Tensor) -> np.ndarray:
+    """float [1, 3, H, W] in [0, 1] -> uint8 [H, W, 3]."""
+    return (x[0].clamp(0, 1) * 255.0).round().to(torch.uint8).permute(1, 2, 0).numpy()
+
+
+def image_from_batch(image: Any) -> np.ndarray:
+    """Row 0 of a batch's image as uint8 [H, W, 3], at its own size (for a backbone that
+    composes its cameras itself, `ObservationComposer`)."""
+    return _to_uint8(_image_tensor(image))
+
+
+def frame_from_batch(image: Any, shape: tuple[int, ...], resize: bool) -> np.ndarray:
+    """Row 0 of a batch's image (float [1, 3, H, W] in [0, 1], or uint8 [1, H, W, 3]) as the
+    backbone's uint8 [h, w, 3] frame; resized (area) to it when `resize`, else a ValueError."""
+    x = _image_tensor(image)
     h, w = shape[0], shape[1]
     if tuple(x.shape[-2:]) != (h, w):
         if not resize:
@@ -82,16 +102,18 @@ def frame_from_batch(image: Any, shape: tuple[int, ...], resize: bool) -> np.nda
                 f"{x.shape[-2]}x{x.shape[-1]}: render at the backbone's size or resize"
             )
         x = F.interpolate(x, size=(h, w), mode="area")
-    frame = (x[0].clamp(0, 1) * 255.0).round().to(torch.uint8).permute(1, 2, 0)
-    return frame.numpy()
+    return _to_uint8(x)
 
 
 class LeRobotPlanner:
     """One WCD planner answering LeRobot's ``select_action`` / ``predict_action_chunk``.
 
     Args:
-        model: the backbone (its actions are the environment's; a backbone with its own robot
-            units, `RobotActionTransform`, is not served here yet).
+        model: the backbone. A backbone whose actions live in units of its own
+            (`RobotActionTransform`, LingBot-VA's quantile-normalized ones) has every served
+            action mapped to the robot's units; one that composes its cameras itself
+            (`ObservationComposer`) gets the batch's images under its `observation_keys`, at
+            their own size; one that takes no proprioception (state_dim 0) needs no state.
         config: the planner's settings (N, selector, predictor, seed).
         resolve_task: batch task text -> a task the backbone knows (`task_resolver`).
         resize: resize frames of another size to the backbone's (else refuse them).
@@ -107,12 +129,9 @@ class LeRobotPlanner:
         image_key: str = IMAGE_KEY,
         state_key: str = STATE_KEY,
     ) -> None:
-        if isinstance(model, RobotActionTransform):
-            raise ValueError(
-                f"{model.spec.name} serves actions in robot units of its own; this policy "
-                "serves backbones whose actions are the environment's (TinyWAM)"
-            )
         self.model = model
+        self.units = model if isinstance(model, RobotActionTransform) else None
+        self.composer = model if isinstance(model, ObservationComposer) else None
         self.planner = Planner(model, config)
         self.agent = PlannerAgent(self.planner)
         self.driver = StepwiseAgent(self.agent)
@@ -136,7 +155,7 @@ class LeRobotPlanner:
         # vector-Jacobian products of the video velocity, so gradients are back on here
         with torch.inference_mode(False), torch.enable_grad():
             action = self.driver.step(task, seed, image, state)
-        return torch.as_tensor(np.asarray(action, dtype=np.float32))[None]
+        return self._served(action)[None]
 
     def predict_action_chunk(self, batch: Mapping[str, Any]) -> torch.Tensor:
         """The actions [1, k, A] to execute, one per step, before the next observation is
@@ -144,8 +163,17 @@ class LeRobotPlanner:
         decision step). The caller must then send the observation after the last of them."""
         first = self.select_action(batch)[0]
         rest = self.driver.take_rest()  # the chunk is the caller's to execute now
-        chunk = [first, *(torch.as_tensor(np.asarray(a, dtype=np.float32)) for a in rest)]
-        return torch.stack(chunk)[None]
+        return torch.stack([first, *(self._served(a) for a in rest)])[None]
+
+    def _served(self, action: np.ndarray) -> torch.Tensor:
+        """A planner action [A] as the environment executes it (float32, robot units). The
+        planner keeps its own units: what it commits is the chunk it chose."""
+        action = np.asarray(action, dtype=np.float32)
+        if self.units is not None:
+            action = np.asarray(self.units.to_robot_actions(action), dtype=np.float32)
+        if not np.isfinite(action).all():
+            raise ValueError(f"the backbone's action holds non-finite values: {action}")
+        return torch.from_numpy(action)
 
     @property
     def decisions(self) -> list[Any]:
@@ -153,7 +181,10 @@ class LeRobotPlanner:
         return self.agent.decisions
 
     def _read(self, batch: Mapping[str, Any]) -> tuple[str, np.ndarray, np.ndarray]:
-        missing = [k for k in (self.image_key, self.state_key) if k not in batch]
+        spec = self.model.spec
+        cameras = self.composer.observation_keys if self.composer is not None else (self.image_key,)
+        needed = [*cameras, *((self.state_key,) if spec.state_dim else ())]
+        missing = [k for k in needed if k not in batch]
         if missing:
             raise KeyError(f"the batch lacks {missing}; it has {sorted(batch)}")
         tasks = batch.get("task")
@@ -164,21 +195,28 @@ class LeRobotPlanner:
                 "one episode at a time: run lerobot-eval with --eval.batch_size=1 "
                 f"(this batch holds {len(tasks) if tasks else 0} tasks)"
             )
-        spec = self.model.spec
-        frame = frame_from_batch(batch[self.image_key], spec.frame_shape, self.resize)
-        raw = tuple(torch.as_tensor(batch[self.image_key]).shape)
-        if not self._warned_resize and spec.frame_shape[:2] not in (raw[1:3], raw[2:4]):
-            warnings.warn(
-                f"frames of {raw} are resized to the backbone's {spec.frame_shape[:2]}; a "
-                "backbone sees best what it was trained on (its camera, at its size)",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-            self._warned_resize = True
+        if self.composer is not None:
+            images = {k: image_from_batch(batch[k]) for k in cameras}
+            frame = np.asarray(self.composer.compose_observation(images))
+        else:
+            frame = frame_from_batch(batch[self.image_key], spec.frame_shape, self.resize)
+            self._warn_resized(tuple(torch.as_tensor(batch[self.image_key]).shape))
+        if not spec.state_dim:
+            return self.resolve_task(str(tasks[0])), frame, np.zeros(0, np.float32)
         state = torch.as_tensor(batch[self.state_key]).detach().cpu().float()
         if state.ndim != 2 or state.shape[0] != 1:
             raise ValueError(f"the state batch must be [1, S], got {tuple(state.shape)}")
-        want = spec.state_dim
-        if want and state.shape[1] != want:
-            raise ValueError(f"the backbone takes states of {want}, got {state.shape[1]}")
+        if state.shape[1] != spec.state_dim:
+            raise ValueError(f"the backbone takes states of {spec.state_dim}, got {state.shape[1]}")
         return self.resolve_task(str(tasks[0])), frame, state[0].numpy()
+
+    def _warn_resized(self, raw: tuple[int, ...]) -> None:
+        shape = self.model.spec.frame_shape[:2]
+        if not self._warned_resize and shape not in (raw[1:3], raw[2:4]):
+            warnings.warn(
+                f"frames of {raw} are resized to the backbone's {shape}; a backbone sees "
+                "best what it was trained on (its camera, at its size)",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+            self._warned_resize = True

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -20,6 +22,24 @@ def lerobot_task_descriptions() -> dict[str, str]:
     return dict(TASK_DESCRIPTIONS)
 
 
+def load_backbone(backbone: str, device: str | None = None) -> Any:
+    """The World Action Model `WCDConfig.backbone` names: the shipped TinyWAM (``reference``),
+    a TinyWAM run folder, or a LeRobot LingBot-VA checkpoint folder (its config.json of type
+    ``lingbot_va``; served in the robot's units from the checkpoint's action quantiles)."""
+    from wcd.wam.tiny import load_model
+
+    if backbone == "reference":
+        return load_model(None)
+    config = Path(backbone) / "config.json"
+    if not config.exists():
+        raise FileNotFoundError(f"the backbone {backbone!r} is no folder with a config.json")
+    if json.loads(config.read_text()).get("type") == "lingbot_va":
+        from wcd.wam.lingbot.lerobot import lingbot_from_lerobot_checkpoint
+
+        return lingbot_from_lerobot_checkpoint(backbone, device=device)
+    return load_model(backbone)
+
+
 class WCDPolicy(PreTrainedPolicy):
     """WCD's planner as a LeRobot policy: N candidates per chunk, the chosen one served one
     action per ``select_action``, and the observations while it runs auditing it."""
@@ -30,12 +50,11 @@ class WCDPolicy(PreTrainedPolicy):
     def __init__(self, config: WCDConfig, **kwargs: Any) -> None:
         super().__init__(config)
         from wcd.planner import PlannerConfig
-        from wcd.wam.tiny import load_model
 
         self.config: WCDConfig = config
         if config.threads > 0:
             torch.set_num_threads(config.threads)
-        wam = load_model(None if config.backbone == "reference" else config.backbone)
+        wam = load_backbone(config.backbone, config.device)
         planner = PlannerConfig(
             n_candidates=config.n_candidates,
             # one candidate has nothing to rank: the base policy computes no scores (as Base
@@ -47,7 +66,11 @@ class WCDPolicy(PreTrainedPolicy):
         self.wcd = LeRobotPlanner(
             wam,
             planner,
-            task_resolver(tuple(wam.tasks), lerobot_task_descriptions()),
+            # a backbone of named tasks (TinyWAM) resolves the batch's text to one; a prompted
+            # one (LingBot-VA) takes the text itself
+            task_resolver(tuple(wam.tasks), lerobot_task_descriptions())
+            if hasattr(wam, "tasks")
+            else str.strip,
             resize=config.resize_images,
         )
 

@@ -48,7 +48,8 @@ batch, at 1 it runs the prompt branch only.
 
 LeRobot 0.6 ships a port of LingBot-VA (`lerobot.policies.lingbot_va`): `lingbot_from_lerobot`
 wraps its `LingBotVAPolicy` with the same adapter, the helpers taken from LeRobot instead of
-the checkout (`lerobot`).
+the checkout (`lerobot`); `lingbot_from_lerobot_checkpoint` loads a LeRobot checkpoint folder
+with its action quantiles.
 
 The modules: `source` (finding and importing the checkout), `config` (`LingBotConfig`),
 `attention` (the shared-history attention inside LingBot-VA's layers), `encoder` (the streaming
@@ -68,9 +69,11 @@ from wcd.wam.lingbot.cache import LingBotActionCondition, LingBotCache
 from wcd.wam.lingbot.config import ROBOTWIN_ACTION_CHANNELS, CameraLayout, LingBotConfig
 from wcd.wam.lingbot.encoder import StreamingVAE
 from wcd.wam.lingbot.lerobot import (
+    lerobot_action_quantiles,
     lerobot_modules,
     lingbot_config_from_lerobot,
     lingbot_from_lerobot,
+    lingbot_from_lerobot_checkpoint,
 )
 from wcd.wam.lingbot.loading import load_lingbot, umt5_text_encoder
 from wcd.wam.lingbot.source import ENV_VAR, LingBotModules, import_lingbot, lingbot_source
@@ -89,9 +92,11 @@ __all__ = [
     "SharedHistoryAttention",
     "StreamingVAE",
     "import_lingbot",
+    "lerobot_action_quantiles",
     "lerobot_modules",
     "lingbot_config_from_lerobot",
     "lingbot_from_lerobot",
+    "lingbot_from_lerobot_checkpoint",
     "lingbot_source",
     "load_lingbot",
     "shared_history_attention",

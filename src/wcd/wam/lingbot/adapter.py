@@ -133,7 +133,10 @@ class LingBotWAM(RobotActionTransform, ObservationComposer, StreamingEncoder):
 
     def compose_observation(self, images: dict[str, np.ndarray]) -> np.ndarray:
         """One frame's camera images (uint8 [H_i, W_i, 3] each, any size) -> the canvas
-        [*frame_size, 3]: each camera resized bilinearly as LingBot-VA resizes it, then tiled."""
+        [*frame_size, 3]: each camera resized bilinearly as LingBot-VA resizes it, then tiled
+        (flipped left to right first where the configuration says `hflip`)."""
+        if self.config.hflip:
+            images = {k: np.ascontiguousarray(np.asarray(v)[:, ::-1]) for k, v in images.items()}
         return compose_canvas(self.config, images)
 
     # -- functional forward -----------------------------------------------------------------

@@ -49,12 +49,18 @@ class LingBotConfig:
     server boundary. None: actions are served in the model's normalized space."""
     action_q99: tuple[float, ...] | None = None
     """Per-channel 99th percentiles (LingBot-VA's norm_stat q99)."""
+    action_span_eps: float = 1e-6
+    """Added to q99 - q01 (LingBot-VA's own normalization adds 1e-6). LeRobot's port adds 0 and
+    turns a zero span into 1e-8 (`lingbot_from_lerobot_checkpoint` sets it so)."""
     cameras: tuple[str, ...] = ("observation.images.cam_high",)
     """Observation keys of the cameras, in LingBot-VA's order (obs_cam_keys)."""
     layout: CameraLayout = "width"
     """How camera latents are tiled: width (side by side, every camera height x width) or
     robotwin_tshape (the first camera height x width below the others at half size, side by
     side; RoboTwin: cam_high below the two wrist cameras)."""
+    hflip: bool = False
+    """Flip every camera image left to right before composing it (LeRobot's ``image_hflip``,
+    which undoes its LIBERO environment's own flip)."""
 
     def __post_init__(self) -> None:
         if self.height % 32 or self.width % 32:

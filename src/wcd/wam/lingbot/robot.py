@@ -37,6 +37,10 @@ def canvas_frames(frames: np.ndarray | Tensor, frame_shape: tuple[int, ...]) -> 
     return x
 
 
+ZERO_SPAN = 1e-8
+"""The span a channel whose q01 equals its q99 gets (LeRobot's unnormalizer's eps)."""
+
+
 def _quantiles(config: LingBotConfig) -> tuple[Tensor, Tensor] | None:
     """(q01, q99 - q01 + eps) [A_active] of the active channels, or None without quantiles."""
     if config.action_q01 is None or config.action_q99 is None:
@@ -44,7 +48,8 @@ def _quantiles(config: LingBotConfig) -> tuple[Tensor, Tensor] | None:
     idx = list(config.action_channels)
     q01 = torch.tensor(config.action_q01, dtype=torch.float64)[idx]
     q99 = torch.tensor(config.action_q99, dtype=torch.float64)[idx]
-    return q01, q99 - q01 + 1e-6  # LingBot-VA's quantile normalization, eps included
+    span = q99 - q01 + config.action_span_eps  # LingBot-VA's quantile normalization
+    return q01, torch.where(span == 0, torch.full_like(span, ZERO_SPAN), span)
 
 
 def to_robot_units(config: LingBotConfig, actions: np.ndarray) -> np.ndarray:
