@@ -139,7 +139,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         _PROTOCOL_V2,
     ),
     "protocol-v2-ablation": Experiment(
-        "the paper's module ablation, motion and Progress-Oracle-N on the same protocol, 72 "
+        "the paper's module ablation, motion and Progress-Oracle-N on the same protocol, 43 "
         "episodes per task (docs/results/protocol.md)",
         dataclasses.replace(
             _PROTOCOL_V2,
@@ -153,7 +153,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                 "motion",
                 "oracle-progress",
             ),
-            episodes=72,
+            episodes=43,
         ),
     ),
     "reward-free": Experiment(
