@@ -25,9 +25,10 @@ pytest.importorskip(
 pytest.importorskip("diffusers", reason="LeRobot's lingbot-va extra is not installed")
 
 import wcd.envs  # noqa: F401  (the headless GL backend, before diffusers' imports)
+from tests.wam.test_lingbot_lerobot import tiny_config
 from wcd.testing.lingbot import tiny_wan_vae
 
-SIZE, CHANNELS, TEXT = 32, [0, 1, 2, 3], 32
+TEXT = 32  # the tiny configuration's text_dim
 Q01, Q99 = [-1.0, -2.0, -0.5, 0.25], [1.0, 2.0, 0.5, 0.25]  # the last channel's span is 0
 
 
@@ -51,40 +52,12 @@ def save_tiny_checkpoint(root: Path) -> Path:
     """Save the tiny random LingBot-VA checkpoint under `root` (``root/ckpt``, with its
     ``root/wan`` folder); returns the checkpoint folder. `scripts/check_lerobot_eval.sh` runs
     ``lerobot-eval --policy.backbone`` on it."""
-    from lerobot.configs.types import FeatureType, PolicyFeature
-    from lerobot.policies.lingbot_va.configuration_lingbot_va import LingBotVAConfig
     from lerobot.policies.lingbot_va.modeling_lingbot_va import LingBotVAPolicy
     from lerobot.policies.lingbot_va.processor_lingbot_va import (
         make_lingbot_va_pre_post_processors,
     )
 
-    config = LingBotVAConfig(
-        num_attention_heads=2,
-        attention_head_dim=24,
-        num_layers=2,
-        ffn_dim=64,
-        text_dim=TEXT,
-        freq_dim=32,
-        action_dim=8,
-        used_action_channel_ids=list(CHANNELS),
-        dtype="float32",
-        device="cpu",
-        obs_cam_keys=["observation.image"],
-        height=SIZE,
-        width=SIZE,
-        frame_chunk_size=2,
-        action_per_frame=4,
-        num_inference_steps=3,
-        action_num_inference_steps=3,
-        guidance_scale=1.0,
-        action_guidance_scale=1.0,
-        max_sequence_length=8,
-        attn_window=8,
-        wan_pretrained_path=str(_wan_folder(root / "wan")),
-        input_features={
-            "observation.image": PolicyFeature(type=FeatureType.VISUAL, shape=(3, SIZE, SIZE))
-        },
-    )
+    config = tiny_config(wan_pretrained_path=str(_wan_folder(root / "wan")))
     torch.manual_seed(1)
     LingBotVAPolicy(config).save_pretrained(root / "ckpt")
     stats = {"action": {"q01": torch.tensor(Q01), "q99": torch.tensor(Q99)}}

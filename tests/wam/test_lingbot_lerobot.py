@@ -30,14 +30,13 @@ from wcd.wam.sampling import propose
 FRAMES, PER_FRAME, SIZE, CHANNELS = 2, 4, 32, (0, 1, 2, 3)
 
 
-def _tiny_policy() -> tuple[Any, torch.Tensor]:
+def tiny_config(**fields: Any) -> Any:
+    """A tiny LeRobot `LingBotVAConfig` on one 32 x 32 camera, 4 of 8 action channels used,
+    2 latent frames of 4 actions a chunk, 3 flow steps; `fields` set others."""
     from lerobot.configs.types import FeatureType, PolicyFeature
     from lerobot.policies.lingbot_va.configuration_lingbot_va import LingBotVAConfig
-    from lerobot.policies.lingbot_va.modeling_lingbot_va import LingBotVAPolicy
-    from lerobot.policies.lingbot_va.utils import WanVAEStreamingWrapper
 
-    torch.manual_seed(0)
-    config = LingBotVAConfig(
+    return LingBotVAConfig(
         num_attention_heads=2,
         attention_head_dim=24,  # three even RoPE parts
         num_layers=2,
@@ -59,11 +58,19 @@ def _tiny_policy() -> tuple[Any, torch.Tensor]:
         action_guidance_scale=1.0,
         max_sequence_length=8,
         attn_window=8,
-        save_predicted_video=True,
         input_features={
             "observation.image": PolicyFeature(type=FeatureType.VISUAL, shape=(3, SIZE, SIZE))
         },
+        **fields,
     )
+
+
+def _tiny_policy() -> tuple[Any, torch.Tensor]:
+    from lerobot.policies.lingbot_va.modeling_lingbot_va import LingBotVAPolicy
+    from lerobot.policies.lingbot_va.utils import WanVAEStreamingWrapper
+
+    torch.manual_seed(0)
+    config = tiny_config(save_predicted_video=True)
     policy = LingBotVAPolicy(config)
     vae = tiny_wan_vae(48).eval()  # LeRobot's latents have 48 channels
     policy._frozen = {"vae": vae, "streaming_vae": WanVAEStreamingWrapper(vae)}
