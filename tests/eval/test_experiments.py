@@ -43,7 +43,7 @@ REPLACED = {
     f"--sweep.variants base,random,wcd --sweep.n 8 --sweep.episodes 143 {LEAN}",
     "protocol-v2-ablation": f"--sweep.tasks mt10 --sweep.scenes protocol "
     f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,action,surprisal,"
-    f"predictor,wcd,motion,oracle-progress --sweep.n 8 --sweep.episodes 43 {LEAN}",
+    f"predictor,wcd,oracle-progress --sweep.n 8 --sweep.episodes 43 {LEAN}",
     "reward-free": "--sweep.variants base,random,demo-progress,wcd-progress,coherence "
     f"--sweep.planner.progress_head {REFERENCE_HEAD}",
 }
@@ -60,7 +60,7 @@ FINGERPRINTS = {
     "v2-hard": "5524ea23a05b92f1",
     "v2-easy": "a61ff132d4f61509",
     "protocol-v2": "100fc6a44d8ccc98",
-    "protocol-v2-ablation": "f0019641df8dd522",
+    "protocol-v2-ablation": "838e788806dab84b",
     "reward-free": "c2ea2b14724d5c6e",
 }
 """The fingerprints those command lines gave when the names replaced them: their results folders

@@ -139,8 +139,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         _PROTOCOL_V2,
     ),
     "protocol-v2-ablation": Experiment(
-        "the paper's module ablation, motion and Progress-Oracle-N on the same protocol, 43 "
-        "episodes per task (docs/results/protocol.md)",
+        "the paper's module ablation and Progress-Oracle-N on the same protocol, 43 episodes "
+        "per task (docs/results/protocol.md)",
         dataclasses.replace(
             _PROTOCOL_V2,
             variants=(
@@ -150,7 +150,6 @@ EXPERIMENTS: dict[str, Experiment] = {
                 "surprisal",
                 "predictor",
                 "wcd",
-                "motion",
                 "oracle-progress",
             ),
             episodes=43,
