@@ -148,6 +148,11 @@ class ResultsStore:
     def episodes(self) -> list[dict[str, Any]]:
         return read_lines(self.episodes_path)
 
+    def horizons(self) -> dict[str, Any] | None:
+        """horizons.json (None if the folder has none)."""
+        path = self.root / HORIZONS
+        return json.loads(path.read_text()) if path.exists() else None
+
     def pilot(self) -> list[dict[str, Any]]:
         return read_lines(self.pilot_path)
 

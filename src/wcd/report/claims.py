@@ -20,7 +20,6 @@ hi < 0. A claim whose variants no folder ran reads ``not run``.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,7 +28,7 @@ from typing import Any
 
 from wcd.eval import analysis as A
 from wcd.eval.protocol import PROTOCOL_SCENE
-from wcd.eval.store import HORIZONS, ResultsStore
+from wcd.eval.store import ResultsStore
 from wcd.report.cells import table
 
 Cell = dict[str, Any]
@@ -62,9 +61,7 @@ class ClaimSource:
     @classmethod
     def load(cls, root: str | Path) -> ClaimSource:
         store = ResultsStore(root)
-        hpath = store.root / HORIZONS
-        horizons = json.loads(hpath.read_text()) if hpath.exists() else None
-        return cls(str(root), store.episodes(), horizons)
+        return cls(str(root), store.episodes(), store.horizons())
 
     def ran(self, scene: str, variants: Sequence[str], n: int | None = None) -> bool:
         """Whether the folder holds episodes of every variant in `scene` (at N = `n` for the

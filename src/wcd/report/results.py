@@ -8,14 +8,13 @@ data.to_dict()                          # the layout of report.json
 from __future__ import annotations
 
 import dataclasses
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from wcd.eval import analysis as A
 from wcd.eval import selection as S
-from wcd.eval.store import HORIZONS, ResultsStore
+from wcd.eval.store import ResultsStore
 
 Table = list[dict[str, Any]]
 
@@ -102,8 +101,7 @@ def analyse(root: str | Path) -> ReportData:
     """Every analysis of the results folder `root`."""
     store = ResultsStore(root)
     episodes = store.episodes()
-    hpath = store.root / HORIZONS
-    horizons = json.loads(hpath.read_text()) if hpath.exists() else None
+    horizons = store.horizons()
     # Base's N = 1 is not a candidate count of its own: every other variant's N is
     ns = sorted({e["n"] for e in episodes if e["variant"] != "base"}) or [1]
     n_main = max(ns)
