@@ -48,7 +48,8 @@ def tables(text: str) -> list[str]:
 
 def report_text(args: list[str]) -> str:
     """report.md of ``wcd report RESULTS [--also F ...]``, rendered without drawing figures."""
-    results, also = args[0], args[2:] if args[1:2] == ["--also"] else []
+    # --also takes a comma-separated list, as on the command line
+    results, also = args[0], args[2].split(",") if args[1:2] == ["--also"] else []
     return render(analyse(results), claims=claims_section([results, *also])).text()
 
 
