@@ -34,10 +34,11 @@ if TYPE_CHECKING:
     from wcd.envs import MetaWorldEnv
 
 
-def chunk_geometry(model: WorldActionModel) -> tuple[int, int]:
-    """(stride, K) of a backbone: control steps per latent frame, and latent frames per chunk."""
+def chunk_geometry(model: WorldActionModel) -> tuple[int, int, int]:
+    """(stride, K, per_latent) of a backbone, an `Agent`'s arguments: control steps per latent
+    frame, latent frames per chunk, and real frames per latent frame."""
     spec = model.spec
-    return spec.chunk_length // spec.frames_per_chunk, spec.frames_per_chunk
+    return spec.chunk_length // spec.frames_per_chunk, spec.frames_per_chunk, spec.frames_per_latent
 
 
 def make_env(model: WorldActionModel, task: str, **overrides: Any) -> MetaWorldEnv:
@@ -105,9 +106,7 @@ class PlannerAgent(Agent):
     def __init__(
         self, planner: Planner, *, keep: bool = False, hindsight: HindsightFn | None = None
     ) -> None:
-        super().__init__(
-            *chunk_geometry(planner.model), per_latent=planner.model.spec.frames_per_latent
-        )
+        super().__init__(*chunk_geometry(planner.model))
         self.planner, self.keep, self.hindsight = planner, keep, hindsight
         self.held = HeldFrame(planner.model, self.stride)
         self._decisions: list[DecisionLog] = []
@@ -180,7 +179,7 @@ class BaseAgent(Agent):
     """
 
     def __init__(self, model: WorldActionModel) -> None:
-        super().__init__(*chunk_geometry(model), per_latent=model.spec.frames_per_latent)
+        super().__init__(*chunk_geometry(model))
         self.model = model
         self.held = HeldFrame(model, self.stride)
         self.cache: Cache = None

@@ -29,7 +29,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from wcd_client.keyframes import key_frame_indices
+from wcd_client.keyframes import check_per_latent, key_frame_indices
 
 
 @dataclass
@@ -132,8 +132,7 @@ class Agent:
     def __init__(self, stride: int, frames: int, per_latent: int = 1) -> None:
         if stride < 1 or frames < 1:
             raise ValueError(f"stride and frames must be >= 1, got {stride} and {frames}")
-        if not 1 <= per_latent <= stride:
-            raise ValueError(f"per_latent must be in [1, stride={stride}], got {per_latent}")
+        check_per_latent(per_latent, stride)
         self.stride = stride
         self.frames = frames
         self.per_latent = per_latent
