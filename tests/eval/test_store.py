@@ -69,7 +69,7 @@ def test_groups_and_paired_seeds() -> None:
         SweepConfig(variants=("best",))
 
 
-def test_a_sweep_grows_by_more_variants_and_episodes_only() -> None:
+def test_a_sweep_grows_by_more_variants_candidate_counts_and_episodes_only() -> None:
     from wcd.eval.store import grows
 
     a = SweepConfig(tasks="reach", variants=("base", "wcd"), episodes=4).to_dict()
@@ -80,3 +80,7 @@ def test_a_sweep_grows_by_more_variants_and_episodes_only() -> None:
     assert not grows(a, SweepConfig(tasks="reach", variants=("base", "wcd"), episodes=3).to_dict())
     assert not grows(a, SweepConfig(tasks="push", variants=("base", "wcd"), episodes=4).to_dict())
     assert not grows({}, a) and not grows(a | {"episodes": "x"}, a)
+    two = SweepConfig(tasks="reach", variants=("base", "wcd"), n=(2,), episodes=4).to_dict()
+    assert grows(two, SweepConfig(tasks="reach", variants=("base", "wcd"), n=(4, 2)).to_dict())
+    assert not grows(two, SweepConfig(tasks="reach", variants=("base", "wcd"), n=(4,)).to_dict())
+    assert not grows(dict(two, n=[2, 4]), two)  # fewer candidate counts

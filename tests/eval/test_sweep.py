@@ -320,3 +320,29 @@ def test_a_sweep_grown_by_variants_and_episodes_gives_the_full_sweeps_results(
     assert sweep["grown_from"] == [small.fingerprint()]
     with pytest.raises(ValueError, match="may only grow"):  # and it cannot shrink back
         run_sweep(small, tmp_path, workers=0, progress=False)
+
+
+def test_a_sweep_grown_by_candidate_counts_keeps_its_episodes(
+    checkpoint: str | None, tmp_path: Path
+) -> None:
+    """N-scaling grows one folder: the episodes at the old N stay as they were, and those at
+    the new N are the ones a folder of that N alone gives."""
+    import dataclasses
+
+    from wcd.eval import run_sweep
+
+    two = dataclasses.replace(
+        quick_config(checkpoint, episodes=1), variants=("base", "wcd"), pilot_seeds=0
+    )
+    three = dataclasses.replace(two, n=(3,))
+    run_sweep(two, tmp_path / "grown", workers=0, progress=False)
+    first = _lines(tmp_path / "grown")
+    run_sweep(dataclasses.replace(two, n=(2, 3)), tmp_path / "grown", workers=0, progress=False)
+    run_sweep(three, tmp_path / "three", workers=0, progress=False)
+    grown, alone = _lines(tmp_path / "grown"), _lines(tmp_path / "three")
+    assert {k for k in grown if "|n3|" in k[0]} == {k for k in alone if "|n3|" in k[0]} != set()
+    assert {k: v for k, v in grown.items() if k in first} == first
+    assert all(grown[k] == v for k, v in alone.items())  # Base (N = 1) and WCD at N = 3
+    assert len(grown) == len(first) + 2  # WCD at N = 3 on each of the 2 tasks
+    with pytest.raises(ValueError, match="may only grow"):  # dropping N = 2 is no growth
+        run_sweep(three, tmp_path / "grown", workers=0, progress=False)

@@ -135,7 +135,7 @@ class ResultsStore:
                 raise ValueError(
                     f"{self.root} holds a different sweep (fingerprint {old.get('fingerprint')}, "
                     f"this one {fingerprint}); use another --out or the same options (a sweep "
-                    "may only grow: more variants or more episodes, every other option alike)"
+                    "may only grow: more variants, candidate counts or episodes, every other option alike)"
                 )
             grown = [*old.get("grown_from", []), old.get("fingerprint")]
             write_json(path, {"fingerprint": fingerprint, "config": sweep, "grown_from": grown})
@@ -198,17 +198,19 @@ class ResultsStore:
 
 def grows(old: dict[str, Any], new: dict[str, Any]) -> bool:
     """Whether the sweep config `new` holds all of `old` and more: the same options but for
-    more variants (old's among them) and as many episodes per group or more. The episodes a
-    folder holds stay valid then: a group's first k episodes (seeds, online state) do not
-    depend on the other groups or on how many episodes follow them."""
+    more variants (old's among them), more candidate counts (old's among them) and as many
+    episodes per group or more. The episodes a folder holds stay valid then: a group's first k
+    episodes (seeds, online state) do not depend on the other groups, their variants and N, or
+    on how many episodes follow them."""
     old, new = json.loads(json.dumps(old)), json.loads(json.dumps(new))  # tuples as lists
-    rest = {"variants", "episodes"}
+    rest = {"variants", "n", "episodes"}
     if {k: v for k, v in old.items() if k not in rest} != {
         k: v for k, v in new.items() if k not in rest
     }:
         return False
     try:
         more_variants = set(old["variants"]) <= set(new["variants"])
-        return more_variants and int(new["episodes"]) >= int(old["episodes"])
+        more_counts = {int(n) for n in old["n"]} <= {int(n) for n in new["n"]}
+        return more_variants and more_counts and int(new["episodes"]) >= int(old["episodes"])
     except (KeyError, TypeError, ValueError):
         return False
