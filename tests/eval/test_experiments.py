@@ -44,6 +44,11 @@ REPLACED = {
     "protocol-v2-ablation": f"--sweep.tasks mt10 --sweep.scenes protocol "
     f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,action,surprisal,"
     f"predictor,wcd,oracle-progress --sweep.n 8 --sweep.episodes 43 {LEAN}",
+    "protocol-v2-scaling": f"--sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,wcd --sweep.n 2,4,16 "
+    f"--sweep.episodes 43 {LEAN}",
+    "standard-v2": "--sweep.tasks mt10 --sweep.scenes easy,hard --sweep.variants base,random,wcd "
+    f"--sweep.n 8 --sweep.episodes 50 {LEAN}",
     "reward-free": "--sweep.variants base,random,demo-progress,wcd-progress,coherence "
     f"--sweep.planner.progress_head {REFERENCE_HEAD}",
 }
@@ -61,6 +66,8 @@ FINGERPRINTS = {
     "v2-easy": "a61ff132d4f61509",
     "protocol-v2": "100fc6a44d8ccc98",
     "protocol-v2-ablation": "838e788806dab84b",
+    "protocol-v2-scaling": "1ad28f639711cfe5",
+    "standard-v2": "d42f9e2926306842",
     "reward-free": "c2ea2b14724d5c6e",
 }
 """The fingerprints those command lines gave when the names replaced them: their results folders

@@ -155,6 +155,23 @@ EXPERIMENTS: dict[str, Experiment] = {
             episodes=43,
         ),
     ),
+    "protocol-v2-scaling": Experiment(
+        "N-scaling on the same protocol (the paper's Figure 6): Random-N and WCD at N = 2, 4 "
+        "and 16, 43 episodes per task (docs/results/protocol.md)",
+        dataclasses.replace(_PROTOCOL_V2, n=(2, 4, 16), episodes=43),
+    ),
+    "standard-v2": Experiment(
+        "the paper's no-harm claims on the standard scenes: Base, Random-N and WCD, MT10 Easy and "
+        "Hard, N = 8, 50 episodes per task (docs/results/protocol.md)",
+        _sweep(
+            tasks="mt10",
+            scenes=("easy", "hard"),
+            variants=("base", "random", "wcd"),
+            n=(8,),
+            episodes=50,
+            **_LEAN,
+        ),
+    ),
     "reward-free": Experiment(
         "the reward-free selectors with the default sweep's settings and the shipped head "
         "(evaluation.md)",
