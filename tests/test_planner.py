@@ -502,3 +502,43 @@ def test_the_verifier_picks_the_candidate_it_predicts_most_progress_for(tmp_path
     planner.reset("t", seed=0)
     with pytest.raises(ValueError, match="proprioception"):
         planner.act(Observation(frames=world.initial_frames()))
+
+
+def test_a_predictor_aimed_at_progress_learns_minus_the_heads_gain_on_the_real_frames(tmp_path):
+    from wcd.scores.demo_progress import ProgressHead
+
+    torch.manual_seed(3)
+    head = ProgressHead((4, 1, 1), ("t",), hidden=8)
+    aimed = PredictorConfig(warmup=2, train_steps=3, target="demo-progress")
+    model, cfg = make("predictor", n=4, predictor=aimed)
+    with pytest.raises(ValueError, match="target demo-progress labels the predictor"):
+        Planner(model, cfg)  # no head to label with
+    planner, world = Planner(model, cfg, progress_head=head), LinearWorld(model, seed=1)
+    planner.reset("t", seed=0)
+    decision = planner.act(Observation(frames=world.initial_frames()))
+    for step in range(4):
+        start = head.score(planner.last_real.unsqueeze(0), "t")[0]
+        real = world.execute(torch.as_tensor(decision.actions))
+        record = planner.observe(Observation(frames=real))
+        # the label is minus the gain of each real frame over the last real frame before them
+        labels = planner.state.buffer.targets[step]
+        progress = head.score(model.encode(real), "t")
+        assert labels.tolist() == pytest.approx((start - progress).tolist())
+        assert labels.tolist() != pytest.approx(record.frame_errors)  # not the mismatch
+        decision = planner.act()
+        if decision.record.phase == "post-warm":  # the predictor's lowest: the most progress
+            predicted = decision.record.scores["predictor"]
+            assert decision.record.chosen == int(torch.tensor(predicted).argmin())
+    assert decision.record.phase == "post-warm"
+    # a store whose predictors learn the mismatch cannot serve it, nor its saved states
+    with pytest.raises(ValueError, match="train towards mismatch"):
+        Planner(
+            model, cfg, progress_head=head, store=TaskStateStore(PredictorConfig(), planner.dims)
+        )
+    mismatch = TaskStateStore(PredictorConfig(), planner.dims, directory=tmp_path)
+    mismatch.get("t")
+    mismatch.save()
+    with pytest.raises(ValueError, match="trained towards mismatch"):
+        TaskStateStore(aimed, planner.dims, directory=tmp_path).get("t")
+    with pytest.raises(ValueError, match="label_all_candidates"):
+        PredictorConfig(target="demo-progress", label_all_candidates=True)

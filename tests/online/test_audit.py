@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from wcd.online import FusionWeight, frame_errors
+from wcd.online.audit import progress_labels
 
 
 def test_frame_errors_by_hand():
@@ -52,3 +53,23 @@ def test_lambda_update_rejects_bad_errors(bad):
         FusionWeight().update(bad)
     with pytest.raises(ValueError):
         FusionWeight(base=1.5)
+
+
+def test_progress_labels_are_minus_the_gain_placed_as_the_errors_are():
+    progress = torch.tensor([0.25, 0.75])
+    first = progress_labels(progress, 0.5, frames=3)
+    assert first[:2].tolist() == [0.25, -0.25] and math.isnan(first[2])
+    last = progress_labels(progress, 0.5, frames=3, trailing=True)
+    assert math.isnan(last[0]) and last[1:].tolist() == [0.25, -0.25]
+    # the same frames as the audit's errors
+    errors = frame_errors(torch.zeros(3, 1, 1, 1), torch.ones(2, 1, 1, 1), trailing=True)
+    assert torch.equal(errors.isnan(), last.isnan())
+    for bad, message in [
+        (torch.zeros(4), "1 <= K' <= 3"),
+        (torch.zeros(1, 2), "K'"),
+        (torch.tensor([float("nan")]), "finite"),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            progress_labels(bad, 0.5, frames=3)
+    with pytest.raises(ValueError, match="finite"):
+        progress_labels(progress, float("inf"), frames=3)

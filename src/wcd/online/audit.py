@@ -17,6 +17,12 @@ import torch
 from torch import Tensor
 
 
+def observed_frames(frames: int, real: int, trailing: bool) -> slice:
+    """Which of a chunk's `frames` imagined frames the `real` observed ones stand for: the first
+    ones, or the last ones where the observation is the chunk's trailing frames."""
+    return slice(frames - real, frames) if trailing else slice(0, real)
+
+
 def frame_errors(imagined: Tensor, real: Tensor, trailing: bool = False) -> Tensor:
     """Per-frame MSE between imagined and real latent frames.
 
@@ -43,11 +49,37 @@ def frame_errors(imagined: Tensor, real: Tensor, trailing: bool = False) -> Tens
     if not torch.isfinite(real).all():
         raise ValueError("real latents contain non-finite values")
     errors = torch.full((z.shape[0], k), float("nan"), dtype=torch.float64)
-    kr = real.shape[0]
-    part = slice(k - kr, k) if trailing else slice(0, kr)
+    part = observed_frames(k, real.shape[0], trailing)
     diff = z[:, part].to(torch.float64) - real.to(torch.float64).unsqueeze(0)
     errors[:, part] = diff.pow(2).flatten(2).mean(-1)
     return errors[0] if single else errors
+
+
+def progress_labels(progress: Tensor, start: float, frames: int, trailing: bool = False) -> Tensor:
+    """The labels of a predictor aimed at progress (`PredictorConfig.target` demo-progress):
+    minus each real frame's demonstration progress gain over the last real frame before the
+    chunk, placed as `frame_errors` places errors.
+
+    Args:
+        progress: [K'] the progress head's value of the K' real latent frames.
+        start: its value of the last real frame before the chunk.
+        frames: K, the imagined frames per candidate.
+        trailing: as in `frame_errors`.
+
+    Returns:
+        [K] float64, NaN where no real frame exists.
+    """
+    kr = progress.shape[0] if progress.ndim == 1 else -1
+    if not 1 <= kr <= frames:
+        raise ValueError(
+            f"expected [K'] progress values with 1 <= K' <= {frames}, got {tuple(progress.shape)}"
+        )
+    if not (torch.isfinite(progress).all() and math.isfinite(start)):
+        raise ValueError("progress values must be finite")
+    labels = torch.full((frames,), float("nan"), dtype=torch.float64)
+    part = observed_frames(frames, kr, trailing)
+    labels[part] = float(start) - progress.to(torch.float64)
+    return labels
 
 
 @dataclass

@@ -1,5 +1,11 @@
 """The online error predictor f_psi: planning-time features -> the K backward errors to come.
 
+Its labels are the paper's by default: each imagined frame's error against the real one
+(`PredictorConfig.target` mismatch). Aimed at progress instead (demo-progress), the labels are
+minus the demonstration-progress head's gain on the real frames over the last real frame before
+them (`wcd.online.audit.progress_labels`): the same mechanism, still reward-free, and still
+lower is better.
+
 Two encoders, one per kind of feature (denoising dynamics; latent motion), feed a shared head
 that outputs K per-frame errors. It is trained online by masked MSE on the replay buffer. Inputs
 and targets are standardized with statistics of the buffer at training time; the statistics are
@@ -8,13 +14,18 @@ part of the state, so a saved predictor predicts the same after loading.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Literal
 
 import torch
 from torch import Tensor, nn
 
+from wcd.config import LATER
 from wcd.online.buffer import ReplayBuffer
 from wcd.scores.features import Features
+
+PredictorTarget = Literal["mismatch", "demo-progress"]
+PREDICTOR_TARGETS: tuple[str, ...] = ("mismatch", "demo-progress")
 
 
 @dataclass(frozen=True)
@@ -39,6 +50,12 @@ class PredictorConfig:
     """Also label the candidates that were not executed, with their imagined future's error
     against the one realized future (N labels per step; exact only when candidates' actions
     barely differ). The paper labels the executed candidate alone."""
+    target: PredictorTarget = field(default="mismatch", metadata=LATER)
+    """What the predictor learns to foresee of the executed candidate: mismatch (the paper's:
+    each imagined latent frame's error against the real one) or demo-progress (minus the
+    demonstration-progress head's gain on each real frame over the last real frame before the
+    chunk, so that lower is still better: the paper's mechanism aimed at task progress, known
+    from demonstrations alone; needs the planner's progress_head)."""
 
     def __post_init__(self) -> None:
         for name in ("hidden", "batch_size", "capacity"):
@@ -46,6 +63,15 @@ class PredictorConfig:
                 raise ValueError(f"PredictorConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.train_steps < 0 or self.warmup < 0:
             raise ValueError("PredictorConfig.train_steps and warmup must be >= 0")
+        if self.target not in PREDICTOR_TARGETS:
+            raise ValueError(
+                f"PredictorConfig.target must be one of {', '.join(PREDICTOR_TARGETS)}, "
+                f"got {self.target!r}"
+            )
+        if self.target == "demo-progress" and self.label_all_candidates:
+            # progress is measured on the one realized future: every candidate would get the
+            # executed one's label
+            raise ValueError("label_all_candidates labels by mismatch; target demo-progress cannot")
 
 
 def _mlp(inp: int, hidden: int, out: int) -> nn.Sequential:

@@ -93,7 +93,7 @@ class TaskStateStore:
 
         Raises:
             ValueError: a task name that is empty or longer than `MAX_TASK_NAME_LENGTH`; a file
-                written for other feature sizes or a newer format; a new task beyond
+                written for other feature sizes, a newer format or another predictor target; a new task beyond
                 `max_tasks` in a store without a directory.
         """
         check_task_name(task)
@@ -159,6 +159,12 @@ class TaskStateStore:
         if state.task != task:  # a copied or renamed file: the header decides
             self._move_aside(path, "corrupt", f"{path} holds task {short_task(state.task)}")
             return None
+        if state.config.target != self.config.target:
+            # its buffer holds labels of another kind: training on both would mix them
+            raise ValueError(
+                f"{path}: a predictor trained towards {state.config.target}; this store's "
+                f"predictors train towards {self.config.target} (use another state directory)"
+            )
         return state
 
     def _evict(self, keep: str) -> None:

@@ -130,6 +130,11 @@ def progress_head_for(
             f"selector {config.selector!r} needs a demonstration-progress head: set "
             "progress_head to a file written by `wcd progress-head`"
         )
+    if head is None and config.predictor.target == "demo-progress":
+        raise ValueError(
+            "predictor.target demo-progress labels the predictor with a demonstration-progress "
+            "head: set progress_head to a file written by `wcd progress-head`"
+        )
     return head
 
 

@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 
 from wcd.base.seeds import derive_seed
-from wcd.online.audit import FusionWeight, frame_errors
+from wcd.online.audit import FusionWeight, frame_errors, progress_labels
 from wcd.online.state import TaskState
 from wcd.online.store import TaskStateStore
 from wcd.online.updater import PredictorUpdater, Trained
@@ -72,7 +72,9 @@ class Planner:
         self.progress_head = progress_head_for(model, self.config, progress_head)
         # the head is read when the selector needs it, or for score_all
         self._reads_head = self.progress_head is not None and (
-            self.config.score_all or reads_head(selector_needs(self.selector), "progress")
+            self.config.score_all
+            or reads_head(selector_needs(self.selector), "progress")
+            or self.config.predictor.target == "demo-progress"
         )
         self.verifier = verifier_for(model, self.config)
         if selector_needs(self.selector) & LOOKAHEAD_SCORES and not model.spec.imagines_ahead:
@@ -84,6 +86,11 @@ class Planner:
         if store is not None and store.dims != self.dims:
             raise ValueError(
                 f"the state store expects feature sizes {store.dims}, the backbone gives {self.dims}"
+            )
+        if store is not None and store.config.target != self.config.predictor.target:
+            raise ValueError(
+                f"the state store's predictors train towards {store.config.target}, this "
+                f"planner's towards {self.config.predictor.target}"
             )
         self.store = store or TaskStateStore(
             self.config.predictor, self.dims, seed=self.config.seed
@@ -427,6 +434,9 @@ class Planner:
         assert self.state is not None
         if self.config.predictor.label_all_candidates:
             labelled, labels = pending.features, errors
+        elif self.config.predictor.target == "demo-progress":
+            labelled = pending.features.select(record.chosen)
+            labels = self._progress_labels(latents.detach(), video.shape[1], trailing)
         else:
             labelled, labels = pending.features.select(record.chosen), mine.unsqueeze(0)
 
@@ -442,6 +452,14 @@ class Planner:
         record.backward_error = b
         record.next_lam = next_lam
         return record
+
+    def _progress_labels(self, real: Tensor, frames: int, trailing: bool) -> Tensor:
+        """[1, K] the labels of a predictor aimed at progress: minus the demonstration-progress
+        gain of the real frames [K', C, H, W] over the last real frame before the chunk."""
+        assert self.progress_head is not None and self._last_real is not None and self.task
+        head = self.progress_head
+        start = float(head.score(self._last_real.unsqueeze(0), self.task)[0])
+        return progress_labels(head.score(real, self.task), start, frames, trailing).unsqueeze(0)
 
     def settle(self) -> None:
         """Wait for the predictor's trainings in the background (a deferred update), so that the
