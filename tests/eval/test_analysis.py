@@ -264,3 +264,22 @@ def test_headroom_and_capture_are_paired_over_the_episodes_all_variants_ran() ->
     assert set(h["capture"]) == {"random", "wcd"}
     # without the oracle there is no headroom to speak of
     assert A.headroom([e for e in lines if e["variant"] != "oracle-progress"], "hard", 4) is None
+
+
+def test_n_scaling_gives_each_variants_rate_and_paired_gain_at_every_n() -> None:
+    # the first k seeds of 10 succeed: Base 3; Random-N 3 at both N; WCD 4 at N = 2, 8 at N = 4
+    ks = {("base", 1): 3, ("random", 2): 3, ("random", 4): 3, ("wcd", 2): 4, ("wcd", 4): 8}
+    lines = [
+        {"task": "a", "scene": "hard", "variant": v, "n": n, "seed": seed, "success": seed < k}
+        for (v, n), k in ks.items()
+        for seed in range(10)
+    ]
+    points = A.n_scaling(lines, "hard")
+    assert [p["N"] for p in points["wcd"]] == [1, 2, 4]  # N = 1 is Base
+    assert [p["rate"] for p in points["wcd"]] == pytest.approx([0.3, 0.4, 0.8])
+    gains = A.n_scaling_differences(lines, "hard")
+    assert list(gains) == ["random", "wcd"] and sorted(gains["wcd"]) == [2, 4]
+    assert gains["random"][4]["diff"] == pytest.approx(0.0)
+    assert gains["wcd"][2]["diff"] == pytest.approx(0.1) and gains["wcd"][4]["diff"] == 0.5
+    assert gains["wcd"][4]["n"] == 10 and gains["wcd"][4]["lo"] > 0  # 5 won, none lost
+    assert A.n_scaling_differences(lines, "easy") == {}

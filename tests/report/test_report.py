@@ -122,16 +122,14 @@ def test_report_parts_agree(results: Path) -> None:  # noqa: F811
     assert data_json["n_main"] == 4 and "4" in data_json["scenes"]["hard"]["success"]
 
 
-def test_the_report_states_headroom_and_capture(tmp_path: Path) -> None:
+def _first_k_succeed(root: Path, ks: dict[tuple[str, int], int]) -> None:
+    """Episode lines of task "a" on 10 seeds, where the first k seeds of (variant, N) succeed."""
     from wcd.eval.store import append_line
-    from wcd.report import build_report
 
-    ks = {"base": 2, "random": 3, "oracle-progress": 7, "wcd": 5}
-    for v, k in ks.items():
-        n = 1 if v == "base" else 4
+    for (v, n), k in ks.items():
         for seed in range(10):
             append_line(
-                tmp_path / "episodes.jsonl",
+                root / "episodes.jsonl",
                 {
                     "kind": "episode",
                     "group": f"a|hard|{v}|n{n}|g0",
@@ -148,9 +146,33 @@ def test_the_report_states_headroom_and_capture(tmp_path: Path) -> None:
                     "decisions": [],
                 },
             )
+
+
+def test_the_report_states_headroom_and_capture(tmp_path: Path) -> None:
+    from wcd.report import build_report
+
+    ks = {"base": 2, "random": 3, "oracle-progress": 7, "wcd": 5}
+    _first_k_succeed(tmp_path, {(v, 1 if v == "base" else 4): k for v, k in ks.items()})
     path = build_report(tmp_path)
     text = path.read_text()
     assert "Headroom of best-of-4: Progress-Oracle-N minus Base = +50.0 [" in text
     assert "| WCD | 50 % |" in text  # (0.5 - 0.3) / (0.7 - 0.3)
     data = json.loads((path.parent / "report.json").read_text())
     assert data["scenes"]["hard"]["headroom"]["capture"]["wcd"]["capture"] == pytest.approx(0.5)
+
+
+def test_the_report_states_the_n_scaling_gains_over_base(tmp_path: Path) -> None:
+    from wcd.report import build_report
+
+    # Base 3 of 10, WCD 4 at N = 2 and 8 at N = 4, Random-N 3
+    ks = {("base", 1): 3, ("random", 2): 3, ("random", 4): 3, ("wcd", 2): 4, ("wcd", 4): 8}
+    _first_k_succeed(tmp_path, ks)
+    path = build_report(tmp_path)
+    text = path.read_text()
+    scaling = text[text.index("### N-scaling") :]
+    assert "| WCD | 30.0 [" in scaling and "| 80.0 [" in scaling  # rates, N = 1 being Base
+    gains = scaling[scaling.index("Paired differences against Base, by N:") :]
+    assert "| variant | N=2 | N=4 |" in gains
+    assert "| Random-N | +0.0 [" in gains and "| WCD | +10.0 [" in gains and "+50.0 [" in gains
+    data = json.loads((path.parent / "report.json").read_text())
+    assert data["scenes"]["hard"]["n_scaling_vs_base"]["wcd"]["4"]["diff"] == pytest.approx(0.5)

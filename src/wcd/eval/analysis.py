@@ -208,6 +208,20 @@ def n_scaling(episodes: list[Episode], scene: str) -> dict[str, list[dict[str, A
     return out
 
 
+def n_scaling_differences(
+    episodes: list[Episode], scene: str, reference: str = "base"
+) -> dict[str, dict[int, dict[str, Any]]]:
+    """Each variant minus `reference` at every N it ran, paired by episode seed (the gain the
+    paper's Figure 6 plots): variant -> N -> the overall cell of `paired_differences`."""
+    counts = sorted({e["n"] for e in episodes if e["scene"] == scene and e["variant"] != "base"})
+    out: dict[str, dict[int, dict[str, Any]]] = {}
+    for n in counts:
+        for row in paired_differences(episodes, None, scene, n, reference):
+            if row["variant"] != "base":
+                out.setdefault(row["variant"], {})[n] = row["cells"]["overall"]
+    return {v: out[v] for v in variant_order(out)}
+
+
 # ------------------------------------------------------------------------------------ latency
 
 

@@ -33,6 +33,8 @@ class SceneResults:
     """task -> variant -> rate at the main N."""
     n_scaling: dict[str, Table]
     """variant -> success against N."""
+    n_scaling_vs_base: dict[str, dict[int, dict[str, Any]]]
+    """variant -> N -> its paired difference against Base (`analysis.n_scaling_differences`)."""
     headroom: dict[str, Any] | None = None
     """Progress-Oracle-N minus Base, and each variant's capture of it (`analysis.headroom`);
     None unless Base, Random-N and the progress oracle ran."""
@@ -93,6 +95,7 @@ def _scene(
         vs_random=A.paired_differences(episodes, horizons, scene, n_main, "random"),
         per_task=A.task_table(episodes, scene, n_main),
         n_scaling=A.n_scaling(episodes, scene),
+        n_scaling_vs_base=A.n_scaling_differences(episodes, scene),
         headroom=A.headroom(episodes, scene, n_main),
     )
 

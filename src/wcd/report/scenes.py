@@ -110,5 +110,15 @@ def _n_scaling(scene: str, sd: SceneResults) -> Part:
             for v, pts in sd.n_scaling.items()
         ],
     )
+    if sd.n_scaling_vs_base:
+        counts = sorted({n for cells in sd.n_scaling_vs_base.values() for n in cells})
+        part.lines += ["", "Paired differences against Base, by N:", ""]
+        part.lines += table(
+            ["variant", *(f"N={n}" for n in counts)],
+            [
+                [label(v), *(diff_cell(cells[n]) if n in cells else "-" for n in counts)]
+                for v, cells in sd.n_scaling_vs_base.items()
+            ],
+        )
     part.lines += ["", link, ""]
     return part
