@@ -12,6 +12,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from wcd.eval.config import SweepConfig
+from wcd.online import PredictorConfig
 from wcd.planner import PlannerConfig
 
 REFERENCE_HEAD = "src/wcd/wam/tiny/reference/progress_head.safetensors"
@@ -159,6 +160,19 @@ EXPERIMENTS: dict[str, Experiment] = {
         "N-scaling on the same protocol (the paper's Figure 6): Random-N and WCD at N = 2, 4 "
         "and 16, 43 episodes per task (docs/results/protocol.md)",
         dataclasses.replace(_PROTOCOL_V2, n=(2, 4, 16), episodes=43),
+    ),
+    "protocol-v2-progress-predictor": Experiment(
+        "the online predictor aimed at progress (predictor.target demo-progress, the shipped "
+        "head) on the same protocol: Predictor-only and WCD, 43 episodes per task "
+        "(docs/results/protocol.md)",
+        dataclasses.replace(
+            _PROTOCOL_V2,
+            variants=("base", "random", "predictor", "wcd"),
+            episodes=43,
+            planner=PlannerConfig(
+                progress_head=REFERENCE_HEAD, predictor=PredictorConfig(target="demo-progress")
+            ),
+        ),
     ),
     "standard-v2": Experiment(
         "the paper's no-harm claims on the standard scenes: Base, Random-N and WCD, MT10 Easy and "
