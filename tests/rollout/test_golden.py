@@ -8,7 +8,8 @@ recorded on the shipped reference TinyWAM v2 (its weights' sha256 is `RECORDED_O
 lines recorded at commit f019312 on TinyWAM v1, before the loops became one, were reproduced
 exactly by the one loop until v1 was replaced. Each is run again here and compared with its
 recorded line, timings aside: every choice, step count, success and every other integer, boolean
-and string exactly, and the floats within `FLOAT_TOLERANCE` (below: why that much, and no more).
+and string exactly, and the floats within a tolerance that grows with the decision
+(`float_tolerance`, below: why that much, and no more).
 Fields added to the lines since the recording are not compared. A change that is meant to change
 episodes re-records the file:
 
@@ -39,20 +40,36 @@ GOLDEN = Path(__file__).with_name("golden_v2.jsonl")
 RECORDED_ON = "d7d7751f15bb83c7dd2ed8b1c878cadb0b8dd7358e425f42b9f96a4e8de68e9f"
 """sha256 of the reference weights the recording was made with."""
 UNTIMED = ("timings", "seconds", "pid", "round_trip_ms")
-FLOAT_TOLERANCE = 1e-2
-"""How far a recorded float may move, as a share of the largest magnitude of the list it is in
-(a score over the N candidates, a frame error over the K frames; a lone float: of itself).
+FIRST_TOLERANCE = 1e-3
+"""How far a recorded float may move at an episode's first decision (and outside decisions), as a
+share of the largest magnitude of the list it is in (a score over the N candidates, a frame error
+over the K frames; a lone float: of itself)."""
+GROWTH, MOST_TOLERANCE = 2.0, 0.2
+"""The tolerance doubles with every decision of an episode, up to `MOST_TOLERANCE`
+(`float_tolerance`).
 
 The recording machine's float32 kernels are not another CPU's: vector width, fused
 multiply-adds and summation order differ in the last bits, and the torch and numpy builds a
-release brings differ again. The online predictor trains on those labels, so a difference grows
-with the steps of an episode: on an AMD EPYC against the recording's Intel Xeon, a frame error
-differed by 1e-6 of itself at the first decision and a fused score by 1.3e-3 of the scores'
-scale by decision 8, with every choice, step and success identical. 1e-2 leaves a margin of
-about 8 over that. A change to what a score computes (another formula, a sign, a seed, a
-normalisation) moves it by much more than 1 % of its scale, and nearly always moves a choice,
-which is compared exactly. Scaled by the list, not by each value: a z-score near 0 moves by the
-same absolute amount as its neighbours."""
+release brings differ again. The simulator's contacts and the online predictor, which trains on
+the labels, amplify a difference with every chunk. Measured on an AMD EPYC with AVX-512 against
+the recording's Intel Xeon, the largest move as a share of its list's scale was 8e-5 at the
+first decision, 2.2e-4 at the third, 3.8e-3 at the sixth and 4.2e-2 at the eleventh, with
+every choice, step and success identical (an earlier AMD EPYC: 1.3e-3 by the ninth). 1e-3
+doubling gives margins of 12 or more over the first decisions, where a change to what a score
+computes (another formula, a sign, a seed, a normalisation) shows at once by far more than
+0.1 % of its scale; late in an episode the floats are checked loosely and the choices, which
+such a change nearly always moves, exactly. Scaled by the list, not by each value: a z-score
+near 0 moves by the same absolute amount as its neighbours."""
+STEPPED = ("decisions", "records")
+"""The keys whose lists are an episode's decisions, in order."""
+
+
+def float_tolerance(step: int | None) -> float:
+    """The tolerance of a float at decision `step` of an episode (None: outside decisions)."""
+    if step is None:
+        return FIRST_TOLERANCE
+    return min(MOST_TOLERANCE, FIRST_TOLERANCE * GROWTH**step)
+
 
 pytestmark = pytest.mark.skipif(
     not (REFERENCE_DIR / "model.safetensors").exists(), reason="needs the reference TinyWAM"
@@ -71,19 +88,29 @@ def _finite_float(x: Any) -> bool:
     return isinstance(x, float) and math.isfinite(x)
 
 
-def assert_same(got: Any, want: Any, where: str = "", scale: float = 0.0) -> None:
-    """`got` is `want`: integers, booleans and strings exactly, floats within `FLOAT_TOLERANCE`
-    of `scale` (the largest magnitude in their list) or of themselves."""
+def assert_same(
+    got: Any, want: Any, where: str = "", scale: float = 0.0, step: int | None = None
+) -> None:
+    """`got` is `want`: integers, booleans and strings exactly, floats within
+    `float_tolerance(step)` of `scale` (the largest magnitude in their list) or of themselves,
+    `step` being the decision they belong to."""
     if isinstance(want, dict):
         # keys the recording lacks are fields added since; every recorded key must be there
         assert isinstance(got, dict) and set(want) <= set(got), f"{where}: keys missing"
         for k in want:
-            assert_same(got[k], want[k], f"{where}.{k}")
+            if k in STEPPED and isinstance(want[k], list):
+                assert isinstance(got[k], list) and len(got[k]) == len(want[k]), (
+                    f"{where}.{k}: lengths differ"
+                )
+                for i, (g, w) in enumerate(zip(got[k], want[k], strict=True)):
+                    assert_same(g, w, f"{where}.{k}[{i}]", step=i)
+            else:
+                assert_same(got[k], want[k], f"{where}.{k}", step=step)
     elif isinstance(want, list):
         assert isinstance(got, list) and len(got) == len(want), f"{where}: lengths differ"
         scale = max((abs(w) for w in want if _finite_float(w)), default=0.0)
         for i, (g, w) in enumerate(zip(got, want, strict=True)):
-            assert_same(g, w, f"{where}[{i}]", scale)
+            assert_same(g, w, f"{where}[{i}]", scale, step)
     elif isinstance(want, float):
         assert isinstance(got, int | float) and not isinstance(got, bool), (
             f"{where}: {got!r} is not a number"
@@ -91,7 +118,7 @@ def assert_same(got: Any, want: Any, where: str = "", scale: float = 0.0) -> Non
         if math.isnan(want) or math.isinf(want):
             assert got == want or (math.isnan(got) and math.isnan(want)), f"{where}: {got!r}"
             return
-        allowed = FLOAT_TOLERANCE * max(scale, abs(want)) + 1e-12
+        allowed = float_tolerance(step) * max(scale, abs(want)) + 1e-12
         assert abs(got - want) <= allowed, f"{where}: {got!r} != {want!r} (allowed {allowed:.3g})"
     else:
         assert got == want and type(got) is type(want), f"{where}: {got!r} != {want!r}"
@@ -205,11 +232,23 @@ def test_the_comparison_is_exact_on_choices_and_scaled_on_floats() -> None:
         {**want, "chosen": 2},
         {**want, "success": False},
         {**want, "chosen": 3.0},
-        {**want, "scores": {"fused": [1.2, -0.8, 0.05, -0.4]}},  # 4 % of the scale
+        {**want, "scores": {"fused": [1.2, -0.8, 0.0034, -0.4]}},  # 0.25 % of the scale
         {**want, "scores": {"fused": [1.2, -0.8, 0.0004]}},
     ):
         with pytest.raises(AssertionError):
             assert_same(wrong, want)
+    # along an episode the floats may drift further, the choices not at all
+    episode = {"decisions": [want] * 12}
+    late = {"decisions": [want] * 11 + [{**want, "scores": {"fused": [1.2, -0.8, 0.05, -0.4]}}]}
+    assert_same(late, episode)  # 4 % of the scale at the twelfth decision
+    for wrong in (
+        {"decisions": [{**want, "scores": {"fused": [1.2, -0.8, 0.05, -0.4]}}] + [want] * 11},
+        {"decisions": [want] * 11 + [{**want, "scores": {"fused": [1.2, -0.8, 0.3, -0.4]}}]},
+        {"decisions": [want] * 11 + [{**want, "chosen": 2}]},
+        {"decisions": [want] * 11},
+    ):
+        with pytest.raises(AssertionError):
+            assert_same(wrong, episode)
 
 
 @pytest.mark.integration
