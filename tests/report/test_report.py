@@ -157,6 +157,7 @@ def test_the_report_states_headroom_and_capture(tmp_path: Path) -> None:
     text = path.read_text()
     assert "Headroom of best-of-4: Progress-Oracle-N minus Base = +50.0 [" in text
     assert "| WCD | 50 % |" in text  # (0.5 - 0.3) / (0.7 - 0.3)
+    assert "against Base, by N" not in text  # one N: the paired table above says it all
     data = json.loads((path.parent / "report.json").read_text())
     assert data["scenes"]["hard"]["headroom"]["capture"]["wcd"]["capture"] == pytest.approx(0.5)
 

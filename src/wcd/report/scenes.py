@@ -110,8 +110,8 @@ def _n_scaling(scene: str, sd: SceneResults) -> Part:
             for v, pts in sd.n_scaling.items()
         ],
     )
-    if sd.n_scaling_vs_base:
-        counts = sorted({n for cells in sd.n_scaling_vs_base.values() for n in cells})
+    counts = sorted({n for cells in sd.n_scaling_vs_base.values() for n in cells})
+    if len(counts) > 1:  # at one N it is the table of paired differences against Base
         part.lines += ["", "Paired differences against Base, by N:", ""]
         part.lines += table(
             ["variant", *(f"N={n}" for n in counts)],
