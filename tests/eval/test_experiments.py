@@ -51,6 +51,10 @@ REPLACED = {
     f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,predictor,wcd "
     f"--sweep.n 8 --sweep.episodes 43 {LEAN} --sweep.planner.progress_head {REFERENCE_HEAD} "
     "--sweep.planner.predictor.target demo-progress",
+    "protocol-v2-progress-confirm": f"--sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,wcd --sweep.n 8 "
+    f"--sweep.episodes 100 --sweep.seed 1 {LEAN} --sweep.planner.progress_head {REFERENCE_HEAD} "
+    "--sweep.planner.predictor.target demo-progress",
     "standard-v2": "--sweep.tasks mt10 --sweep.scenes easy,hard --sweep.variants base,random,wcd "
     f"--sweep.n 8 --sweep.episodes 50 {LEAN}",
     "reward-free": "--sweep.variants base,random,demo-progress,wcd-progress,coherence "
@@ -72,6 +76,7 @@ FINGERPRINTS = {
     "protocol-v2-ablation": "838e788806dab84b",
     "protocol-v2-scaling": "1ad28f639711cfe5",
     "protocol-v2-progress-predictor": "4e58ad4575608350",
+    "protocol-v2-progress-confirm": "f2a56a745864e765",
     "standard-v2": "d42f9e2926306842",
     "reward-free": "c2ea2b14724d5c6e",
 }

@@ -77,6 +77,15 @@ _PROTOCOL_V2 = _sweep(
     **_LEAN,
 )
 
+_PROGRESS_PREDICTOR = dataclasses.replace(
+    _PROTOCOL_V2,
+    variants=("base", "random", "predictor", "wcd"),
+    episodes=43,
+    planner=PlannerConfig(
+        progress_head=REFERENCE_HEAD, predictor=PredictorConfig(target="demo-progress")
+    ),
+)
+
 EXPERIMENTS: dict[str, Experiment] = {
     "mt10-hard": Experiment(
         "v1's main sweep: MT10 Hard, every default variant, N = 8, 20 episodes (results/sweeps.md)",
@@ -165,13 +174,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         "the online predictor aimed at progress (predictor.target demo-progress, the shipped "
         "head) on the same protocol: Predictor-only and WCD, 43 episodes per task "
         "(docs/results/protocol.md)",
+        _PROGRESS_PREDICTOR,
+    ),
+    "protocol-v2-progress-confirm": Experiment(
+        "the confirmation of WCD with the predictor aimed at progress, on fresh seeds (sweep "
+        "seed 1): Base, Random-N and WCD, 100 episodes per task (docs/results/selection.md)",
         dataclasses.replace(
-            _PROTOCOL_V2,
-            variants=("base", "random", "predictor", "wcd"),
-            episodes=43,
-            planner=PlannerConfig(
-                progress_head=REFERENCE_HEAD, predictor=PredictorConfig(target="demo-progress")
-            ),
+            _PROGRESS_PREDICTOR, variants=("base", "random", "wcd"), episodes=100, seed=1
         ),
     ),
     "standard-v2": Experiment(
