@@ -15,16 +15,25 @@ from wcd.testbed.config import TestbedConfig
 pytest.importorskip("wcd.envs")  # chooses the headless GL backend before mujoco loads
 
 
+def _drop_later_fields(config: object, stored: dict) -> None:
+    """Delete from `stored` (the dict of `config`) every field marked `LATER`, in nested
+    configs too."""
+    for f in dataclasses.fields(config):  # type: ignore[arg-type]
+        value = getattr(config, f.name)
+        if f.metadata.get("later"):
+            del stored[f.name]
+        elif dataclasses.is_dataclass(value):
+            _drop_later_fields(value, stored[f.name])
+
+
 def test_a_testbed_stored_before_the_new_planner_settings_still_resumes(tmp_path) -> None:
     root = write_testbed(tmp_path)  # every group is there: a build has nothing left to run
     config = TestbedConfig(tasks="reach", scenes=("hard",), n=3)
     old = config.to_dict()
-    # what testbed.json held before the settings added since existed
-    for cls, part in ((PlannerConfig, old["planner"]), (TestbedConfig, old)):
-        for f in dataclasses.fields(cls):
-            if f.metadata.get("later"):
-                del part[f.name]
+    # what testbed.json held before the settings added since existed, at every level
+    _drop_later_fields(config, old)
     assert "progress_head" not in old["planner"] and "outcome" not in old
+    assert "target" not in old["planner"]["predictor"]
     (root / CONFIG).write_text(json.dumps(old))
     assert build_testbed(config, root, progress=False)["built"] == {}
     changed = dataclasses.replace(config, planner=PlannerConfig(coherence_actions=3))
