@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from wcd.online import FusionWeight, frame_errors
-from wcd.online.audit import progress_labels
+from wcd.online.labels import progress_labels
 
 
 def test_frame_errors_by_hand():

@@ -55,33 +55,6 @@ def frame_errors(imagined: Tensor, real: Tensor, trailing: bool = False) -> Tens
     return errors[0] if single else errors
 
 
-def progress_labels(progress: Tensor, start: float, frames: int, trailing: bool = False) -> Tensor:
-    """The labels of a predictor aimed at progress (`PredictorConfig.target` demo-progress):
-    minus each real frame's demonstration progress gain over the last real frame before the
-    chunk, placed as `frame_errors` places errors.
-
-    Args:
-        progress: [K'] the progress head's value of the K' real latent frames.
-        start: its value of the last real frame before the chunk.
-        frames: K, the imagined frames per candidate.
-        trailing: as in `frame_errors`.
-
-    Returns:
-        [K] float64, NaN where no real frame exists.
-    """
-    kr = progress.shape[0] if progress.ndim == 1 else -1
-    if not 1 <= kr <= frames:
-        raise ValueError(
-            f"expected [K'] progress values with 1 <= K' <= {frames}, got {tuple(progress.shape)}"
-        )
-    if not (torch.isfinite(progress).all() and math.isfinite(start)):
-        raise ValueError("progress values must be finite")
-    labels = torch.full((frames,), float("nan"), dtype=torch.float64)
-    part = observed_frames(frames, kr, trailing)
-    labels[part] = float(start) - progress.to(torch.float64)
-    return labels
-
-
 @dataclass
 class FusionWeight:
     """The episode-local fusion weight lambda and the backward errors it is driven by."""

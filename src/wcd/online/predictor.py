@@ -3,7 +3,7 @@
 Its labels are the paper's by default: each imagined frame's error against the real one
 (`PredictorConfig.target` mismatch). Aimed at progress instead (demo-progress), the labels are
 minus the demonstration-progress head's gain on the real frames over the last real frame before
-them (`wcd.online.audit.progress_labels`): the same mechanism, still reward-free, and still
+them (`wcd.online.labels`): the same mechanism, still reward-free, and still
 lower is better.
 
 Two encoders, one per kind of feature (denoising dynamics; latent motion), feed a shared head

@@ -12,7 +12,8 @@ import torch
 from torch import Tensor
 
 from wcd.base.seeds import derive_seed
-from wcd.online.audit import FusionWeight, frame_errors, progress_labels
+from wcd.online.audit import FusionWeight, frame_errors
+from wcd.online.labels import step_labels
 from wcd.online.state import TaskState
 from wcd.online.store import TaskStateStore
 from wcd.online.updater import PredictorUpdater, Trained
@@ -432,15 +433,13 @@ class Planner:
         timings["audit"] = time.perf_counter() - t0
 
         assert self.state is not None
-        if self.config.predictor.label_all_candidates:
-            labelled, labels = pending.features, errors
-        elif self.config.predictor.target == "demo-progress":
-            labelled = pending.features.select(record.chosen)
-            labels = self._progress_labels(latents.detach(), video.shape[1], trailing)
-        else:
-            labelled, labels = pending.features.select(record.chosen), mine.unsqueeze(0)
-
         if self.config.train_predictor:  # inline: trained here; deferred: after the next act
+            progress = None
+            if self.progress_head is not None and self._last_real is not None:
+                progress = (self.progress_head, self.state.task, self._last_real, latents.detach())
+            labelled, labels = step_labels(
+                self.config.predictor, pending.features, errors, record.chosen, progress, trailing
+            )
             self._training.append((record, self._updater.label(self.state, labelled, labels)))
             self._collect()
 
@@ -452,14 +451,6 @@ class Planner:
         record.backward_error = b
         record.next_lam = next_lam
         return record
-
-    def _progress_labels(self, real: Tensor, frames: int, trailing: bool) -> Tensor:
-        """[1, K] the labels of a predictor aimed at progress: minus the demonstration-progress
-        gain of the real frames [K', C, H, W] over the last real frame before the chunk."""
-        assert self.progress_head is not None and self._last_real is not None and self.task
-        head = self.progress_head
-        start = float(head.score(self._last_real.unsqueeze(0), self.task)[0])
-        return progress_labels(head.score(real, self.task), start, frames, trailing).unsqueeze(0)
 
     def settle(self) -> None:
         """Wait for the predictor's trainings in the background (a deferred update), so that the
