@@ -166,6 +166,14 @@ def _lost_worker_errors(ray: Any) -> tuple[type[BaseException], ...]:
     return tuple(getattr(exc, n) for n in names if hasattr(exc, n))
 
 
+def driver_node_ip(address: str) -> str | None:
+    """The node address of a driver joining the Ray cluster at `address`: 127.0.0.1 for a
+    cluster on the loopback address (host:port, with or without ray://), else None (Ray's
+    choice: the interface the cluster reaches this machine by)."""
+    host = address.removeprefix("ray://").rsplit(":", 1)[0].strip("[]")
+    return "127.0.0.1" if host in ("localhost", "::1") or host.startswith("127.") else None
+
+
 def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None) -> None:
     """One Ray actor per group (at most `workers` alive at once), results in completion order."""
     sweep, groups, pilots, root = work.sweep, work.groups, work.pilots, work.root
@@ -177,7 +185,9 @@ def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None
     d = sweep.to_dict()
     if not ray.is_initialized():
         if address:
-            ray.init(address=address)  # "auto", or the head node's host:port (docs/install.md)
+            # "auto", or the head node's host:port (docs/install.md); a cluster on the loopback
+            # address gets a driver on it too, not on the machine's outward interface
+            ray.init(address=address, _node_ip_address=driver_node_ip(address))
         else:
             # "local": a Ray of this sweep's own, even where another cluster runs on this machine
             # (plain ray.init() would join the one last started here), reachable from this
