@@ -137,8 +137,30 @@ def report_success(results: list[dict]) -> None:
             f"mean over tasks, {scene}: {np.mean(means[scene]):.1%} "
             f"(pooled {k}/{n}, Wilson 95 % [{lo:.3f}, {hi:.3f}])"
         )
+    if len(tasks) > 10:  # past MT10: also by MT50 difficulty group
+        report_groups(results)
     lat = [r["sampling_seconds"] for r in results]
     print(f"mean sampling time per decision step (N = 1): {np.mean(lat):.3f} s")
+
+
+def report_groups(results: list[dict]) -> None:
+    """Success by MT50 difficulty group (LeRobot's easy / medium / hard / very hard split), per
+    scene: the group's pooled rate with its 95 % Wilson interval and how many of its tasks ran."""
+    from wcd.base.stats import wilson
+    from wcd.envs.tasks import DIFFICULTY_GROUPS, difficulty
+
+    print(f"\n{'difficulty group':<24} {'easy':>26} {'hard':>26}")
+    for group, members in DIFFICULTY_GROUPS.items():
+        cells = []
+        for scene in ("easy", "hard"):
+            sel = [r for r in results if r["scene"] == scene and difficulty(r["task"]) == group]
+            k, n = sum(r["success"] for r in sel), len(sel)
+            ran = len({r["task"] for r in sel})
+            lo, hi = wilson(k, n)
+            cells.append(
+                f"{k / max(n, 1):>5.1%} [{lo:.3f}, {hi:.3f}] {ran}/{len(members)}" if n else "-"
+            )
+        print(f"{group:<24} {cells[0]:>26} {cells[1]:>26}")
 
 
 def report_paired(results: list[dict], baseline: list[dict]) -> None:

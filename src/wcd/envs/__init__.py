@@ -13,8 +13,8 @@ environment), ``render_mode`` is None unless ``render_mode="rgb_array"`` is aske
 ``observation_names="lerobot"`` names the observation ``pixels``/``agent_pos`` as LeRobot does.
 
 Public API: `MetaWorldEnv`, `EnvConfig`, `HardSceneConfig`, `Snapshot`, `ChunkResult`,
-`execute_chunk`, the task sets `MT10` and `MT50`, `resolve_tasks`,
-`instruction`, `make_expert`.
+`execute_chunk`, the task sets `MT10` and `MT50` (and MT50's `DIFFICULTY_GROUPS`,
+`difficulty`), `resolve_tasks`, `instruction`, `make_expert`.
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from wcd.envs.experts import make_expert  # noqa: E402
 from wcd.envs.metaworld import CAMERAS, OBSERVATION_NAMES, EnvConfig, MetaWorldEnv  # noqa: E402
 from wcd.envs.randomize import HardSceneConfig  # noqa: E402
 from wcd.envs.tasks import (  # noqa: E402
+    DIFFICULTY_GROUPS,
     GOAL_MARKER_TASKS,
     INSTRUCTIONS,
     MT10,
@@ -38,12 +39,14 @@ from wcd.envs.tasks import (  # noqa: E402
     TASK_SETS,
     UnknownTaskError,
     canonical_task,
+    difficulty,
     instruction,
     resolve_tasks,
 )
 
 __all__ = [
     "CAMERAS",
+    "DIFFICULTY_GROUPS",
     "GOAL_MARKER_TASKS",
     "INSTRUCTIONS",
     "MT10",
@@ -58,6 +61,7 @@ __all__ = [
     "Snapshot",
     "UnknownTaskError",
     "canonical_task",
+    "difficulty",
     "env_id",
     "execute_chunk",
     "instruction",

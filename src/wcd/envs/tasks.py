@@ -95,7 +95,62 @@ GOAL_MARKER_TASKS: frozenset[str] = frozenset(
     }
 )
 
-TASK_SETS: dict[str, tuple[str, ...]] = {"mt10": MT10, "mt50": MT50}
+# MT50's four difficulty groups as LeRobot's Meta-World evaluation reports them (easy 28,
+# medium 11, hard 6, very hard 5 tasks), so that rates compare with its per-group rows
+DIFFICULTY_GROUPS: dict[str, tuple[str, ...]] = {
+    "easy": (
+        "button-press",
+        "button-press-topdown",
+        "button-press-topdown-wall",
+        "button-press-wall",
+        "coffee-button",
+        "dial-turn",
+        "door-close",
+        "door-lock",
+        "door-open",
+        "door-unlock",
+        "drawer-close",
+        "drawer-open",
+        "faucet-close",
+        "faucet-open",
+        "handle-press",
+        "handle-press-side",
+        "handle-pull",
+        "handle-pull-side",
+        "lever-pull",
+        "plate-slide",
+        "plate-slide-back",
+        "plate-slide-back-side",
+        "plate-slide-side",
+        "reach",
+        "reach-wall",
+        "window-close",
+        "window-open",
+        "peg-unplug-side",
+    ),
+    "medium": (
+        "basketball",
+        "bin-picking",
+        "box-close",
+        "coffee-pull",
+        "coffee-push",
+        "hammer",
+        "peg-insert-side",
+        "push-wall",
+        "soccer",
+        "sweep",
+        "sweep-into",
+    ),
+    "hard": ("assembly", "hand-insert", "pick-out-of-hole", "pick-place", "push", "push-back"),
+    "very-hard": ("shelf-place", "disassemble", "stick-pull", "stick-push", "pick-place-wall"),
+}
+
+TASK_SETS: dict[str, tuple[str, ...]] = {
+    "mt10": MT10,
+    "mt50": MT50,
+    # "mt50-easy" ... "mt50-very-hard": the difficulty groups (plain "easy" and "hard" are scenes)
+    **{f"mt50-{group}": tasks for group, tasks in DIFFICULTY_GROUPS.items()},
+}
 
 
 class UnknownTaskError(ValueError):
@@ -125,6 +180,12 @@ def resolve_tasks(spec: str) -> tuple[str, ...]:
     if not out:
         raise UnknownTaskError(f"no tasks in {spec!r}")
     return tuple(out)
+
+
+def difficulty(task: str) -> str:
+    """The MT50 difficulty group of `task`: ``easy``, ``medium``, ``hard`` or ``very-hard``."""
+    name = canonical_task(task)
+    return next(group for group, tasks in DIFFICULTY_GROUPS.items() if name in tasks)
 
 
 def instruction(task: str) -> str:

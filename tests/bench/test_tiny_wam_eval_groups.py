@@ -1,0 +1,42 @@
+"""benchmarks/tiny_wam_eval.py's report by MT50 difficulty group."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "tiny_wam_eval.py"
+
+
+@pytest.fixture(scope="module")
+def tiny_wam_eval():
+    spec = importlib.util.spec_from_file_location("tiny_wam_eval", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _lines(task: str, scene: str, successes: list[bool]) -> list[dict]:
+    return [
+        {"task": task, "scene": scene, "seed": i, "success": s, "sampling_seconds": 0.01}
+        for i, s in enumerate(successes)
+    ]
+
+
+def test_the_groups_pool_their_own_tasks_only(tiny_wam_eval, capsys) -> None:
+    results = (
+        _lines("reach", "easy", [True, True, True, False])  # easy group
+        + _lines("door-open", "easy", [True, False, False, False])  # easy group
+        + _lines("pick-place", "easy", [False] * 4)  # hard group
+        + _lines("stick-pull", "hard", [True, False])  # very hard, Hard scenes only
+    )
+    tiny_wam_eval.report_groups(results)
+    rows = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()[1:]}
+    assert rows["easy"].split()[1] == "50.0%"  # 4 of the 8 easy-group episodes
+    assert "2/28" in rows["easy"] and rows["easy"].rstrip().endswith("-")  # no Hard episode
+    assert rows["hard"].split()[1] == "0.0%" and "1/6" in rows["hard"]
+    assert rows["medium"].split()[1:] == ["-", "-"]
+    assert rows["very-hard"].split()[1] == "-" and "50.0% [" in rows["very-hard"]
