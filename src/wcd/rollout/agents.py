@@ -42,13 +42,19 @@ def chunk_geometry(model: WorldActionModel) -> tuple[int, int, int]:
 
 
 def make_env(model: WorldActionModel, task: str, **overrides: Any) -> MetaWorldEnv:
-    """A `wcd.envs.MetaWorldEnv` for `task` that renders what `model` was trained on (the
-    camera its spec names, if any)."""
+    """A `wcd.envs.MetaWorldEnv` for `task` that renders what `model` was trained on: the
+    camera its spec names, if any, and, for a backbone that encodes the camera image as it comes
+    (an RGB `frame_shape`, no `ObservationComposer`), frames of that size."""
     from wcd.envs import MetaWorldEnv
+    from wcd.wam.protocol import ObservationComposer
 
-    camera = model.spec.camera
-    if camera is not None:
-        overrides.setdefault("camera", camera)
+    spec = model.spec
+    if spec.camera is not None:
+        overrides.setdefault("camera", spec.camera)
+    shape = tuple(spec.frame_shape)
+    if len(shape) == 3 and shape[2] == 3 and not isinstance(model, ObservationComposer):
+        overrides.setdefault("height", int(shape[0]))
+        overrides.setdefault("width", int(shape[1]))
     return MetaWorldEnv(task, **overrides)
 
 
