@@ -3,7 +3,8 @@
     wcd serve &                                   # in another shell
     wcd client --task drawer-close --seeds 0,1,2 --scene hard
 
-Each episode executes the server's chunks, sends the key frames back after every chunk (the
+The environment renders the camera and image size the server announces for its backbone. Each
+episode executes the server's chunks, sends the key frames back after every chunk (the
 feedback WCD audits and learns from) and prints success, steps, the chosen candidates and the
 round-trip latency.
 """
@@ -14,7 +15,7 @@ import argparse
 import os
 import statistics
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 from wcd.cli import UserError, parsed_config
 from wcd.config import add_config_args
@@ -49,16 +50,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_config_args(parser, ClientArgs)
 
 
+def env_options(metadata: dict[str, Any], image_key: str = "image") -> dict[str, Any]:
+    """The `wcd.envs.EnvConfig` fields that render what the server's backbone was trained on:
+    the camera it announces and the size of its image (none where it announces any size)."""
+    options: dict[str, Any] = {}
+    if isinstance(metadata.get("camera"), str):
+        options["camera"] = metadata["camera"]
+    shape = metadata.get("observation", {}).get(image_key, {}).get("shape")
+    if isinstance(shape, list) and len(shape) == 3 and all(int(d) > 0 for d in shape[:2]):
+        options["height"], options["width"] = int(shape[0]), int(shape[1])
+    return options
+
+
 def run(args: argparse.Namespace) -> int:
     from wcd_client import PolicyClient, ServerError, run_remote_episode
 
     opts = parsed_config(ClientArgs, args)
     seeds = opts.seeds
-    from wcd.envs import MetaWorldEnv, UnknownTaskError
+    from wcd.envs import MetaWorldEnv, UnknownTaskError, canonical_task
 
     try:
-        env = MetaWorldEnv(opts.task)
-    except (UnknownTaskError, ValueError) as exc:
+        canonical_task(opts.task)  # a wrong name fails before connecting
+    except UnknownTaskError as exc:
         raise UserError(str(exc)) from None
     key = opts.api_key or os.environ.get("WCD_API_KEY")
     try:
@@ -68,6 +81,11 @@ def run(args: argparse.Namespace) -> int:
     except Exception as exc:  # e.g. HTTP 401 on a wrong key
         raise UserError(f"the server refused the connection: {exc}") from None
     meta = client.metadata
+    try:
+        env = MetaWorldEnv(opts.task, **env_options(meta))
+    except ValueError as exc:
+        client.close()
+        raise UserError(f"cannot render what the server announces: {exc}") from None
     print(f"server: {meta.get('backbone')}, N = {meta.get('n_candidates')}, {meta.get('selector')}")
     wins = 0
     with client:

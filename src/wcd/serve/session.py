@@ -109,6 +109,8 @@ class Session:
             "action_dim": spec.action_shape[1],
             "frames_per_chunk": spec.frames_per_chunk,
             "latent_shape": list(spec.latent_shape),
+            # the camera its frames came from (None: unknown), so a client can render that view
+            "camera": spec.camera,
             "observation": obs,
             "n_candidates": cfg.n_candidates,
             "selector": cfg.selector,
