@@ -137,3 +137,22 @@ def test_ci_runs_the_readme_test_command() -> None:
     assert len(commands) == 1, "the README gives one test set-up command"
     ci = (ROOT / ".ci" / "run").read_text().splitlines()
     assert commands[0] in ci, f".ci/run does not run the README's test command {commands[0]!r}"
+
+
+def test_every_shipped_checkpoint_file_is_package_data() -> None:
+    """A wheel carries each folder of `REFERENCES` whole: its files match the package-data
+    patterns (a checkpoint missing from the wheel would load in a checkout and fail installed)."""
+    from fnmatch import fnmatch
+
+    from wcd.wam.tiny.checkpoint import REFERENCES
+
+    patterns = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
+        "package-data"
+    ]["wcd"]
+    package = ROOT / "src" / "wcd"
+    files = [f for folder in REFERENCES.values() if folder.is_dir() for f in folder.iterdir()]
+    assert any(f.name == "model.safetensors" for f in files)
+    for f in files:
+        if f.is_file() and f.suffix in (".json", ".safetensors"):
+            rel = f.relative_to(package).as_posix()
+            assert any(fnmatch(rel, p) for p in patterns), rel

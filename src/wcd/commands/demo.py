@@ -58,7 +58,8 @@ class DemoArgs:
     """Demonstration-progress head for demo-progress and wcd-progress; None: the checkpoint
     folder's progress_head.safetensors."""
     checkpoint: str | None = None
-    """A TinyWAM folder (model.safetensors + config.json); None: the shipped reference."""
+    """A TinyWAM folder (model.safetensors + config.json); None: the shipped reference
+    (mt10); mt50: the shipped fifty-task checkpoint."""
     max_steps: int | None = None
     """Environment step budget of an episode; None: the environment's."""
     out: str = "outputs/demo"
@@ -159,11 +160,11 @@ def run(args: argparse.Namespace) -> int:
 def _progress_head_path(opts: DemoArgs) -> str | None:
     """--progress_head, else the checkpoint folder's head where it has one."""
     from wcd.scores.demo_progress import BESIDE_CHECKPOINT
-    from wcd.wam.tiny import REFERENCE_DIR
+    from wcd.wam.tiny.checkpoint import checkpoint_dir
 
     if opts.progress_head is not None:
         return str(opts.progress_head)
-    beside = Path(opts.checkpoint or REFERENCE_DIR) / BESIDE_CHECKPOINT
+    beside = checkpoint_dir(opts.checkpoint) / BESIDE_CHECKPOINT
     return str(beside) if beside.exists() else None
 
 

@@ -34,7 +34,8 @@ class CalibrateConfig:
     seed: int = CALIBRATION_SEED
     """Sweep seed of the calibration episodes (keep it apart from evaluation seeds)."""
     checkpoint: str | None = None
-    """TinyWAM folder; None: the shipped reference."""
+    """TinyWAM folder; None: the shipped reference (mt10); mt50: the
+    shipped fifty-task checkpoint."""
     max_steps: int = 300
     """Environment step budget of an episode."""
     threads: int = 1
@@ -69,9 +70,9 @@ class CalibrateConfig:
 
 def weights_digest(checkpoint: str | None) -> str:
     """sha256 of the backbone's weights file (the reference's where `checkpoint` is None)."""
-    from wcd.wam.tiny.checkpoint import REFERENCE_DIR, WEIGHTS_FILE
+    from wcd.wam.tiny.checkpoint import WEIGHTS_FILE, checkpoint_dir
 
-    folder = REFERENCE_DIR if checkpoint is None else Path(checkpoint)
+    folder = checkpoint_dir(checkpoint)
     digest = hashlib.sha256()
     with open(folder / WEIGHTS_FILE, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):

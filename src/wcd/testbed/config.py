@@ -49,7 +49,8 @@ class TestbedConfig:
     max_steps: int = 300
     """Environment step budget of an episode (branches are finished within it)."""
     checkpoint: str | None = None
-    """TinyWAM folder; None: the shipped reference."""
+    """TinyWAM folder; None: the shipped reference (mt10); mt50: the
+    shipped fifty-task checkpoint."""
     threads: int = 1
     """Torch threads per worker."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)

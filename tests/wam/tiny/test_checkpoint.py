@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import safetensors.torch
 import torch
@@ -73,3 +75,18 @@ def test_weights_are_never_loaded_with_the_config_of_another_save(tmp_path, monk
     new = _net(2)
     save_model(new, tmp_path / "m", extra={"version": 3})  # a complete save repairs it
     assert _same_weights(load_model(tmp_path / "m").net, new)
+
+
+def test_a_shipped_checkpoint_is_named_and_a_folder_of_that_name_wins(
+    tmp_path, monkeypatch
+) -> None:
+    assert checkpoint.checkpoint_dir(None) == checkpoint.REFERENCE_DIR
+    assert checkpoint.checkpoint_dir("mt10") == checkpoint.REFERENCE_DIR
+    assert checkpoint.checkpoint_dir("mt50") == checkpoint.REFERENCES["mt50"]
+    assert checkpoint.checkpoint_dir("mt50").name == "reference-mt50"
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mt50").mkdir()  # a run folder the user named like a shipped checkpoint
+    assert checkpoint.checkpoint_dir("mt50") == Path("mt50")
+    assert checkpoint.checkpoint_dir(tmp_path / "run") == tmp_path / "run"
+    with pytest.raises(FileNotFoundError, match="shipped checkpoints by name: mt10, mt50"):
+        load_model(tmp_path / "run")

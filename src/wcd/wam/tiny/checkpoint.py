@@ -71,6 +71,22 @@ SAVE_ID = "save_id"
 """The key of the id that ties a saved model's weights to its config (`save_model`)."""
 REFERENCE_DIR = Path(__file__).parent / "reference"
 """The reference checkpoint shipped with the package (trained on Meta-World MT10)."""
+REFERENCES: dict[str, Path] = {
+    "mt10": REFERENCE_DIR,
+    "mt50": Path(__file__).parent / "reference-mt50",
+}
+"""The shipped checkpoints by name: ``mt10`` (the reference) and ``mt50`` (all fifty tasks)."""
+
+
+def checkpoint_dir(checkpoint: str | Path | None) -> Path:
+    """The folder of a checkpoint argument: None is the reference, an existing folder is itself,
+    and a shipped checkpoint's name (`REFERENCES`) is that checkpoint's folder."""
+    if checkpoint is None:
+        return REFERENCE_DIR
+    path = Path(checkpoint)
+    if not path.is_dir() and str(checkpoint) in REFERENCES:
+        return REFERENCES[str(checkpoint)]
+    return path
 
 
 # ---------------------------------------------------------------------------------- the model
@@ -126,10 +142,15 @@ def load_net(directory: str | Path) -> TinyWAMNet:
 
 
 def load_model(directory: str | Path | None = None) -> TinyWAM:
-    """The `TinyWAM` saved in `directory` (default: the shipped reference checkpoint)."""
-    directory = REFERENCE_DIR if directory is None else Path(directory)
+    """The `TinyWAM` saved in `directory` (default: the shipped reference checkpoint; a name of
+    `REFERENCES`, e.g. ``"mt50"``: that shipped checkpoint)."""
+    directory = checkpoint_dir(directory)
     if not (directory / WEIGHTS_FILE).exists():
-        raise FileNotFoundError(f"no TinyWAM checkpoint in {directory} ({WEIGHTS_FILE} missing)")
+        names = ", ".join(REFERENCES)
+        raise FileNotFoundError(
+            f"no TinyWAM checkpoint in {directory} ({WEIGHTS_FILE} missing); "
+            f"shipped checkpoints by name: {names}"
+        )
     _, meta = load_config(directory)
     camera = meta.get("dataset", {}).get("camera")
     return TinyWAM(load_net(directory), name=f"tiny-wam:{directory.name}", camera=camera)
