@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from wcd.envs.tasks import MT50
 from wcd.wam.sampling import candidate_noise, propose
 from wcd.wam.tiny import REFERENCE_DIR, load_config, load_model
-from wcd.wam.tiny.checkpoint import WEIGHTS_FILE
+from wcd.wam.tiny.checkpoint import REFERENCES, WEIGHTS_FILE
 
 pytestmark = pytest.mark.skipif(
     not (REFERENCE_DIR / WEIGHTS_FILE).exists(), reason="no reference checkpoint in this checkout"
@@ -65,3 +66,25 @@ def test_the_shipped_progress_head_fits_the_reference_and_orders_a_real_demonstr
     latents = wam.encode(np.stack([frames[0], frames[-1]]))
     start, end = head.score(latents, "drawer-close").tolist()
     assert end > start + 0.3, (start, end)
+
+
+@pytest.mark.skipif(
+    not (REFERENCES["mt50"] / WEIGHTS_FILE).exists(), reason="no MT50 checkpoint in this checkout"
+)
+def test_the_mt50_checkpoint_knows_all_fifty_tasks_and_acts_on_one_outside_mt10() -> None:
+    folder = REFERENCES["mt50"]
+    assert sum(p.stat().st_size for p in folder.iterdir() if p.is_file()) <= 25 * 2**20
+    cfg, meta = load_config(folder)
+    assert cfg.tasks == MT50 and meta["dataset"]["camera"] == "corner3"
+    wam = load_model("mt50")
+    assert wam.tasks == MT50 and wam.camera == "corner3"
+    frame = np.full((1, 64, 64, 3), 128, dtype=np.uint8)
+    cache = wam.commit(wam.reset("stick-pull-v3"), wam.encode(frame), torch.zeros(1, 4), None)
+    c = propose(
+        wam,
+        cache,
+        candidate_noise(0, 0, 2, wam.spec.latent_shape, "video"),
+        candidate_noise(0, 0, 2, wam.spec.action_shape, "action"),
+    )
+    assert torch.isfinite(c.video).all() and torch.isfinite(c.actions).all()
+    assert c.actions.shape == (2, 8, 4)
