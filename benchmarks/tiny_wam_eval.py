@@ -158,7 +158,7 @@ def report_groups(results: list[dict]) -> None:
             ran = len({r["task"] for r in sel})
             lo, hi = wilson(k, n)
             cells.append(
-                f"{k / max(n, 1):>5.1%} [{lo:.3f}, {hi:.3f}] {ran}/{len(members)}" if n else "-"
+                f"{k / n:>5.1%} [{lo:.3f}, {hi:.3f}] {ran}/{len(members)}" if n else "-"
             )
         print(f"{group:<24} {cells[0]:>26} {cells[1]:>26}")
 
