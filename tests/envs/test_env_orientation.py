@@ -18,7 +18,12 @@ def _marker_centroid(img: np.ndarray) -> tuple[float, float]:
 
 
 # per camera, a world direction that must point up in the image
-UP = {"corner2": (0.0, 0.0, 0.2), "corner3": (0.0, 0.0, 0.2), "topview": (0.0, 0.2, 0.0)}
+UP = {
+    "corner2": (0.0, 0.0, 0.2),
+    "corner3": (0.0, 0.0, 0.2),
+    "topview": (0.0, 0.2, 0.0),
+    "workspace": (0.0, 0.0, 0.2),
+}
 
 
 @pytest.mark.integration

@@ -45,6 +45,7 @@ from gymnasium import spaces
 
 from wcd.base.scenes import scene_strength
 from wcd.envs import branching
+from wcd.envs.cameras import CAMERAS, add_cameras
 from wcd.envs.chunk import ChunkResult, execute_chunk
 from wcd.envs.randomize import (
     EASY_SCENE,
@@ -56,8 +57,6 @@ from wcd.envs.randomize import (
 )
 from wcd.envs.renderer import Renderer
 from wcd.envs.tasks import GOAL_MARKER_TASKS, canonical_task, instruction, metaworld_name
-
-CAMERAS: tuple[str, ...] = ("corner", "corner2", "corner3", "corner4", "topview")
 
 OBSERVATION_NAMES: dict[str, tuple[str, str]] = {
     "wcd": ("image", "state"),
@@ -72,7 +71,8 @@ class EnvConfig:
     """How a Meta-World environment is observed and scored."""
 
     camera: str = "corner3"
-    """Fixed camera: corner, corner2, corner3, corner4 or topview (corner3 frames the table)."""
+    """Fixed camera: corner, corner2, corner3, corner4, topview or workspace (corner3 frames the
+    table; workspace, closer, the objects: `wcd.envs.cameras`)."""
     width: int = 64
     """Image width, pixels."""
     height: int = 64
@@ -117,26 +117,6 @@ class EnvConfig:
             )
 
 
-LEROBOT_CAMERA_POS = (0.75, 0.075, 0.7)
-"""Where LeRobot's Meta-World environment moves ``corner2`` to; Meta-World 3.1.1 ships that view
-as ``corner4``, 3.0.0 (LeRobot 0.6's pin) does not."""
-
-
-def ensure_corner4(spec: mujoco.MjSpec) -> None:
-    """Add ``corner4`` to a Meta-World model spec that lacks it (Meta-World before 3.1.1): at
-    `LEROBOT_CAMERA_POS`, oriented and framed as ``corner2``, exactly as 3.1.1 defines it."""
-    if spec.camera("corner4") is not None:
-        return
-    corner2 = spec.camera("corner2")
-    if corner2 is None:
-        raise ValueError("the Meta-World model has no corner2 camera to derive corner4 from")
-    camera = corner2.parent.add_camera(
-        name="corner4", pos=list(LEROBOT_CAMERA_POS), fovy=corner2.fovy, mode=corner2.mode
-    )
-    camera.quat = corner2.quat.copy()
-    camera.alt = corner2.alt
-
-
 @functools.cache
 def _raw_class(task: str, n_distractors: int) -> type:
     """Meta-World's environment class for `task`, built with `n_distractors` extra bodies."""
@@ -146,7 +126,7 @@ def _raw_class(task: str, n_distractors: int) -> type:
 
     def _initialize_simulation(self: Any) -> tuple[mujoco.MjModel, mujoco.MjData]:
         spec = mujoco.MjSpec.from_file(self.fullpath)
-        ensure_corner4(spec)
+        add_cameras(spec)
         add_distractor_bodies(spec, n_distractors)
         model = spec.compile()
         return model, mujoco.MjData(model)
