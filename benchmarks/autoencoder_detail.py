@@ -88,21 +88,26 @@ def main() -> None:
     ap.add_argument("--detail", type=float, default=0.0, help="TrainConfig.ae_detail")
     ap.add_argument("--latent-channels", type=int, default=4)
     ap.add_argument("--seeds", type=int, default=3, help="episodes per task and scene")
-    ap.add_argument("--camera", default="corner3")
+    ap.add_argument(
+        "--camera", help="camera of the fresh frames (default: the checkpoint's or dataset's)"
+    )
     ap.add_argument("--picture", help="write frame | reconstruction of the first seed here")
     args = ap.parse_args()
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     if args.checkpoint:
-        net = load_model(args.checkpoint).net
+        wam = load_model(args.checkpoint)
+        net, camera = wam.net, wam.camera
     else:
-        demos = load_demos(DemoDataset(args.data))
+        dataset = DemoDataset(args.data)
+        camera = dataset.camera
+        demos = load_demos(dataset)
         cfg = replace(TrainConfig(), ae_steps=args.steps, ae_detail=args.detail)
         model_cfg = TinyWAMConfig(tasks=demos.tasks, latent_channels=args.latent_channels)
         with tempfile.TemporaryDirectory() as tmp:
             net = train(demos, cfg, tmp, model_cfg, progress=False, stop_after=args.steps)
     net.eval()
-    samples = frames_and_points(args.camera, args.seeds)
+    samples = frames_and_points(args.camera or camera or "corner3", args.seeds)
     for scene, r in measure(net, samples).items():
         print(scene, " ".join(f"{k} {v:.4f}" for k, v in r.items()))
     print(f"seconds {time.perf_counter() - t0:.0f}")
