@@ -48,14 +48,23 @@ def look_at(position: tuple[float, ...], target: tuple[float, ...]) -> np.ndarra
     return np.concatenate([right, up])
 
 
+def _missing_beside(spec: mujoco.MjSpec, name: str, anchor: str) -> mujoco.MjsCamera | None:
+    """The camera `anchor` that a missing camera `name` is derived from; None if the model
+    already has `name`."""
+    if spec.camera(name) is not None:
+        return None
+    camera = spec.camera(anchor)
+    if camera is None:
+        raise ValueError(f"the Meta-World model has no {anchor} camera to derive {name} from")
+    return camera
+
+
 def ensure_corner4(spec: mujoco.MjSpec) -> None:
     """Add ``corner4`` to a Meta-World model spec that lacks it (Meta-World before 3.1.1): at
     `LEROBOT_CAMERA_POS`, oriented and framed as ``corner2``, exactly as 3.1.1 defines it."""
-    if spec.camera("corner4") is not None:
-        return
-    corner2 = spec.camera("corner2")
+    corner2 = _missing_beside(spec, "corner4", "corner2")
     if corner2 is None:
-        raise ValueError("the Meta-World model has no corner2 camera to derive corner4 from")
+        return
     camera = corner2.parent.add_camera(
         name="corner4", pos=list(LEROBOT_CAMERA_POS), fovy=corner2.fovy, mode=corner2.mode
     )
@@ -66,11 +75,9 @@ def ensure_corner4(spec: mujoco.MjSpec) -> None:
 def ensure_workspace_camera(spec: mujoco.MjSpec) -> None:
     """Add the ``workspace`` camera (see the module docstring) beside ``corner3``, where the
     model lacks one."""
-    if spec.camera("workspace") is not None:
-        return
-    corner3 = spec.camera("corner3")
+    corner3 = _missing_beside(spec, "workspace", "corner3")
     if corner3 is None:
-        raise ValueError("the Meta-World model has no corner3 camera to place workspace beside")
+        return
     camera = corner3.parent.add_camera(
         name="workspace", pos=list(WORKSPACE_CAMERA_POS), fovy=WORKSPACE_CAMERA_FOVY
     )
