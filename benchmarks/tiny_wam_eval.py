@@ -157,9 +157,7 @@ def report_groups(results: list[dict]) -> None:
             k, n = sum(r["success"] for r in sel), len(sel)
             ran = len({r["task"] for r in sel})
             lo, hi = wilson(k, n)
-            cells.append(
-                f"{k / n:>5.1%} [{lo:.3f}, {hi:.3f}] {ran}/{len(members)}" if n else "-"
-            )
+            cells.append(f"{k / n:>5.1%} [{lo:.3f}, {hi:.3f}] {ran}/{len(members)}" if n else "-")
         print(f"{group:<24} {cells[0]:>26} {cells[1]:>26}")
 
 
