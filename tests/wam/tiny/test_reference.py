@@ -88,3 +88,28 @@ def test_the_mt50_checkpoint_knows_all_fifty_tasks_and_acts_on_one_outside_mt10(
     )
     assert torch.isfinite(c.video).all() and torch.isfinite(c.actions).all()
     assert c.actions.shape == (2, 8, 4)
+
+
+@pytest.mark.skipif(
+    not (REFERENCES["mt10-workspace"] / WEIGHTS_FILE).exists(),
+    reason="no workspace checkpoint in this checkout",
+)
+def test_the_workspace_checkpoint_is_evaluated_from_its_own_camera_and_solves_a_task() -> None:
+    from wcd.envs.tasks import MT10
+    from wcd.rollout.agents import BaseAgent, make_env
+    from wcd.rollout.loop import run_episode
+
+    folder = REFERENCES["mt10-workspace"]
+    assert sum(p.stat().st_size for p in folder.iterdir() if p.is_file()) <= 25 * 2**20
+    wam = load_model("mt10-workspace")
+    assert sorted(wam.tasks) == sorted(MT10) and wam.camera == "workspace"
+    env = make_env(wam, "drawer-close")
+    try:
+        assert env.config.camera == "workspace"
+        # its success table's first Easy drawer-close episode (results/tinywam/
+        # base-success-workspace.jsonl): solved in 88 steps there; another CPU's float kernels
+        # may move an episode by a few steps, so only the success is exact
+        episode = run_episode(BaseAgent(wam), env, 100000, "easy")
+    finally:
+        env.close()
+    assert episode.success and episode.steps < 150

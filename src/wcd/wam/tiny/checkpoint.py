@@ -74,8 +74,10 @@ REFERENCE_DIR = Path(__file__).parent / "reference"
 REFERENCES: dict[str, Path] = {
     "mt10": REFERENCE_DIR,
     "mt50": Path(__file__).parent / "reference-mt50",
+    "mt10-workspace": Path(__file__).parent / "reference-mt10-workspace",
 }
-"""The shipped checkpoints by name: ``mt10`` (the reference) and ``mt50`` (all fifty tasks)."""
+"""The shipped checkpoints by name: ``mt10`` (the reference), ``mt50`` (all fifty tasks) and
+``mt10-workspace`` (MT10 seen from the `workspace` camera; docs/model-card.md)."""
 
 
 def checkpoint_dir(checkpoint: str | Path | None) -> Path:
