@@ -48,8 +48,8 @@ class LatencyArgs:
     task: str = "drawer-close"
     """Meta-World task."""
     checkpoint: str | None = None
-    """TinyWAM folder; None: the shipped reference (mt10); mt50: the
-    shipped fifty-task checkpoint."""
+    """TinyWAM folder, or a shipped checkpoint's name
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
     curve: tuple[int, ...] = CURVE_NS
     """N of the cost curve."""
     no_lingbot: bool = False

@@ -58,8 +58,8 @@ class DemoArgs:
     """Demonstration-progress head for demo-progress and wcd-progress; None: the checkpoint
     folder's progress_head.safetensors."""
     checkpoint: str | None = None
-    """A TinyWAM folder (model.safetensors + config.json); None: the shipped reference
-    (mt10); mt50: the shipped fifty-task checkpoint."""
+    """A TinyWAM folder (model.safetensors + config.json), or a shipped checkpoint's name
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
     max_steps: int | None = None
     """Environment step budget of an episode; None: the environment's."""
     out: str = "outputs/demo"

@@ -47,8 +47,8 @@ class ServeArgs:
     backbone: Literal["tiny", "lingbot"] = "tiny"
     """The built-in WAM or LingBot-VA (needs $WCD_LINGBOT_SRC)."""
     checkpoint: str | None = None
-    """A TinyWAM folder; None: the shipped reference (mt10); mt50: the
-    shipped fifty-task checkpoint."""
+    """A TinyWAM folder, or a shipped checkpoint's name
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
     lingbot_checkpoint: str | None = None
     """A LingBot-VA checkpoint folder (--backbone lingbot)."""
     device: str = "cuda"

@@ -34,8 +34,8 @@ class CalibrateConfig:
     seed: int = CALIBRATION_SEED
     """Sweep seed of the calibration episodes (keep it apart from evaluation seeds)."""
     checkpoint: str | None = None
-    """TinyWAM folder; None: the shipped reference (mt10); mt50: the
-    shipped fifty-task checkpoint."""
+    """TinyWAM folder, or a shipped checkpoint's name
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
     max_steps: int = 300
     """Environment step budget of an episode."""
     threads: int = 1

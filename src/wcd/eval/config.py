@@ -83,8 +83,8 @@ class SweepConfig:
     max_steps: int = 300
     """Environment step budget of an episode."""
     checkpoint: str | None = None
-    """TinyWAM folder (model.safetensors + config.json); None: the shipped reference
-    (mt10); mt50: the shipped fifty-task checkpoint."""
+    """TinyWAM folder (model.safetensors + config.json), or a shipped checkpoint's name
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
     score_all: bool = True
     """Compute every score (surprisal, effort, predictor) at every step, whatever the variant
     uses, for the selection-quality analysis. Does not change any decision."""

@@ -49,8 +49,8 @@ class TestbedConfig:
     max_steps: int = 300
     """Environment step budget of an episode (branches are finished within it)."""
     checkpoint: str | None = None
-    """TinyWAM folder; None: the shipped reference (mt10); mt50: the
-    shipped fifty-task checkpoint."""
+    """TinyWAM folder, or a shipped checkpoint's name
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
     threads: int = 1
     """Torch threads per worker."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
