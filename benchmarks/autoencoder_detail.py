@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from wcd.data import DemoDataset
-from wcd.envs import MetaWorldEnv
+from wcd.envs import EnvConfig, MetaWorldEnv
 from wcd.envs.tasks import MT10
 from wcd.wam.tiny import load_model
 from wcd.wam.tiny.batches import load_demos
@@ -107,7 +107,7 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             net = train(demos, cfg, tmp, model_cfg, progress=False, stop_after=args.steps)
     net.eval()
-    samples = frames_and_points(args.camera or camera or "corner3", args.seeds)
+    samples = frames_and_points(args.camera or camera or EnvConfig().camera, args.seeds)
     for scene, r in measure(net, samples).items():
         print(scene, " ".join(f"{k} {v:.4f}" for k, v in r.items()))
     print(f"seconds {time.perf_counter() - t0:.0f}")

@@ -76,6 +76,7 @@ def test_the_workspace_camera_looks_at_the_objects_region_and_shows_them_larger(
 
     from wcd.envs.cameras import WORKSPACE_CAMERA_POS, WORKSPACE_CAMERA_TARGET
 
+    covered = {"corner3": 0, "workspace": 0}
     env = E.MetaWorldEnv("pick-place", config=E.EnvConfig(camera="workspace"))
     try:
         env.reset(seed=0)
@@ -85,12 +86,7 @@ def test_the_workspace_camera_looks_at_the_objects_region_and_shows_them_larger(
         forward = -data.cam_xmat[i].reshape(3, 3)[:, 2]
         to_target = np.subtract(WORKSPACE_CAMERA_TARGET, WORKSPACE_CAMERA_POS)
         np.testing.assert_allclose(forward, to_target / np.linalg.norm(to_target), atol=1e-9)
-    finally:
-        env.close()
-    # the puck covers about four times the pixels of a workspace frame as of a corner3 frame
-    covered = {"corner3": 0, "workspace": 0}
-    env = E.MetaWorldEnv("pick-place", config=E.EnvConfig(camera="workspace"))
-    try:
+        # the puck covers about four times the pixels of a workspace frame as of a corner3 one
         for seed in range(4):
             env.reset(seed=seed)
             for camera in covered:
@@ -144,4 +140,5 @@ def test_every_mt10_hand_object_and_goal_stays_in_the_frame_along_the_experts_ep
 
 def _outside(env: Any, point: np.ndarray, where: tuple[Any, ...]) -> list[tuple[Any, ...]]:
     col, row = env.renderer.project(env.data, point)
-    return [] if 0 <= col <= 64 and 0 <= row <= 64 else [(*where, round(col), round(row))]
+    inside = 0 <= col <= env.config.width and 0 <= row <= env.config.height
+    return [] if inside else [(*where, round(col), round(row))]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -17,8 +19,7 @@ pytestmark = pytest.mark.skipif(
 
 
 def test_reference_checkpoint_is_small_and_documents_its_training() -> None:
-    size = sum(p.stat().st_size for p in REFERENCE_DIR.iterdir() if p.is_file())
-    assert size <= 25 * 2**20
+    assert _megabytes(REFERENCE_DIR) <= 25
     cfg, meta = load_config(REFERENCE_DIR)
     assert len(cfg.tasks) == 10
     assert meta["train"]["protocol"] == "limited-randomization"
@@ -73,7 +74,7 @@ def test_the_shipped_progress_head_fits_the_reference_and_orders_a_real_demonstr
 )
 def test_the_mt50_checkpoint_knows_all_fifty_tasks_and_acts_on_one_outside_mt10() -> None:
     folder = REFERENCES["mt50"]
-    assert sum(p.stat().st_size for p in folder.iterdir() if p.is_file()) <= 25 * 2**20
+    assert _megabytes(folder) <= 25
     cfg, meta = load_config(folder)
     assert cfg.tasks == MT50 and meta["dataset"]["camera"] == "corner3"
     wam = load_model("mt50")
@@ -100,7 +101,7 @@ def test_the_workspace_checkpoint_is_evaluated_from_its_own_camera_and_solves_a_
     from wcd.rollout.loop import run_episode
 
     folder = REFERENCES["mt10-workspace"]
-    assert sum(p.stat().st_size for p in folder.iterdir() if p.is_file()) <= 25 * 2**20
+    assert _megabytes(folder) <= 25
     wam = load_model("mt10-workspace")
     assert sorted(wam.tasks) == sorted(MT10) and wam.camera == "workspace"
     env = make_env(wam, "drawer-close")
@@ -113,3 +114,8 @@ def test_the_workspace_checkpoint_is_evaluated_from_its_own_camera_and_solves_a_
     finally:
         env.close()
     assert episode.success and episode.steps < 150
+
+
+def _megabytes(folder: Path) -> float:
+    """The size of a checkpoint folder's files, MiB."""
+    return sum(p.stat().st_size for p in folder.iterdir() if p.is_file()) / 2**20
