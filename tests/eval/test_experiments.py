@@ -10,7 +10,13 @@ import pytest
 from wcd.cli import main
 from wcd.commands.eval import EvalArgs, add_arguments, eval_args
 from wcd.config import normalize_options
-from wcd.eval.experiments import EXPERIMENTS, REFERENCE_HEAD, REFERENCE_PROTOCOL
+from wcd.eval.experiments import (
+    EXPERIMENTS,
+    REFERENCE_HEAD,
+    REFERENCE_PROTOCOL,
+    WORKSPACE,
+    WORKSPACE_PROTOCOL,
+)
 
 LEAN = "--sweep.hindsight_all false --sweep.score_all false --sweep.pilot_seeds 0"
 MT10_HARD = "--sweep.tasks mt10 --sweep.scenes hard"
@@ -55,6 +61,13 @@ REPLACED = {
     f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,wcd --sweep.n 8 "
     f"--sweep.episodes 100 --sweep.seed 1 {LEAN} --sweep.planner.progress_head {REFERENCE_HEAD} "
     "--sweep.planner.predictor.target demo-progress",
+    "protocol-workspace": f"--sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
+    f"--sweep.variants base,random,wcd --sweep.n 8 --sweep.episodes 143 {LEAN}",
+    "protocol-workspace-ablation": f"--sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
+    "--sweep.variants base,random,action,surprisal,predictor,wcd,oracle-progress --sweep.n 8 "
+    f"--sweep.episodes 72 {LEAN}",
     "standard-v2": "--sweep.tasks mt10 --sweep.scenes easy,hard --sweep.variants base,random,wcd "
     f"--sweep.n 8 --sweep.episodes 50 {LEAN}",
     "reward-free": "--sweep.variants base,random,demo-progress,wcd-progress,coherence "
@@ -77,6 +90,8 @@ FINGERPRINTS = {
     "protocol-v2-scaling": "1ad28f639711cfe5",
     "protocol-v2-progress-predictor": "4e58ad4575608350",
     "protocol-v2-progress-confirm": "f2a56a745864e765",
+    "protocol-workspace": "240492d9cc6fe984",
+    "protocol-workspace-ablation": "3beef07cd8389a65",
     "standard-v2": "d42f9e2926306842",
     "reward-free": "c2ea2b14724d5c6e",
 }

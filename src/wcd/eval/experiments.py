@@ -16,11 +16,15 @@ from wcd.online import PredictorConfig
 from wcd.planner import PlannerConfig
 
 REFERENCE_HEAD = "src/wcd/wam/tiny/reference/progress_head.safetensors"
+"""The shipped demonstration-progress head, as the sweeps of docs/results/sweeps.md named it
+(relative to the repository root: the path enters the fingerprint as written)."""
 REFERENCE_PROTOCOL = "protocols/tinywam-v2.json"
 """The reference backbone's calibrated protocol (`wcd calibrate`), relative to the repository
 root like `REFERENCE_HEAD`."""
-"""The shipped demonstration-progress head, as the sweeps of docs/results/sweeps.md named it
-(relative to the repository root: the path enters the fingerprint as written)."""
+WORKSPACE_PROTOCOL = "protocols/tinywam-mt10-workspace.json"
+"""The calibrated protocol of the shipped `mt10-workspace` checkpoint (docs/benchmark.md)."""
+WORKSPACE = "mt10-workspace"
+"""The shipped checkpoint that sees MT10 from the `workspace` camera (docs/model-card.md)."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +79,10 @@ _PROTOCOL_V2 = _sweep(
     n=(8,),
     episodes=143,
     **_LEAN,
+)
+
+_PROTOCOL_WORKSPACE = dataclasses.replace(
+    _PROTOCOL_V2, checkpoint=WORKSPACE, protocol=WORKSPACE_PROTOCOL
 )
 
 _PROGRESS_PREDICTOR = dataclasses.replace(
@@ -181,6 +189,28 @@ EXPERIMENTS: dict[str, Experiment] = {
         "seed 1): Base, Random-N and WCD, 100 episodes per task (docs/results/selection.md)",
         dataclasses.replace(
             _PROGRESS_PREDICTOR, variants=("base", "random", "wcd"), episodes=100, seed=1
+        ),
+    ),
+    "protocol-workspace": Experiment(
+        "the main contrasts on mt10-workspace's calibrated protocol: Base, Random-N and WCD, "
+        "N = 8, 143 episodes per task (docs/results/protocol.md)",
+        _PROTOCOL_WORKSPACE,
+    ),
+    "protocol-workspace-ablation": Experiment(
+        "the module ablation and Progress-Oracle-N on mt10-workspace's protocol, 72 episodes "
+        "per task, the main sweep's first seeds (docs/results/protocol.md)",
+        dataclasses.replace(
+            _PROTOCOL_WORKSPACE,
+            variants=(
+                "base",
+                "random",
+                "action",
+                "surprisal",
+                "predictor",
+                "wcd",
+                "oracle-progress",
+            ),
+            episodes=72,
         ),
     ),
     "standard-v2": Experiment(
