@@ -19,9 +19,9 @@ def test_calibrate_then_sweep_the_protocol(
     checkpoint: str | None, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from wcd.cli import main
-    from wcd.eval.calibrate import weights_digest
     from wcd.eval.protocol import load_protocol, protocol_from_counts, write_protocol
     from wcd.eval.store import read_lines
+    from wcd.wam.tiny.checkpoint import weights_digest
 
     args = ["calibrate", "--out", str(tmp_path / "p.json"), "--runs", str(tmp_path / "cal")]
     args += ["--calibrate.tasks", ",".join(QUICK_TASKS), "--calibrate.levels", "0,2"]
@@ -73,3 +73,20 @@ def test_calibrate_then_sweep_the_protocol(
     write_protocol(moved, path)
     assert main(sweep) == 2
     assert "no longer gives the levels" in capsys.readouterr().err
+    # a protocol calibrated for other weights places another backbone's Base: refused before
+    # any folder is made
+    other = protocol_from_counts(
+        {QUICK_TASKS[0]: [(2, 4), (1, 4)]}, (0.0, 2.0), backbone={"weights_sha256": "e" * 64}
+    )
+    write_protocol(other, path)
+    elsewhere = [*sweep]
+    elsewhere[elsewhere.index("--out") + 1] = str(tmp_path / "elsewhere")
+    assert main(elsewhere) == 2
+    assert "was calibrated for the backbone with weights sha256 eeeeeeeeeeee" in (
+        capsys.readouterr().err
+    )
+    assert not (tmp_path / "elsewhere").exists()
+    # calibrate's own file names this backbone and is taken
+    own = [*elsewhere, "--sweep.protocol", str(tmp_path / "p.json")]
+    if data["tasks"]:
+        assert main(own) == 0

@@ -51,6 +51,15 @@ def test_exported_folder_gives_the_same_success_tables(results: Path, tmp_path: 
     assert path.read_bytes() == first
 
 
+def test_export_names_the_weights_the_folder_ran_on(results: Path, tmp_path: Path) -> None:  # noqa: F811
+    """Not the weights its checkpoint names today: the reference may have changed since."""
+    sweep = json.loads((results / "sweep.json").read_text())
+    (results / "sweep.json").write_text(json.dumps({**sweep, "backbone": "f" * 64}))
+    lines = read_lines(export_outcomes(results, tmp_path / "outcomes"))
+    assert {line["backbone"] for line in lines} == {"f" * 64}
+    assert json.loads((tmp_path / "outcomes" / "sweep.json").read_text())["backbone"] == "f" * 64
+
+
 def test_export_refuses_its_own_folder_and_a_non_results_folder(
     results: Path,  # noqa: F811
     tmp_path: Path,

@@ -37,6 +37,31 @@ def test_done_episodes_and_a_different_sweep_is_refused(tmp_path: Path) -> None:
     assert store.done_episodes() == {"k": {0, 1}}
 
 
+def test_a_folder_that_ran_on_other_weights_is_refused(tmp_path: Path) -> None:
+    store = ResultsStore(tmp_path)
+    a = SweepConfig(tasks="reach")
+    store.create(a.to_dict(), a.fingerprint(), "a" * 64)
+    store.create(a.to_dict(), a.fingerprint(), "a" * 64)  # the same weights resume
+    assert store.backbone() == "a" * 64
+    # same options, other weights (the reference changed, the run folder was trained again)
+    with pytest.raises(ValueError, match="ran on the backbone with weights sha256 aaaaaaaaaaaa"):
+        store.create(a.to_dict(), a.fingerprint(), "b" * 64)
+    grown = SweepConfig(tasks="reach", episodes=30)
+    with pytest.raises(ValueError, match="ran on the backbone"):
+        store.create(grown.to_dict(), grown.fingerprint(), "b" * 64)
+    store.create(grown.to_dict(), grown.fingerprint(), "a" * 64)  # growing keeps the record
+    assert store.sweep()["backbone"] == "a" * 64
+    assert store.sweep()["grown_from"] == [a.fingerprint()]
+    # a folder written before the digest was recorded takes the first one it meets
+    legacy = ResultsStore(tmp_path / "legacy")
+    legacy.create(a.to_dict(), a.fingerprint())
+    assert "backbone" not in legacy.sweep()
+    legacy.create(a.to_dict(), a.fingerprint(), "c" * 64)
+    assert legacy.backbone() == "c" * 64
+    with pytest.raises(ValueError, match="ran on the backbone"):
+        legacy.create(a.to_dict(), a.fingerprint(), "a" * 64)
+
+
 def test_prune_keeps_the_newest_state(tmp_path: Path) -> None:
     store = ResultsStore(tmp_path)
     for k in (1, 2, 3):

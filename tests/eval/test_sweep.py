@@ -303,6 +303,7 @@ def test_a_sweep_grown_by_variants_and_episodes_gives_the_full_sweeps_results(
     import dataclasses
 
     from wcd.eval import run_sweep
+    from wcd.wam.tiny.checkpoint import weights_digest
 
     full = quick_config(checkpoint)
     small = dataclasses.replace(full, variants=("base", "wcd"), episodes=1)
@@ -318,6 +319,7 @@ def test_a_sweep_grown_by_variants_and_episodes_gives_the_full_sweeps_results(
     sweep = json.loads((tmp_path / "sweep.json").read_text())
     assert sweep["fingerprint"] == full.fingerprint()
     assert sweep["grown_from"] == [small.fingerprint()]
+    assert sweep["backbone"] == weights_digest(checkpoint)
     with pytest.raises(ValueError, match="may only grow"):  # and it cannot shrink back
         run_sweep(small, tmp_path, workers=0, progress=False)
 

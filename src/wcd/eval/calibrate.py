@@ -8,7 +8,6 @@ streams of `wcd.base.seeds.derive_seed`). `wcd.eval.protocol` then picks each ta
 
 from __future__ import annotations
 
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -68,18 +67,6 @@ class CalibrateConfig:
         )
 
 
-def weights_digest(checkpoint: str | None) -> str:
-    """sha256 of the backbone's weights file (the reference's where `checkpoint` is None)."""
-    from wcd.wam.tiny.checkpoint import WEIGHTS_FILE, checkpoint_dir
-
-    folder = checkpoint_dir(checkpoint)
-    digest = hashlib.sha256()
-    with open(folder / WEIGHTS_FILE, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def counts_by_level(
     episodes: list[dict[str, Any]], cfg: CalibrateConfig, tasks: tuple[str, ...]
 ) -> dict[str, list[tuple[int, int]]]:
@@ -103,6 +90,7 @@ def calibrate(
 
     from wcd.eval.store import ResultsStore
     from wcd.eval.sweep import resolve_sweep_tasks, run_sweep
+    from wcd.wam.tiny.checkpoint import weights_digest
 
     sweep = cfg.sweep()
     t0 = time.perf_counter()

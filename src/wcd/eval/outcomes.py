@@ -23,7 +23,6 @@ from pathlib import Path
 from typing import Any
 
 from wcd.base.atomic import atomic_write
-from wcd.eval.calibrate import weights_digest
 from wcd.eval.store import EPISODES, HORIZONS, PROTOCOL_COPY, SWEEP, ResultsStore
 
 OUTCOME_FIELDS = (
@@ -76,7 +75,7 @@ def export_outcomes(run: str | Path, out: str | Path) -> Path:
         raise FileNotFoundError(f"{run} holds no {SWEEP}: not a results folder of wcd eval")
     if out.resolve() == run.resolve():
         raise ValueError(f"the outcome lines of {run} would replace its own episode lines")
-    backbone = weights_digest(store.sweep()["config"].get("checkpoint"))
+    backbone = store.backbone()
     lines = sorted(
         (outcome_line(r, backbone) for r in store.episodes()),
         key=lambda r: (r["group"], int(r["episode"])),

@@ -1,7 +1,8 @@
 """The results folder of a sweep: JSON lines appended as episodes finish, and resumption.
 
     results/
-      sweep.json          the SweepConfig and its fingerprint (a restart must match it)
+      sweep.json          the SweepConfig, its fingerprint and the backbone's weights sha256
+                          (a restart must match both)
       horizons.json       scripted-expert episode lengths per task and the H1/H2/H3 grouping
       episodes.jsonl      one line per finished episode (see `wcd.eval.runner.episode_record`)
       pilot.jsonl         one line per branched prefix (the pilot)
@@ -121,26 +122,53 @@ class ResultsStore:
     def pilot_path(self) -> Path:
         return self.root / PILOT
 
-    def create(self, sweep: dict[str, Any], fingerprint: str) -> None:
+    def create(self, sweep: dict[str, Any], fingerprint: str, backbone: str | None = None) -> None:
         """Create the folder for a sweep, or check that it holds the same sweep or one that
         this sweep grows (`grows`): then the folder becomes this sweep, and only the new
-        variants and episodes run. Anything else is a ValueError."""
+        variants and episodes run. Anything else is a ValueError.
+
+        `backbone` is the weights' sha256. A folder that ran on other weights is refused even
+        under the same options: ``checkpoint`` None (the reference) or a run folder trained
+        again names other weights then, and its episodes would mix two backbones. A folder
+        written before the digest was recorded takes this one."""
         self.root.mkdir(parents=True, exist_ok=True)
         path = self.root / SWEEP
+        record: dict[str, Any] = {"fingerprint": fingerprint, "config": sweep}
         if path.exists():
             old = json.loads(path.read_text())
+            ran_on = old.get("backbone")
+            if backbone is not None and ran_on is not None and ran_on != backbone:
+                raise ValueError(
+                    f"{self.root} ran on the backbone with weights sha256 {ran_on[:12]}..., this "
+                    f"sweep's has {backbone[:12]}... (the reference changed, or the checkpoint "
+                    "folder holds another training); use another --out or that checkpoint"
+                )
             if old.get("fingerprint") == fingerprint:
+                if ran_on is None and backbone is not None:
+                    write_json(path, {**old, "backbone": backbone})
                 return
             if not grows(old.get("config", {}), sweep):
                 raise ValueError(
                     f"{self.root} holds a different sweep (fingerprint {old.get('fingerprint')}, "
                     f"this one {fingerprint}); use another --out or the same options (a sweep "
-                    "may only grow: more variants, candidate counts or episodes, every other option alike)"
+                    "may only grow: more variants, candidate counts or episodes, every other "
+                    "option alike)"
                 )
-            grown = [*old.get("grown_from", []), old.get("fingerprint")]
-            write_json(path, {"fingerprint": fingerprint, "config": sweep, "grown_from": grown})
-            return
-        write_json(path, {"fingerprint": fingerprint, "config": sweep})
+            record["grown_from"] = [*old.get("grown_from", []), old.get("fingerprint")]
+            backbone = backbone or ran_on
+        if backbone is not None:
+            record["backbone"] = backbone
+        write_json(path, record)
+
+    def backbone(self) -> str:
+        """The sha256 of the weights the folder's episodes ran on (`create`). For a folder
+        written before it was recorded: the weights its checkpoint names today."""
+        recorded = self.sweep().get("backbone")
+        if recorded is not None:
+            return str(recorded)
+        from wcd.wam.tiny.checkpoint import weights_digest
+
+        return weights_digest(self.sweep()["config"].get("checkpoint"))
 
     def sweep(self) -> dict[str, Any]:
         return json.loads((self.root / SWEEP).read_text())

@@ -19,6 +19,7 @@ from typing import Any
 from wcd.eval.config import EXPERT_BUDGET, SweepConfig, groups
 from wcd.eval.runner import expert_lengths, horizon_groups, load_backbone, pilot_jobs
 from wcd.eval.store import HORIZONS, PROTOCOL_COPY, SUMMARY, ResultsStore, write_json
+from wcd.wam.tiny.checkpoint import weights_digest
 
 
 class _LineCounter:
@@ -57,6 +58,20 @@ def resolve_sweep_tasks(sweep: SweepConfig) -> tuple[str, ...]:
     return tasks
 
 
+def check_protocol_backbone(path: str, backbone: str) -> None:
+    """Refuse a protocol calibrated for other weights than `backbone` (sha256): its levels
+    place that backbone's Base near half, not this one's. ValueError."""
+    from wcd.eval.protocol import load_protocol
+
+    calibrated_for = load_protocol(path).backbone.get("weights_sha256")
+    if calibrated_for is not None and calibrated_for != backbone:
+        raise ValueError(
+            f"{path} was calibrated for the backbone with weights sha256 {calibrated_for[:12]}..., "
+            f"this sweep's has {backbone[:12]}...; calibrate this one (wcd calibrate "
+            "--calibrate.checkpoint ...) or pass its own protocol"
+        )
+
+
 def _keep_protocol(root: Path, path: str) -> None:
     """Copy the protocol into the results folder; a restart whose file changed is refused
     (the folder's episodes ran at the levels of the copy)."""
@@ -93,7 +108,10 @@ def run_sweep(
     root = Path(out)
     store = ResultsStore(root)
     tasks = resolve_sweep_tasks(sweep)
-    store.create(sweep.to_dict(), sweep.fingerprint())
+    backbone = weights_digest(sweep.checkpoint)
+    if sweep.protocol is not None:
+        check_protocol_backbone(sweep.protocol, backbone)
+    store.create(sweep.to_dict(), sweep.fingerprint(), backbone)
     if sweep.protocol is not None:
         _keep_protocol(root, sweep.protocol)
 

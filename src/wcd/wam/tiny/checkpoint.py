@@ -30,6 +30,7 @@ where the saved one stopped.
 from __future__ import annotations
 
 import functools
+import hashlib
 import json
 import os
 import re
@@ -89,6 +90,16 @@ def checkpoint_dir(checkpoint: str | Path | None) -> Path:
     if not path.is_dir() and str(checkpoint) in REFERENCES:
         return REFERENCES[str(checkpoint)]
     return path
+
+
+def weights_digest(checkpoint: str | Path | None) -> str:
+    """sha256 of a checkpoint's weights file (`checkpoint_dir`: None is the reference's): what
+    says which backbone a protocol was calibrated for and a results folder ran on."""
+    digest = hashlib.sha256()
+    with open(checkpoint_dir(checkpoint) / WEIGHTS_FILE, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 # ---------------------------------------------------------------------------------- the model
