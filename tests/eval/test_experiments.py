@@ -67,7 +67,7 @@ REPLACED = {
     "protocol-workspace-ablation": f"--sweep.tasks mt10 --sweep.scenes protocol "
     f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
     "--sweep.variants base,random,action,surprisal,predictor,wcd,oracle-progress --sweep.n 8 "
-    f"--sweep.episodes 72 {LEAN}",
+    f"--sweep.episodes 43 {LEAN}",
     "standard-v2": "--sweep.tasks mt10 --sweep.scenes easy,hard --sweep.variants base,random,wcd "
     f"--sweep.n 8 --sweep.episodes 50 {LEAN}",
     "reward-free": "--sweep.variants base,random,demo-progress,wcd-progress,coherence "
@@ -91,7 +91,7 @@ FINGERPRINTS = {
     "protocol-v2-progress-predictor": "4e58ad4575608350",
     "protocol-v2-progress-confirm": "f2a56a745864e765",
     "protocol-workspace": "240492d9cc6fe984",
-    "protocol-workspace-ablation": "3beef07cd8389a65",
+    "protocol-workspace-ablation": "efa370baf2ec5da3",
     "standard-v2": "d42f9e2926306842",
     "reward-free": "c2ea2b14724d5c6e",
 }

@@ -197,8 +197,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         _PROTOCOL_WORKSPACE,
     ),
     "protocol-workspace-ablation": Experiment(
-        "the module ablation and Progress-Oracle-N on mt10-workspace's protocol, 72 episodes "
-        "per task, the main sweep's first seeds (docs/results/protocol.md)",
+        "the module ablation and Progress-Oracle-N on mt10-workspace's protocol, 43 episodes "
+        "per task (docs/results/protocol.md)",
         dataclasses.replace(
             _PROTOCOL_WORKSPACE,
             variants=(
@@ -210,7 +210,7 @@ EXPERIMENTS: dict[str, Experiment] = {
                 "wcd",
                 "oracle-progress",
             ),
-            episodes=72,
+            episodes=43,
         ),
     ),
     "standard-v2": Experiment(
