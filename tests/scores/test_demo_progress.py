@@ -88,6 +88,22 @@ def test_a_head_of_another_task_order_or_latent_shape_is_refused(tmp_path) -> No
     check_progress_head(read_progress_head(path)[0], SimpleNamespace(spec=backbone().spec))
 
 
+def test_a_head_learned_on_other_weights_is_refused(tmp_path) -> None:
+    """Two trainings of one architecture share latent shape and tasks, not latent space."""
+    path = tmp_path / "head.safetensors"
+    head = monotone_head()
+    head.backbone_sha256 = "a" * 64
+    save_progress_head(head, path, ProgressHeadConfig(hidden=8))
+    assert json.loads(path.with_suffix(".json").read_text())["backbone_sha256"] == "a" * 64
+    assert read_progress_head(path)[0].backbone_sha256 == "a" * 64
+    same, other = backbone(), backbone()
+    same.weights_sha256, other.weights_sha256 = "a" * 64, "b" * 64
+    assert load_progress_head(path, same).tasks == ("left", "right")
+    with pytest.raises(ValueError, match="latents of the backbone with weights sha256 aaaaaaaa"):
+        load_progress_head(path, other)
+    load_progress_head(path, backbone())  # a backbone that does not know its weights: shapes only
+
+
 def test_broken_or_mismatched_files_are_clear_errors(tmp_path) -> None:
     path = tmp_path / "head.safetensors"
     with pytest.raises(FileNotFoundError, match="no progress head"):

@@ -70,5 +70,13 @@ def test_the_head_takes_the_backbones_task_order_and_loads_against_it(tmp_path) 
     path = tmp_path / "head.safetensors"
     save_progress_head(head, path, cfg, report)
     assert load_progress_head(path, wam).tasks == wam.tasks
+    # a backbone loaded from a file: the head names its weights, and other weights refuse it
+    wam.weights_sha256 = "e" * 64
+    trained, _ = train_progress_head(wam, demos, cfg)
+    save_progress_head(trained, path, cfg, report)
+    assert load_progress_head(path, wam).backbone_sha256 == "e" * 64
+    wam.weights_sha256 = "f" * 64
+    with pytest.raises(ValueError, match="train one on this backbone"):
+        load_progress_head(path, wam)
     with pytest.raises(ValueError, match="not on"):
         train_progress_head(wam, ramp_demos(episodes=2, tasks=("left", "up")), cfg)

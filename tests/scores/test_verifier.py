@@ -64,6 +64,16 @@ def test_a_verifier_that_does_not_fit_is_refused(tmp_path) -> None:
         load_verifier(path, backbone(latent=(2, 4, 4, 4)))
     with pytest.raises(ValueError, match="trained with the tasks left, right"):
         load_verifier(path, backbone(tasks=("right", "left")))
+    # learned on another training's candidates
+    learned = Verifier(SHAPES, ("left", "right"), config)
+    learned.backbone_sha256 = "c" * 64
+    save_verifier(learned, tmp_path / "w.safetensors", config, {})
+    other = backbone()
+    other.weights_sha256 = "d" * 64
+    with pytest.raises(ValueError, match="verifier learned the latents of the backbone"):
+        load_verifier(tmp_path / "w.safetensors", other)
+    other.weights_sha256 = "c" * 64
+    assert load_verifier(tmp_path / "w.safetensors", other).backbone_sha256 == "c" * 64
     weights = path.read_bytes()
     path.write_bytes(weights[:-1] + bytes([weights[-1] ^ 1]))
     with pytest.raises(ValueError, match="not the weights"):

@@ -182,6 +182,17 @@ def _backbone(root: str) -> Any:
     return load_backbone(_checkpoint(root))
 
 
+def _weights_of(root: str) -> str | None:
+    """The weights digest of the backbone the testbed in `root` was built with (None: its
+    checkpoint is gone, so the verifier cannot name it)."""
+    from wcd.wam.tiny.checkpoint import weights_digest
+
+    try:
+        return weights_digest(_checkpoint(root))
+    except FileNotFoundError:
+        return None
+
+
 def _probe(args: argparse.Namespace) -> int:
     import torch
 
@@ -209,6 +220,7 @@ def _probe(args: argparse.Namespace) -> int:
     print(f"trained and scored in {time.perf_counter() - t0:.0f} s")
     if opts.out:
         extra = {"tune": opts.tune, "test": opts.test, "test_metrics": jsonable(result["test"])}
+        verifier.backbone_sha256 = _weights_of(opts.tune)
         try:
             save_verifier(verifier, opts.out, opts.verifier, extra)
         except ValueError as exc:

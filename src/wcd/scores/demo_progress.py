@@ -32,8 +32,8 @@ import torch
 from torch import Tensor, nn
 
 from wcd.config import from_dict, to_dict
+from wcd.scores.head_files import check_backbone_weights, read_head, write_head
 from wcd.scores.head_files import head_files as files_of
-from wcd.scores.head_files import read_head, write_head
 
 FORMAT = "wcd-progress-head/1"
 WHAT = "progress head"
@@ -84,6 +84,9 @@ class ProgressHead(nn.Module):
         self.latent: tuple[int, int, int] = (c, h, w)
         self.tasks: tuple[str, ...] = tuple(tasks)
         self.hidden = hidden
+        self.backbone_sha256: str | None = None
+        """The weights digest of the backbone whose latents it learned (its file's JSON; None:
+        unknown, then only the shapes and tasks are checked)."""
         self.conv = nn.Sequential(nn.Conv2d(c, 16, 3, padding=1), nn.SiLU())
         self.task = nn.Embedding(len(self.tasks), 16)
         self.mlp = nn.Sequential(
@@ -136,13 +139,15 @@ def save_progress_head(
     accuracy: dict[str, float] | None = None,
     extra: dict[str, Any] | None = None,
 ) -> None:
-    """Write `head` to `path` (NAME.safetensors) and NAME.json (`wcd.scores.head_files`)."""
+    """Write `head` to `path` (NAME.safetensors) and NAME.json (`wcd.scores.head_files`),
+    with the backbone's weights digest where the head knows it."""
     meta = {
         "format": FORMAT,
         "latent_shape": list(head.latent),
         "tasks": list(head.tasks),
         "config": to_dict(config),
         "accuracy": accuracy or {},
+        **({"backbone_sha256": head.backbone_sha256} if head.backbone_sha256 else {}),
         **(extra or {}),
     }
     write_head(path, WHAT, head.state_dict(), meta)
@@ -158,14 +163,18 @@ def read_progress_head(path: str | Path) -> tuple[ProgressHead, dict[str, Any]]:
         head.load_state_dict(tensors)
     except RuntimeError as exc:
         raise ValueError(f"{path} does not hold the head its JSON describes: {exc}") from None
+    head.backbone_sha256 = meta.get("backbone_sha256")
     return head.eval(), meta
 
 
 def check_progress_head(head: ProgressHead, model: Any) -> None:
     """Refuse `head` for the backbone `model` unless its latent frames have the head's shape and
     its task list, where it has one, is the head's in the same order (the head's task embedding
-    rows are the backbone's task indices). A backbone without a task list (free-text
-    instructions) is checked on its latents only; its tasks must then be among the head's."""
+    rows are the backbone's task indices), and unless it learned this backbone's weights' latents
+    where both digests are known (`check_backbone_weights`). A backbone without a task list
+    (free-text instructions) is checked on its latents only; its tasks must then be among the
+    head's."""
+    check_backbone_weights(head.backbone_sha256, model, "progress head")
     spec = model.spec
     latent = tuple(int(x) for x in spec.latent_shape[1:])
     if head.latent != latent:

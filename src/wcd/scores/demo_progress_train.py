@@ -67,6 +67,7 @@ def train_progress_head(
     train_rows = np.flatnonzero(~held[episode])
     torch.manual_seed(cfg.seed)
     head = ProgressHead(tuple(latents.shape[1:]), tasks, cfg.hidden)
+    head.backbone_sha256 = getattr(model, "weights_sha256", None)
     opt = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     g = torch.Generator().manual_seed(cfg.seed)
     y, t = torch.as_tensor(target), torch.as_tensor(task)

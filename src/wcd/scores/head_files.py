@@ -3,7 +3,8 @@
 The JSON names its format, describes the head (shapes, task names, config, accuracy) and holds
 the weights' SHA-256, so that a pair from two different saves is refused. Both files are written
 atomically, the JSON last: a reader never pairs it with other weights. The demonstration-progress
-head (`wcd.scores.demo_progress`) and the verifier (`wcd.scores.verifier`) are stored this way.
+head (`wcd.scores.demo_progress`) and the verifier (`wcd.scores.verifier`) are stored this way;
+both record the weights digest of the backbone they learned from (`check_backbone_weights`).
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import Any
 
 from safetensors import SafetensorError
 from safetensors.torch import load as load_tensors
@@ -62,3 +64,17 @@ def read_head(path: str | Path, what: str, format_: str) -> tuple[dict[str, Tens
             f"{weights} does not hold the {what} {meta_path} describes: {exc}"
         ) from None
     return tensors, meta
+
+
+def check_backbone_weights(trained_on: str | None, model: Any, what: str) -> None:
+    """Refuse a head learned on the latents of the backbone with weights `trained_on` (sha256)
+    for `model` if it was loaded from other weights: two trainings of one architecture have
+    latents of the same shape and the same tasks, but not the same latent space. Either digest
+    unknown (None): nothing to check. `what` names the head in the error."""
+    mine = getattr(model, "weights_sha256", None)
+    if trained_on and mine and trained_on != mine:
+        raise ValueError(
+            f"the {what} learned the latents of the backbone with weights sha256 "
+            f"{trained_on[:12]}...; {model.spec.name} has {mine[:12]}...: train one on this "
+            "backbone"
+        )

@@ -31,7 +31,7 @@ import torch
 from torch import Tensor, nn
 
 from wcd.config import from_dict, to_dict
-from wcd.scores.head_files import read_head, write_head
+from wcd.scores.head_files import check_backbone_weights, read_head, write_head
 
 FORMAT = "wcd-verifier/1"
 WHAT = "verifier"
@@ -97,6 +97,8 @@ class Verifier(nn.Module):
         if not tasks or len(set(tasks)) != len(tasks):
             raise ValueError(f"a verifier needs distinct task names, got {list(tasks)}")
         self.shapes, self.tasks, self.groups = shapes, tuple(tasks), tuple(config.groups)
+        self.backbone_sha256: str | None = None
+        """The weights digest of the backbone whose candidates it learned (its file's JSON)."""
         c, h, w = shapes.latent
         pool = (max(h // 2, 1), max(w // 2, 1))
         pooled = 8 * pool[0] * pool[1]
@@ -224,6 +226,7 @@ def save_verifier(
         "state_dim": s.state,
         "tasks": list(verifier.tasks),
         "config": to_dict(config),
+        **({"backbone_sha256": verifier.backbone_sha256} if verifier.backbone_sha256 else {}),
         **extra,
     }
     write_head(path, WHAT, verifier.state_dict(), meta)
@@ -241,12 +244,14 @@ def read_verifier(path: str | Path) -> tuple[Verifier, dict[str, Any]]:
         verifier.load_state_dict(tensors)
     except RuntimeError as exc:
         raise ValueError(f"{path} does not hold the verifier its JSON describes: {exc}") from None
+    verifier.backbone_sha256 = meta.get("backbone_sha256")
     return verifier.eval(), meta
 
 
 def check_verifier(verifier: Verifier, model: Any) -> None:
     """Refuse `verifier` for the backbone `model` unless its latent, chunk and task list are the
-    verifier's."""
+    verifier's, and unless it learned this backbone's weights where both digests are known."""
+    check_backbone_weights(verifier.backbone_sha256, model, "verifier")
     spec = model.spec
     s = verifier.shapes
     mine = (tuple(spec.latent_shape), tuple(spec.action_shape))

@@ -70,6 +70,22 @@ def test_the_shipped_progress_head_fits_the_reference_and_orders_a_real_demonstr
 
 
 @pytest.mark.skipif(
+    not (REFERENCES["mt10-workspace"] / WEIGHTS_FILE).exists(),
+    reason="no mt10-workspace checkpoint in this checkout",
+)
+def test_the_shipped_head_is_refused_by_another_checkpoint_of_the_same_shapes() -> None:
+    """mt10-workspace has the reference's latent shape and tasks, so only the weights digest
+    the head records tells that it learned another latent space."""
+    from wcd.scores.demo_progress import BESIDE_CHECKPOINT, load_progress_head
+
+    other = load_model("mt10-workspace")
+    assert other.spec.latent_shape == load_model().spec.latent_shape
+    assert other.tasks == load_model().tasks
+    with pytest.raises(ValueError, match="learned the latents of the backbone"):
+        load_progress_head(REFERENCE_DIR / BESIDE_CHECKPOINT, other)
+
+
+@pytest.mark.skipif(
     not (REFERENCES["mt50"] / WEIGHTS_FILE).exists(), reason="no MT50 checkpoint in this checkout"
 )
 def test_the_mt50_checkpoint_knows_all_fifty_tasks_and_acts_on_one_outside_mt10() -> None:

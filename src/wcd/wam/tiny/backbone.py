@@ -57,14 +57,24 @@ class TinyWAM(CacheStacking):
         net: the trained network (put in eval mode; its weights are never changed here).
         name: the name in `spec` and logs.
         camera: the camera its training frames came from (`spec.camera`; None if unknown).
+        weights_sha256: the sha256 of the weights file it was loaded from (None: not loaded
+            from a file). Heads trained on its latents record it, and are refused by a
+            backbone with other weights (`wcd.scores.demo_progress.check_progress_head`).
 
     Frames are uint8 [64, 64, 3] RGB, one real key frame per latent frame; proprioception is [4]
     (hand xyz, gripper opening); an action chunk is [8, 4] in [-1, 1], the units the robot
     executes (no `RobotActionTransform`); an imagined chunk is [2, 4, 8, 8] standardized latents.
     """
 
-    def __init__(self, net: TinyWAMNet, name: str = "tiny-wam", camera: str | None = None) -> None:
+    def __init__(
+        self,
+        net: TinyWAMNet,
+        name: str = "tiny-wam",
+        camera: str | None = None,
+        weights_sha256: str | None = None,
+    ) -> None:
         self.net = net.eval()
+        self.weights_sha256 = weights_sha256
         for p in self.net.parameters():
             p.requires_grad_(False)
         cfg = net.cfg

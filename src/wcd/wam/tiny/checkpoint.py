@@ -166,7 +166,12 @@ def load_model(directory: str | Path | None = None) -> TinyWAM:
         )
     _, meta = load_config(directory)
     camera = meta.get("dataset", {}).get("camera")
-    return TinyWAM(load_net(directory), name=f"tiny-wam:{directory.name}", camera=camera)
+    return TinyWAM(
+        load_net(directory),
+        name=f"tiny-wam:{directory.name}",
+        camera=camera,
+        weights_sha256=weights_digest(directory),
+    )
 
 
 # ---------------------------------------------------------------------------------- training state
