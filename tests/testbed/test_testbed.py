@@ -91,6 +91,27 @@ def test_a_build_resumes_by_group_and_refuses_another_config(testbed) -> None:
     assert json.loads((testbed / "testbed.json").read_text())["n"] == 3
 
 
+def test_a_testbed_whose_checkpoint_now_holds_other_weights_is_refused(testbed, tmp_path) -> None:
+    """Its stored candidates are another backbone's latents: resuming the build or loading the
+    backbone for a head or verifier would mix two latent spaces."""
+    import shutil
+
+    from wcd.testbed.store import testbed_backbone, testbed_weights
+    from wcd.wam.tiny.checkpoint import weights_digest
+
+    stored = json.loads((testbed / "testbed.json").read_text())
+    assert stored["backbone_sha256"] == weights_digest(None) == testbed_weights(testbed)
+    assert testbed_backbone(testbed).weights_sha256 == weights_digest(None)
+    moved = tmp_path / "moved"
+    shutil.copytree(testbed, moved)
+    (moved / "testbed.json").write_text(json.dumps({**stored, "backbone_sha256": "9" * 64}))
+    with pytest.raises(ValueError, match="built on the backbone with weights sha256 999999"):
+        build_testbed(SMALL, moved, workers=1, progress=False)
+    with pytest.raises(ValueError, match="now holds"):
+        testbed_backbone(moved)
+    assert testbed_weights(moved) == "9" * 64
+
+
 def test_not_a_testbed_is_a_clear_error(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="not a testbed"):
         load_states(tmp_path)
@@ -212,6 +233,11 @@ def test_the_probe_command_writes_a_verifier_that_the_score_command_reads(
     text = capsys.readouterr().out
     assert "probe: trained on" in text and "test hard" in text
     assert len(json.loads(metrics.read_text())["history"]) == 2
+    # the verifier names the weights of the backbone whose candidates it learned
+    from wcd.wam.tiny.checkpoint import weights_digest
+
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["backbone_sha256"] == weights_digest(None)
     assert main(["testbed", "score", str(per_step), "--verifier", str(out)]) == 0
     assert "verifier (trained on rewards)" in capsys.readouterr().out
     # the eventual-success testbed is not the probe's

@@ -177,20 +177,12 @@ def _checkpoint(root: str) -> str | None:
 
 
 def _backbone(root: str) -> Any:
-    from wcd.eval.runner import load_backbone
-
-    return load_backbone(_checkpoint(root))
-
-
-def _weights_of(root: str) -> str | None:
-    """The weights digest of the backbone the testbed in `root` was built with (None: its
-    checkpoint is gone, so the verifier cannot name it)."""
-    from wcd.wam.tiny.checkpoint import weights_digest
+    from wcd.testbed.store import testbed_backbone
 
     try:
-        return weights_digest(_checkpoint(root))
-    except FileNotFoundError:
-        return None
+        return testbed_backbone(root)
+    except (FileNotFoundError, ValueError) as exc:
+        raise UserError(str(exc)) from None
 
 
 def _probe(args: argparse.Namespace) -> int:
@@ -200,6 +192,7 @@ def _probe(args: argparse.Namespace) -> int:
     from wcd.base.jsonable import jsonable
     from wcd.scores.verifier import save_verifier
     from wcd.testbed.probe import ablation, evaluate, probe_data, probe_lines, train_verifier
+    from wcd.testbed.store import testbed_weights
 
     opts = parsed_config(ProbeArgs, args)
     torch.set_num_threads(at_least(opts.threads, 1, "--threads"))
@@ -220,7 +213,7 @@ def _probe(args: argparse.Namespace) -> int:
     print(f"trained and scored in {time.perf_counter() - t0:.0f} s")
     if opts.out:
         extra = {"tune": opts.tune, "test": opts.test, "test_metrics": jsonable(result["test"])}
-        verifier.backbone_sha256 = _weights_of(opts.tune)
+        verifier.backbone_sha256 = testbed_weights(opts.tune)
         try:
             save_verifier(verifier, opts.out, opts.verifier, extra)
         except ValueError as exc:

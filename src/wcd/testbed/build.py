@@ -37,6 +37,8 @@ from wcd.config import stored_dict
 from wcd.testbed.config import TestbedConfig
 
 CONFIG = "testbed.json"
+BACKBONE_KEY = "backbone_sha256"
+"""The key in `CONFIG` of the weights digest of the backbone the testbed was built on."""
 
 
 def group_name(task: str, scene: str) -> str:
@@ -162,16 +164,26 @@ def build_testbed(
 ) -> dict[str, Any]:
     """Build (or finish building) the testbed of `config` in `root`; returns a summary."""
     from wcd.envs import resolve_tasks
+    from wcd.wam.tiny.checkpoint import weights_digest
 
     root = Path(root)
     stored = root / CONFIG
     # fields added since a testbed was stored count only when they are set
     described = jsonable(stored_dict(config))
+    backbone = weights_digest(config.checkpoint)
     if stored.exists():
-        if json.loads(stored.read_text()) != described:
+        old = json.loads(stored.read_text())
+        built_on = old.pop(BACKBONE_KEY, None)
+        if old != described:
             raise ValueError(f"{root} holds another testbed (see {stored}); use a new folder")
+        if built_on is not None and built_on != backbone:
+            raise ValueError(
+                f"{root} was built on the backbone with weights sha256 {built_on[:12]}..., "
+                f"{config.checkpoint or 'the reference'} now has {backbone[:12]}...; use a new "
+                "folder"
+            )
     else:
-        atomic_write_json(stored, described)
+        atomic_write_json(stored, {**described, BACKBONE_KEY: backbone})
     todo = [
         (config, str(root), task, scene)
         for task in resolve_tasks(config.tasks)

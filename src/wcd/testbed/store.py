@@ -15,7 +15,7 @@ from wcd.record import StepRecord
 from wcd.scores.consensus import consensus
 from wcd.scores.magnitude import action_magnitude
 from wcd.scores.motion import imagined_motion
-from wcd.testbed.build import CONFIG
+from wcd.testbed.build import BACKBONE_KEY, CONFIG
 
 
 @dataclass
@@ -107,10 +107,46 @@ class State:
 
 def testbed_checkpoint(root: str | Path) -> str | None:
     """The checkpoint the testbed in `root` was built with (None: the shipped reference)."""
+    return _stored(root).get("checkpoint")
+
+
+def testbed_backbone(root: str | Path) -> Any:
+    """The backbone the testbed in `root` was built on, loaded; a ValueError where its
+    checkpoint now holds other weights (the reference changed, or the run folder was trained
+    again), whose latents the stored candidates are not."""
+    from wcd.eval.runner import load_backbone
+
+    stored = _stored(root)
+    model = load_backbone(stored.get("checkpoint"))
+    built_on, now = stored.get(BACKBONE_KEY), getattr(model, "weights_sha256", None)
+    if built_on is not None and now is not None and built_on != now:
+        raise ValueError(
+            f"{root} was built on the backbone with weights sha256 {built_on[:12]}...; its "
+            f"checkpoint ({stored.get('checkpoint') or 'the reference'}) now holds "
+            f"{now[:12]}..."
+        )
+    return model
+
+
+def testbed_weights(root: str | Path) -> str | None:
+    """The weights digest of the backbone the testbed in `root` was built on: as recorded, or
+    for a testbed built before it was, its checkpoint's today (None where that is gone)."""
+    from wcd.wam.tiny.checkpoint import weights_digest
+
+    stored = _stored(root)
+    if stored.get(BACKBONE_KEY) is not None:
+        return str(stored[BACKBONE_KEY])
+    try:
+        return weights_digest(stored.get("checkpoint"))
+    except FileNotFoundError:
+        return None
+
+
+def _stored(root: str | Path) -> dict[str, Any]:
     path = Path(root) / CONFIG
     if not path.exists():
         raise FileNotFoundError(f"{root} is not a testbed (no {CONFIG}); run wcd testbed build")
-    return json.loads(path.read_text()).get("checkpoint")
+    return dict(json.loads(path.read_text()))
 
 
 def load_states(root: str | Path) -> list[State]:
