@@ -8,7 +8,7 @@ it. A plain MSE autoencoder can score a low whole-frame error while erasing a pu
 
     python benchmarks/autoencoder_detail.py --data data/mt10 --steps 600 --detail 0
     python benchmarks/autoencoder_detail.py --data data/mt10 --steps 600 --detail 8
-    python benchmarks/autoencoder_detail.py --checkpoint src/wcd/wam/tiny/reference
+    python benchmarks/autoencoder_detail.py --checkpoint mt10   (or a run folder)
 
 Each run prints `object_mse`, `goal_mse` and `frame_mse` per scene (mean over tasks and
 seeds, [-1, 1] pixel units) and writes a picture (frame | reconstruction) with --picture.

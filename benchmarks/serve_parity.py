@@ -28,9 +28,8 @@ def main() -> int:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    from wcd.envs import MetaWorldEnv
     from wcd.planner import Planner, PlannerConfig
-    from wcd.rollout.agents import PlannerAgent
+    from wcd.rollout.agents import PlannerAgent, make_env
     from wcd.rollout.loop import run_episode
     from wcd.serve import BackgroundServer, PolicyClient, ServerConfig, run_remote_episode
     from wcd.wam.tiny import load_model
@@ -41,7 +40,7 @@ def main() -> int:
     t0 = time.perf_counter()
     print(f"{wam.spec.name}, N = {args.n}, selector wcd")
     for task in args.tasks.split(","):
-        env = MetaWorldEnv(task)
+        env = make_env(wam, task)
         for scene in args.scenes.split(","):
             for seed in (int(s) for s in args.seeds.split(",")):
                 agent = PlannerAgent(Planner(wam, cfg))

@@ -235,9 +235,10 @@ def main() -> None:
     )
     args = parser.parse_args()
 
-    from wcd.wam.tiny import REFERENCE_DIR, load_config
+    from wcd.wam.tiny import load_config
+    from wcd.wam.tiny.checkpoint import checkpoint_dir
 
-    cfg, _ = load_config(args.checkpoint or REFERENCE_DIR)
+    cfg, _ = load_config(checkpoint_dir(args.checkpoint))
     tasks = args.tasks.split(",") if args.tasks else list(cfg.tasks)
     scenes = args.scenes.split(",")
     out = Path(args.out)

@@ -13,13 +13,16 @@ from wcd.config import normalize_options
 from wcd.eval.experiments import (
     EXPERIMENTS,
     REFERENCE_HEAD,
-    REFERENCE_PROTOCOL,
+    V2,
+    V2_HEAD,
+    V2_PROTOCOL,
     WORKSPACE,
     WORKSPACE_PROTOCOL,
 )
 
 LEAN = "--sweep.hindsight_all false --sweep.score_all false --sweep.pilot_seeds 0"
 MT10_HARD = "--sweep.tasks mt10 --sweep.scenes hard"
+V2_PIN = f"--sweep.checkpoint {V2}"
 
 # name -> the command line's --sweep options as docs/results/sweeps.md, evaluation.md and
 # model-card.md gave them before the name replaced them
@@ -37,29 +40,29 @@ REPLACED = {
     f"--sweep.episodes 10 {LEAN}",
     "mt10-hard-100": f"{MT10_HARD} --sweep.variants base,random,wcd,magnitude,oracle-progress "
     f"--sweep.n 8 --sweep.episodes 10 {LEAN}",
-    "oracles-v2": f"{MT10_HARD} --sweep.variants base,oracle,oracle-progress --sweep.n 8 "
+    "oracles-v2": f"{MT10_HARD} {V2_PIN} --sweep.variants base,oracle,oracle-progress --sweep.n 8 "
     f"--sweep.episodes 8 {LEAN}",
-    "v2-hard": f"{MT10_HARD} --sweep.variants base,random,wcd,demo-progress,wcd-progress,motion,"
+    "v2-hard": f"{MT10_HARD} {V2_PIN} --sweep.variants base,random,wcd,demo-progress,wcd-progress,motion,"
     f"oracle,oracle-progress --sweep.n 8 --sweep.episodes 20 {LEAN} "
-    f"--sweep.planner.progress_head {REFERENCE_HEAD}",
-    "v2-easy": f"--sweep.tasks mt10 --sweep.scenes easy --sweep.variants "
+    f"--sweep.planner.progress_head {V2_HEAD}",
+    "v2-easy": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes easy --sweep.variants "
     f"base,random,wcd,motion,oracle-progress --sweep.n 8 --sweep.episodes 10 {LEAN} "
-    f"--sweep.planner.progress_head {REFERENCE_HEAD}",
-    "protocol-v2": f"--sweep.tasks mt10 --sweep.scenes protocol --sweep.protocol {REFERENCE_PROTOCOL} "
+    f"--sweep.planner.progress_head {V2_HEAD}",
+    "protocol-v2": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes protocol --sweep.protocol {V2_PROTOCOL} "
     f"--sweep.variants base,random,wcd --sweep.n 8 --sweep.episodes 143 {LEAN}",
-    "protocol-v2-ablation": f"--sweep.tasks mt10 --sweep.scenes protocol "
-    f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,action,surprisal,"
+    "protocol-v2-ablation": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {V2_PROTOCOL} --sweep.variants base,random,action,surprisal,"
     f"predictor,wcd,oracle-progress --sweep.n 8 --sweep.episodes 43 {LEAN}",
-    "protocol-v2-scaling": f"--sweep.tasks mt10 --sweep.scenes protocol "
-    f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,wcd --sweep.n 2,4,16 "
+    "protocol-v2-scaling": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {V2_PROTOCOL} --sweep.variants base,random,wcd --sweep.n 2,4,16 "
     f"--sweep.episodes 43 {LEAN}",
-    "protocol-v2-progress-predictor": f"--sweep.tasks mt10 --sweep.scenes protocol "
-    f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,predictor,wcd "
-    f"--sweep.n 8 --sweep.episodes 43 {LEAN} --sweep.planner.progress_head {REFERENCE_HEAD} "
+    "protocol-v2-progress-predictor": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {V2_PROTOCOL} --sweep.variants base,random,predictor,wcd "
+    f"--sweep.n 8 --sweep.episodes 43 {LEAN} --sweep.planner.progress_head {V2_HEAD} "
     "--sweep.planner.predictor.target demo-progress",
-    "protocol-v2-progress-confirm": f"--sweep.tasks mt10 --sweep.scenes protocol "
-    f"--sweep.protocol {REFERENCE_PROTOCOL} --sweep.variants base,random,wcd --sweep.n 8 "
-    f"--sweep.episodes 100 --sweep.seed 1 {LEAN} --sweep.planner.progress_head {REFERENCE_HEAD} "
+    "protocol-v2-progress-confirm": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {V2_PROTOCOL} --sweep.variants base,random,wcd --sweep.n 8 "
+    f"--sweep.episodes 100 --sweep.seed 1 {LEAN} --sweep.planner.progress_head {V2_HEAD} "
     "--sweep.planner.predictor.target demo-progress",
     "protocol-workspace": f"--sweep.tasks mt10 --sweep.scenes protocol "
     f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
@@ -68,7 +71,7 @@ REPLACED = {
     f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
     "--sweep.variants base,random,action,surprisal,predictor,wcd,oracle-progress --sweep.n 8 "
     f"--sweep.episodes 43 {LEAN}",
-    "standard-v2": "--sweep.tasks mt10 --sweep.scenes easy,hard --sweep.variants base,random,wcd "
+    "standard-v2": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes easy,hard --sweep.variants base,random,wcd "
     f"--sweep.n 8 --sweep.episodes 50 {LEAN}",
     "reward-free": "--sweep.variants base,random,demo-progress,wcd-progress,coherence "
     f"--sweep.planner.progress_head {REFERENCE_HEAD}",
@@ -82,21 +85,22 @@ FINGERPRINTS = {
     "magnitude": "b0474ca3df55775d",
     "magnitude-confirm": "7f1bf441063e16e5",
     "mt10-hard-100": "6a5aba4ba21b226b",
-    "oracles-v2": "a0448bf87b448f4e",
-    "v2-hard": "5524ea23a05b92f1",
-    "v2-easy": "a61ff132d4f61509",
-    "protocol-v2": "100fc6a44d8ccc98",
-    "protocol-v2-ablation": "838e788806dab84b",
-    "protocol-v2-scaling": "1ad28f639711cfe5",
-    "protocol-v2-progress-predictor": "4e58ad4575608350",
-    "protocol-v2-progress-confirm": "f2a56a745864e765",
+    "oracles-v2": "628a1a48402ceadc",
+    "v2-hard": "0a03ce603e5cdb29",
+    "v2-easy": "cf7bfbdf671ed6d5",
+    "protocol-v2": "45aa0289eae6baa7",
+    "protocol-v2-ablation": "9920312f3808f43d",
+    "protocol-v2-scaling": "20290934dacfde54",
+    "protocol-v2-progress-predictor": "7db7dc086a56ec33",
+    "protocol-v2-progress-confirm": "ecc7b0d01a803a7f",
     "protocol-workspace": "240492d9cc6fe984",
     "protocol-workspace-ablation": "efa370baf2ec5da3",
-    "standard-v2": "d42f9e2926306842",
-    "reward-free": "c2ea2b14724d5c6e",
+    "standard-v2": "e34221b3aae219c7",
+    "reward-free": "98d443911fc9bb8c",
 }
 """The fingerprints those command lines gave when the names replaced them: their results folders
-resume under the names as long as these hold."""
+resume under the names as long as these hold. The v2 sweeps' changed once, when they came to
+name v2 (``--sweep.checkpoint mt10``) as the reference moved on."""
 
 
 def parsed(line: str) -> EvalArgs:
@@ -121,7 +125,7 @@ def test_options_override_a_named_sweep() -> None:
     sweep = parsed("--config v2-hard --sweep.episodes 2 --sweep.planner.lambda_base 0.3").sweep
     base = EXPERIMENTS["v2-hard"].sweep
     assert sweep.episodes == 2 and sweep.planner.lambda_base == 0.3
-    assert sweep.variants == base.variants and sweep.planner.progress_head == REFERENCE_HEAD
+    assert sweep.variants == base.variants and sweep.planner.progress_head == V2_HEAD
 
 
 def test_list_configs_and_an_unknown_name(capsys) -> None:

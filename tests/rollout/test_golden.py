@@ -1,12 +1,12 @@
 """The episode loop reproduces, line for line, a recording of every kind of episode it runs.
 
-`golden_v2.jsonl` holds episode lines of the four loops that run episodes (the in-process runner,
+`golden.jsonl` holds episode lines of the four loops that run episodes (the in-process runner,
 Base without the planner, the pilot's branching and the two robot-side client loops): sweep
 groups of WCD, Oracle-N (branching at every step), Base and Random-N; a pilot prefix branched four
 ways; a Base episode; and episodes through a real policy server in both message sets. They were
-recorded on the shipped reference TinyWAM v2 (its weights' sha256 is `RECORDED_ON`); the
-lines recorded at commit f019312 on TinyWAM v1, before the loops became one, were reproduced
-exactly by the one loop until v1 was replaced. Each is run again here and compared with its
+recorded on the shipped reference, `mt10-workspace` (its weights' sha256 is `RECORDED_ON`); the
+lines recorded on TinyWAM v2 and, at commit f019312, on TinyWAM v1, before the loops became one,
+were reproduced by the one loop until each was replaced. Each is run again here and compared with its
 recorded line, timings aside: every choice, step count, success and every other integer, boolean
 and string exactly, and the floats within a tolerance that grows with the decision
 (`float_tolerance`, below: why that much, and no more).
@@ -36,8 +36,8 @@ from wcd.rollout.agents import BaseAgent, make_env
 from wcd.rollout.loop import run_episode
 from wcd.wam.tiny import REFERENCE_DIR, load_model
 
-GOLDEN = Path(__file__).with_name("golden_v2.jsonl")
-RECORDED_ON = "d7d7751f15bb83c7dd2ed8b1c878cadb0b8dd7358e425f42b9f96a4e8de68e9f"
+GOLDEN = Path(__file__).with_name("golden.jsonl")
+RECORDED_ON = "7c36e64acab20faf7db624027402355948d0f915ebe975ffe9511988f8c49b7c"
 """sha256 of the reference weights the recording was made with."""
 UNTIMED = ("timings", "seconds", "pid", "round_trip_ms")
 FIRST_TOLERANCE = 1e-3
@@ -51,8 +51,8 @@ GROWTH, MOST_TOLERANCE = 2.0, 0.2
 The recording machine's float32 kernels are not another CPU's: vector width, fused
 multiply-adds and summation order differ in the last bits, and the torch and numpy builds a
 release brings differ again. The simulator's contacts and the online predictor, which trains on
-the labels, amplify a difference with every chunk. Measured on an AMD EPYC with AVX-512 against
-the recording's Intel Xeon, the largest move as a share of its list's scale was 8e-5 at the
+the labels, amplify a difference with every chunk. Measured on v2's recording, made on an Intel
+Xeon, from an AMD EPYC with AVX-512: the largest move as a share of its list's scale was 8e-5 at the
 first decision, 2.2e-4 at the third, 3.8e-3 at the sixth and 4.2e-2 at the eleventh, with
 every choice, step and success identical (an earlier AMD EPYC: 1.3e-3 by the ninth). 1e-3
 doubling gives margins of 12 or more over the first decisions, where a change to what a score

@@ -31,6 +31,7 @@ import pytest
 from tests.serve.conftest import TASK, planner_config
 from wcd.envs import MetaWorldEnv
 from wcd.planner import Planner
+from wcd.rollout.agents import make_env
 from wcd.testing.serve_process import ServeProcess
 from wcd.wam.protocol import Observation
 
@@ -222,7 +223,7 @@ def test_stock_openpi_client_runs_full_episodes_as_the_in_process_planner(
 ) -> None:
     script = tmp_path / "openpi_driver.py"
     script.write_text(DRIVER)
-    env = MetaWorldEnv(TASK)
+    env = make_env(wam, TASK)
     seeds = (3, 11)
 
     reference = InProcessOpenPi(wam)

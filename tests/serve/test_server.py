@@ -17,7 +17,7 @@ from websockets.exceptions import ConnectionClosedError, InvalidStatus
 from tests.serve.conftest import TASK, planner_config
 from wcd.envs import MetaWorldEnv
 from wcd.planner import Planner
-from wcd.rollout.agents import PlannerAgent
+from wcd.rollout.agents import PlannerAgent, make_env
 from wcd.rollout.loop import run_episode
 from wcd.serve import (
     BackgroundServer,
@@ -34,8 +34,8 @@ STEPS = 32  # four decision steps of 8 actions: short, ends on a chunk boundary
 
 
 @pytest.fixture(scope="module")
-def env() -> MetaWorldEnv:
-    return MetaWorldEnv(TASK)
+def env(wam) -> MetaWorldEnv:
+    return make_env(wam, TASK)
 
 
 def in_process(wam, env, seed: int, n: int = 4, steps: int = STEPS):
@@ -54,7 +54,7 @@ def test_handshake_metadata_and_healthz(wam) -> None:
             assert meta["selector"] == "wcd"
             assert meta["observation"]["image"] == {"shape": [64, 64, 3], "dtype": "|u1"}
             assert meta["observation"]["state"]["shape"] == [4]
-            assert meta["camera"] == wam.spec.camera == "corner3"
+            assert meta["camera"] == wam.spec.camera == "workspace"  # the reference's
             again = client.request({"type": "metadata"})
             assert again["backbone"] == meta["backbone"]
         with urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/healthz", timeout=10) as r:
@@ -286,7 +286,7 @@ def test_two_concurrent_clients_on_different_tasks_do_not_mix_state(wam) -> None
     tasks = [(TASK, 11), ("reach", 12)]
     expected = {}
     for task, seed in tasks:
-        e = MetaWorldEnv(task)
+        e = make_env(wam, task)
         expected[task] = in_process(wam, e, seed)[1]
         e.close()
     results: dict[str, list[int]] = {}
@@ -295,7 +295,7 @@ def test_two_concurrent_clients_on_different_tasks_do_not_mix_state(wam) -> None
 
     def drive(task: str, seed: int, port: int) -> None:
         try:
-            e = MetaWorldEnv(task)
+            e = make_env(wam, task)
             with PolicyClient(port=port) as client:
                 results[task] = run_remote_episode(client, e, seed=seed, max_steps=STEPS).chosen
                 status[task] = client.status()

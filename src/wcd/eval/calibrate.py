@@ -90,7 +90,7 @@ def calibrate(
 
     from wcd.eval.store import ResultsStore
     from wcd.eval.sweep import resolve_sweep_tasks, run_sweep
-    from wcd.wam.tiny.checkpoint import weights_digest
+    from wcd.wam.tiny.checkpoint import REFERENCE, weights_digest
 
     sweep = cfg.sweep()
     t0 = time.perf_counter()
@@ -104,7 +104,7 @@ def calibrate(
         counts,
         cfg.levels,
         backbone={
-            "checkpoint": cfg.checkpoint or "reference",
+            "checkpoint": cfg.checkpoint or REFERENCE,
             "weights_sha256": weights_digest(cfg.checkpoint),
         },
         calibration={

@@ -3,7 +3,10 @@
 ``wcd eval --config NAME --out DIR`` runs one; further ``--sweep.*`` options override its
 fields. Each is the `SweepConfig` of the command line it replaced, with the same fingerprint,
 so the results folders of those command lines resume under the name
-(tests/eval/test_experiments.py checks every one).
+(tests/eval/test_experiments.py checks every one). The sweeps that ran on a backbone which is no
+longer the reference name it (`V2`), so they run on it still; their folders from before they
+named it hold ``checkpoint`` null, and are refused as another sweep rather than continued on
+another backbone.
 """
 
 from __future__ import annotations
@@ -15,16 +18,20 @@ from wcd.eval.config import SweepConfig
 from wcd.online import PredictorConfig
 from wcd.planner import PlannerConfig
 
-REFERENCE_HEAD = "src/wcd/wam/tiny/reference/progress_head.safetensors"
-"""The shipped demonstration-progress head, as the sweeps of docs/results/sweeps.md named it
-(relative to the repository root: the path enters the fingerprint as written)."""
-REFERENCE_PROTOCOL = "protocols/tinywam-v2.json"
-"""The reference backbone's calibrated protocol (`wcd calibrate`), relative to the repository
-root like `REFERENCE_HEAD`."""
-WORKSPACE_PROTOCOL = "protocols/tinywam-mt10-workspace.json"
-"""The calibrated protocol of the shipped `mt10-workspace` checkpoint (docs/benchmark.md)."""
 WORKSPACE = "mt10-workspace"
-"""The shipped checkpoint that sees MT10 from the `workspace` camera (docs/model-card.md)."""
+"""The reference, MT10 seen from the `workspace` camera (docs/model-card.md); its sweeps name
+it, so that they stay on it when the reference changes."""
+REFERENCE_HEAD = "src/wcd/wam/tiny/reference-mt10-workspace/progress_head.safetensors"
+"""The reference's demonstration-progress head (relative to the repository root: the path
+enters the fingerprint as written)."""
+WORKSPACE_PROTOCOL = "protocols/tinywam-mt10-workspace.json"
+"""The reference's calibrated protocol (`wcd calibrate`; docs/benchmark.md)."""
+V2 = "mt10"
+"""TinyWAM v2 (`corner3`), the reference the sweeps named ``*-v2*`` ran on, which name it."""
+V2_HEAD = "src/wcd/wam/tiny/reference-mt10/progress_head.safetensors"
+"""v2's demonstration-progress head, which the sweeps of docs/results/sweeps.md read."""
+V2_PROTOCOL = "protocols/tinywam-v2.json"
+"""v2's calibrated protocol."""
 
 
 @dataclass(frozen=True)
@@ -67,14 +74,16 @@ _V2_HARD = _sweep(
     ),
     n=(8,),
     episodes=20,
-    planner=PlannerConfig(progress_head=REFERENCE_HEAD),
+    checkpoint=V2,
+    planner=PlannerConfig(progress_head=V2_HEAD),
     **_LEAN,
 )
 
 _PROTOCOL_V2 = _sweep(
     tasks="mt10",
     scenes=("protocol",),
-    protocol=REFERENCE_PROTOCOL,
+    protocol=V2_PROTOCOL,
+    checkpoint=V2,
     variants=("base", "random", "wcd"),
     n=(8,),
     episodes=143,
@@ -89,9 +98,7 @@ _PROGRESS_PREDICTOR = dataclasses.replace(
     _PROTOCOL_V2,
     variants=("base", "random", "predictor", "wcd"),
     episodes=43,
-    planner=PlannerConfig(
-        progress_head=REFERENCE_HEAD, predictor=PredictorConfig(target="demo-progress")
-    ),
+    planner=PlannerConfig(progress_head=V2_HEAD, predictor=PredictorConfig(target="demo-progress")),
 )
 
 EXPERIMENTS: dict[str, Experiment] = {
@@ -134,7 +141,7 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "oracles-v2": Experiment(
         "selection headroom on v2: both oracles against Base, MT10 Hard, 8 episodes (model-card.md)",
-        _magnitude(("base", "oracle", "oracle-progress"), 8),
+        dataclasses.replace(_magnitude(("base", "oracle", "oracle-progress"), 8), checkpoint=V2),
     ),
     "v2-hard": Experiment(
         "the reward-free selectors on v2 with the shipped head, MT10 Hard, 20 episodes "
@@ -222,6 +229,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             variants=("base", "random", "wcd"),
             n=(8,),
             episodes=50,
+            checkpoint=V2,
             **_LEAN,
         ),
     ),

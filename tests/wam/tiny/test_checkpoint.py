@@ -81,12 +81,14 @@ def test_a_shipped_checkpoint_is_named_and_a_folder_of_that_name_wins(
     tmp_path, monkeypatch
 ) -> None:
     assert checkpoint.checkpoint_dir(None) == checkpoint.REFERENCE_DIR
-    assert checkpoint.checkpoint_dir("mt10") == checkpoint.REFERENCE_DIR
+    assert checkpoint.REFERENCE_DIR.name == "reference-mt10-workspace"
+    assert checkpoint.checkpoint_dir("mt10-workspace") == checkpoint.REFERENCE_DIR
+    assert checkpoint.checkpoint_dir("mt10").name == "reference-mt10"
     assert checkpoint.checkpoint_dir("mt50") == checkpoint.REFERENCES["mt50"]
     assert checkpoint.checkpoint_dir("mt50").name == "reference-mt50"
     monkeypatch.chdir(tmp_path)
     (tmp_path / "mt50").mkdir()  # a run folder the user named like a shipped checkpoint
     assert checkpoint.checkpoint_dir("mt50") == Path("mt50")
     assert checkpoint.checkpoint_dir(tmp_path / "run") == tmp_path / "run"
-    with pytest.raises(FileNotFoundError, match="shipped checkpoints by name: mt10, mt50"):
+    with pytest.raises(FileNotFoundError, match="by name: mt10-workspace, mt10, mt50"):
         load_model(tmp_path / "run")

@@ -24,6 +24,8 @@ def test_reference_checkpoint_is_small_and_documents_its_training() -> None:
     assert len(cfg.tasks) == 10
     assert meta["train"]["protocol"] == "limited-randomization"
     assert meta["final_validation"]
+    # the reference sees the objects from the workspace camera (docs/model-card.md)
+    assert meta["dataset"]["camera"] == "workspace" == load_model().camera
 
 
 def test_reference_model_imagines_and_acts() -> None:
@@ -49,13 +51,13 @@ def test_the_shipped_progress_head_fits_the_reference_and_orders_a_real_demonstr
     above its progress at the start."""
     pytest.importorskip("wcd.envs")  # chooses the headless GL backend before mujoco loads
     pytest.importorskip("metaworld")
-    from wcd.envs import MetaWorldEnv
     from wcd.envs.experts import make_expert
+    from wcd.rollout.agents import make_env
     from wcd.scores.demo_progress import BESIDE_CHECKPOINT, load_progress_head
 
     wam = load_model()
     head = load_progress_head(REFERENCE_DIR / BESIDE_CHECKPOINT, wam)
-    env, expert = MetaWorldEnv("drawer-close"), make_expert("drawer-close")
+    env, expert = make_env(wam, "drawer-close"), make_expert("drawer-close")
     obs, info = env.reset(seed=5)
     frames = [obs[env.image_key]]
     terminated = truncated = False
@@ -70,19 +72,20 @@ def test_the_shipped_progress_head_fits_the_reference_and_orders_a_real_demonstr
 
 
 @pytest.mark.skipif(
-    not (REFERENCES["mt10-workspace"] / WEIGHTS_FILE).exists(),
-    reason="no mt10-workspace checkpoint in this checkout",
+    not (REFERENCES["mt10"] / WEIGHTS_FILE).exists(), reason="no mt10 checkpoint in this checkout"
 )
-def test_the_shipped_head_is_refused_by_another_checkpoint_of_the_same_shapes() -> None:
-    """mt10-workspace has the reference's latent shape and tasks, so only the weights digest
-    the head records tells that it learned another latent space."""
+def test_a_shipped_head_is_refused_by_another_checkpoint_of_the_same_shapes() -> None:
+    """v2 (``mt10``) has the reference's latent shape and tasks, so only the weights digest
+    each head records tells that they learned two latent spaces."""
     from wcd.scores.demo_progress import BESIDE_CHECKPOINT, load_progress_head
 
-    other = load_model("mt10-workspace")
-    assert other.spec.latent_shape == load_model().spec.latent_shape
-    assert other.tasks == load_model().tasks
+    reference, v2 = load_model(), load_model("mt10")
+    assert v2.spec.latent_shape == reference.spec.latent_shape and v2.tasks == reference.tasks
+    assert load_progress_head(REFERENCES["mt10"] / BESIDE_CHECKPOINT, v2).tasks == v2.tasks
     with pytest.raises(ValueError, match="learned the latents of the backbone"):
-        load_progress_head(REFERENCE_DIR / BESIDE_CHECKPOINT, other)
+        load_progress_head(REFERENCES["mt10"] / BESIDE_CHECKPOINT, reference)
+    with pytest.raises(ValueError, match="learned the latents of the backbone"):
+        load_progress_head(REFERENCE_DIR / BESIDE_CHECKPOINT, v2)
 
 
 @pytest.mark.skipif(

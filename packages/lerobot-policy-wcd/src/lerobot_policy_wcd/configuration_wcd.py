@@ -22,7 +22,8 @@ class WCDConfig(PreTrainedConfig):
     """WCD's planner settings; everything else is the backbone's."""
 
     backbone: str = "reference"
-    """A TinyWAM folder (``wcd train``'s run folder), ``reference`` (the shipped TinyWAM), or
+    """A TinyWAM folder (``wcd train``'s run folder), ``reference`` (the shipped reference
+    TinyWAM), a shipped TinyWAM's name (``mt10-workspace``, ``mt10``, ``mt50``), or
     a LeRobot LingBot-VA checkpoint folder (``lerobot-train``'s, with its postprocessor; its
     cameras are read under its own ``obs_cam_keys`` and its actions served in robot units)."""
     n_candidates: int = 8

@@ -40,8 +40,9 @@ class WCDMetaWorldEnv(EnvConfig):
     """easy, hard, hard@S (a hard scene at strength S), or protocol (with ``protocol``)."""
     protocol: str | None = None
     """A protocol file of ``wcd calibrate``: each task at its calibrated scene strength."""
-    camera: str = "corner3"
-    """The camera (the backbone's: wcd's reference was trained on corner3)."""
+    camera: str = "workspace"
+    """The camera: the backbone's (wcd's reference was trained on workspace, the ``mt10``
+    checkpoint on corner3; ``config.json``'s ``dataset.camera`` says)."""
     size: int = 64
     """Rendered frame size, pixels (square)."""
     max_steps: int = 300

@@ -23,13 +23,17 @@ def lerobot_task_descriptions() -> dict[str, str]:
 
 
 def load_backbone(backbone: str, device: str | None = None) -> Any:
-    """The World Action Model `WCDConfig.backbone` names: the shipped TinyWAM (``reference``),
-    a TinyWAM run folder, or a LeRobot LingBot-VA checkpoint folder (its config.json of type
-    ``lingbot_va``; served in the robot's units from the checkpoint's action quantiles)."""
+    """The World Action Model `WCDConfig.backbone` names: the shipped reference TinyWAM
+    (``reference``), a shipped TinyWAM by name, a TinyWAM run folder, or a LeRobot LingBot-VA
+    checkpoint folder (its config.json of type ``lingbot_va``; served in the robot's units from
+    the checkpoint's action quantiles)."""
     from wcd.wam.tiny import load_model
+    from wcd.wam.tiny.checkpoint import REFERENCES
 
     if backbone == "reference":
         return load_model(None)
+    if backbone in REFERENCES and not Path(backbone).is_dir():
+        return load_model(backbone)
     config = Path(backbone) / "config.json"
     if not config.exists():
         raise FileNotFoundError(f"the backbone {backbone!r} is no folder with a config.json")

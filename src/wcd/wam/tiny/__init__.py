@@ -1,7 +1,8 @@
 """TinyWAM, the built-in World Action Model: model, training, checkpoints.
 
 from wcd.wam.tiny import load_model
-wam = load_model()            # the reference checkpoint trained on Meta-World MT10
+wam = load_model()            # the reference: MT10 from the workspace camera
+wam = load_model("mt10")      # another shipped checkpoint by name (REFERENCES)
 """
 
 from wcd.wam.tiny.backbone import TinyActionCondition, TinyCache, TinyWAM

@@ -70,15 +70,18 @@ WEIGHTS_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 SAVE_ID = "save_id"
 """The key of the id that ties a saved model's weights to its config (`save_model`)."""
-REFERENCE_DIR = Path(__file__).parent / "reference"
-"""The reference checkpoint shipped with the package (trained on Meta-World MT10)."""
 REFERENCES: dict[str, Path] = {
-    "mt10": REFERENCE_DIR,
-    "mt50": Path(__file__).parent / "reference-mt50",
     "mt10-workspace": Path(__file__).parent / "reference-mt10-workspace",
+    "mt10": Path(__file__).parent / "reference-mt10",
+    "mt50": Path(__file__).parent / "reference-mt50",
 }
-"""The shipped checkpoints by name: ``mt10`` (the reference), ``mt50`` (all fifty tasks) and
-``mt10-workspace`` (MT10 seen from the `workspace` camera; docs/model-card.md)."""
+"""The shipped checkpoints by name: ``mt10-workspace`` (the reference: MT10 seen from the
+`workspace` camera), ``mt10`` (TinyWAM v2, MT10 from `corner3`, the reference before it) and
+``mt50`` (all fifty tasks); docs/model-card.md."""
+REFERENCE = "mt10-workspace"
+"""The name of the reference: the checkpoint a `checkpoint` of None means."""
+REFERENCE_DIR = REFERENCES[REFERENCE]
+"""The reference checkpoint's folder."""
 
 
 def checkpoint_dir(checkpoint: str | Path | None) -> Path:
