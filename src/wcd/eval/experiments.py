@@ -79,6 +79,9 @@ _V2_HARD = _sweep(
     **_LEAN,
 )
 
+_ABLATION = ("base", "random", "action", "surprisal", "predictor", "wcd", "oracle-progress")
+"""The paper's module ablation beside Base, Random-N and Progress-Oracle-N."""
+
 _PROTOCOL_V2 = _sweep(
     tasks="mt10",
     scenes=("protocol",),
@@ -168,15 +171,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         "per task (docs/results/protocol.md)",
         dataclasses.replace(
             _PROTOCOL_V2,
-            variants=(
-                "base",
-                "random",
-                "action",
-                "surprisal",
-                "predictor",
-                "wcd",
-                "oracle-progress",
-            ),
+            variants=_ABLATION,
             episodes=43,
         ),
     ),
@@ -208,15 +203,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         "per task (docs/results/protocol.md)",
         dataclasses.replace(
             _PROTOCOL_WORKSPACE,
-            variants=(
-                "base",
-                "random",
-                "action",
-                "surprisal",
-                "predictor",
-                "wcd",
-                "oracle-progress",
-            ),
+            variants=_ABLATION,
             episodes=43,
         ),
     ),
