@@ -117,6 +117,14 @@ def test_not_a_testbed_is_a_clear_error(tmp_path) -> None:
         load_states(tmp_path)
 
 
+def test_building_on_a_missing_checkpoint_is_a_clear_error(tmp_path, capsys) -> None:
+    from wcd.cli import main
+
+    args = ["testbed", "build", "--out", str(tmp_path / "tb"), "--no_progress"]
+    assert main([*args, "--testbed.checkpoint", str(tmp_path / "none")]) == 2
+    assert "no TinyWAM checkpoint" in capsys.readouterr().err
+
+
 def test_testbed_seeds_are_disjoint_from_the_sweeps_and_between_splits() -> None:
     tasks, sweep = ("drawer-close", "reach"), SweepConfig()
     evaluated = {

@@ -113,7 +113,7 @@ def _build(args: argparse.Namespace) -> int:
     try:
         workers = at_least(opts.workers, 1, "--workers")
         summary = build_testbed(opts.testbed, opts.out, workers, progress=not opts.no_progress)
-    except ValueError as exc:
+    except (ValueError, FileNotFoundError) as exc:
         raise UserError(str(exc)) from None
     built = sum(summary["built"].values())
     print(

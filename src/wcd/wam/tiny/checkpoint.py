@@ -95,11 +95,23 @@ def checkpoint_dir(checkpoint: str | Path | None) -> Path:
     return path
 
 
+def weights_file(checkpoint: str | Path | None) -> Path:
+    """The weights file of a checkpoint argument (`checkpoint_dir`); FileNotFoundError naming
+    the shipped checkpoints where there is none."""
+    path = checkpoint_dir(checkpoint) / WEIGHTS_FILE
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no TinyWAM checkpoint in {path.parent} ({WEIGHTS_FILE} missing); "
+            f"shipped checkpoints by name: {', '.join(REFERENCES)}"
+        )
+    return path
+
+
 def weights_digest(checkpoint: str | Path | None) -> str:
     """sha256 of a checkpoint's weights file (`checkpoint_dir`: None is the reference's): what
     says which backbone a protocol was calibrated for and a results folder ran on."""
     digest = hashlib.sha256()
-    with open(checkpoint_dir(checkpoint) / WEIGHTS_FILE, "rb") as fh:
+    with open(weights_file(checkpoint), "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
@@ -160,13 +172,7 @@ def load_net(directory: str | Path) -> TinyWAMNet:
 def load_model(directory: str | Path | None = None) -> TinyWAM:
     """The `TinyWAM` saved in `directory` (default: the shipped reference checkpoint; a name of
     `REFERENCES`, e.g. ``"mt50"``: that shipped checkpoint)."""
-    directory = checkpoint_dir(directory)
-    if not (directory / WEIGHTS_FILE).exists():
-        names = ", ".join(REFERENCES)
-        raise FileNotFoundError(
-            f"no TinyWAM checkpoint in {directory} ({WEIGHTS_FILE} missing); "
-            f"shipped checkpoints by name: {names}"
-        )
+    directory = weights_file(directory).parent
     _, meta = load_config(directory)
     camera = meta.get("dataset", {}).get("camera")
     return TinyWAM(
