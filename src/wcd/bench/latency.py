@@ -49,7 +49,8 @@ class LatencyArgs:
     """Meta-World task."""
     checkpoint: str | None = None
     """TinyWAM folder, or a shipped checkpoint's name
-    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10-workspace, mt10, mt50); None: the reference,
+    mt10-workspace."""
     curve: tuple[int, ...] = CURVE_NS
     """N of the cost curve."""
     no_lingbot: bool = False

@@ -59,7 +59,8 @@ class DemoArgs:
     folder's progress_head.safetensors."""
     checkpoint: str | None = None
     """A TinyWAM folder (model.safetensors + config.json), or a shipped checkpoint's name
-    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10-workspace, mt10, mt50); None: the reference,
+    mt10-workspace."""
     max_steps: int | None = None
     """Environment step budget of an episode; None: the environment's."""
     out: str = "outputs/demo"

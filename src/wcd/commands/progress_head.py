@@ -35,7 +35,8 @@ class ProgressHeadArgs:
     out: str
     """The head file, NAME.safetensors (NAME.json goes beside it)."""
     checkpoint: str | None = None
-    """A TinyWAM folder; None: the shipped reference."""
+    """A TinyWAM folder or a shipped checkpoint's name (mt10-workspace, mt10, mt50); None: the
+    reference, mt10-workspace."""
     threads: int | None = None
     """Torch threads; None: torch's choice."""
     no_progress: bool = False

@@ -48,7 +48,8 @@ class ServeArgs:
     """The built-in WAM or LingBot-VA (needs $WCD_LINGBOT_SRC)."""
     checkpoint: str | None = None
     """A TinyWAM folder, or a shipped checkpoint's name
-    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10-workspace, mt10, mt50); None: the reference,
+    mt10-workspace."""
     lingbot_checkpoint: str | None = None
     """A LingBot-VA checkpoint folder (--backbone lingbot)."""
     device: str = "cuda"

@@ -34,7 +34,8 @@ class CalibrateConfig:
     """Sweep seed of the calibration episodes (keep it apart from evaluation seeds)."""
     checkpoint: str | None = None
     """TinyWAM folder, or a shipped checkpoint's name
-    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10-workspace, mt10, mt50); None: the reference,
+    mt10-workspace."""
     max_steps: int = 300
     """Environment step budget of an episode."""
     threads: int = 1

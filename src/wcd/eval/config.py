@@ -84,7 +84,8 @@ class SweepConfig:
     """Environment step budget of an episode."""
     checkpoint: str | None = None
     """TinyWAM folder (model.safetensors + config.json), or a shipped checkpoint's name
-    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10-workspace, mt10, mt50); None: the reference,
+    mt10-workspace."""
     score_all: bool = True
     """Compute every score (surprisal, effort, predictor) at every step, whatever the variant
     uses, for the selection-quality analysis. Does not change any decision."""

@@ -50,7 +50,8 @@ class TestbedConfig:
     """Environment step budget of an episode (branches are finished within it)."""
     checkpoint: str | None = None
     """TinyWAM folder, or a shipped checkpoint's name
-    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10, mt50, mt10-workspace); None: the reference."""
+    (`wcd.wam.tiny.checkpoint.REFERENCES`: mt10-workspace, mt10, mt50); None: the reference,
+    mt10-workspace."""
     threads: int = 1
     """Torch threads per worker."""
     planner: PlannerConfig = field(default_factory=PlannerConfig)
