@@ -86,7 +86,12 @@ def test_calibrate_then_sweep_the_protocol(
         capsys.readouterr().err
     )
     assert not (tmp_path / "elsewhere").exists()
-    # calibrate's own file names this backbone and is taken
-    own = [*elsewhere, "--sweep.protocol", str(tmp_path / "p.json")]
-    if data["tasks"]:
-        assert main(own) == 0
+    # a protocol calibrated for this backbone's weights is taken
+    mine = protocol_from_counts(
+        {QUICK_TASKS[0]: [(2, 4), (1, 4)]},
+        (0.0, 2.0),
+        backbone={"weights_sha256": weights_digest(checkpoint)},
+    )
+    write_protocol(mine, path)
+    assert main(elsewhere) == 0
+    assert len(read_lines(tmp_path / "elsewhere" / "episodes.jsonl")) == 1

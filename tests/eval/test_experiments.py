@@ -100,7 +100,8 @@ FINGERPRINTS = {
 }
 """The fingerprints those command lines gave when the names replaced them: their results folders
 resume under the names as long as these hold. The v2 sweeps' changed once, when they came to
-name v2 (``--sweep.checkpoint mt10``) as the reference moved on."""
+name v2 (``--sweep.checkpoint mt10``) as the reference moved on, and so did ``reward-free``'s,
+whose head is the new reference's."""
 
 
 def parsed(line: str) -> EvalArgs:

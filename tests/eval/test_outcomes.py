@@ -29,13 +29,15 @@ def test_outcome_line_keeps_the_outcome_and_names_the_level() -> None:
 
 
 def test_exported_folder_gives_the_same_success_tables(results: Path, tmp_path: Path) -> None:  # noqa: F811
-    from wcd.wam.tiny.checkpoint import REFERENCE_DIR, WEIGHTS_FILE
+    from wcd.wam.tiny.checkpoint import REFERENCES, WEIGHTS_FILE
 
     out = tmp_path / "outcomes"
     path = export_outcomes(results, out)
     lines = read_lines(path)
     assert len(lines) == len(read_lines(results / "episodes.jsonl")) == 60
-    digest = hashlib.sha256((REFERENCE_DIR / WEIGHTS_FILE).read_bytes()).hexdigest()
+    # the hand-built folder records no weights and checkpoint None: what None meant before
+    # the digests were recorded, v2
+    digest = hashlib.sha256((REFERENCES["mt10"] / WEIGHTS_FILE).read_bytes()).hexdigest()
     assert {line["backbone"] for line in lines} == {digest}
     assert all("decisions" not in line for line in lines)
     assert json.loads((out / "horizons.json").read_text()) == json.loads(
@@ -58,6 +60,25 @@ def test_export_names_the_weights_the_folder_ran_on(results: Path, tmp_path: Pat
     lines = read_lines(export_outcomes(results, tmp_path / "outcomes"))
     assert {line["backbone"] for line in lines} == {"f" * 64}
     assert json.loads((tmp_path / "outcomes" / "sweep.json").read_text())["backbone"] == "f" * 64
+    # outcome lines exported again keep the weights each line names
+    folder = tmp_path / "outcomes"
+    sweep = json.loads((folder / "sweep.json").read_text())
+    (folder / "sweep.json").write_text(json.dumps({**sweep, "backbone": "0" * 64}))
+    again = read_lines(export_outcomes(folder, tmp_path / "again"))
+    assert {line["backbone"] for line in again} == {"f" * 64}
+
+
+def test_a_committed_v2_folder_keeps_naming_v2() -> None:
+    """results/protocol-v2 was written before sweep.json recorded the weights (checkpoint
+    None, which meant v2 then): its lines and its folder both name v2's weights."""
+    from wcd.eval.store import ResultsStore
+
+    root = Path(__file__).resolve().parents[2] / "results" / "protocol-v2"
+    store = ResultsStore(root)
+    assert "backbone" not in store.sweep() and store.sweep()["config"]["checkpoint"] is None
+    v2 = "d7d7751f15bb83c7dd2ed8b1c878cadb0b8dd7358e425f42b9f96a4e8de68e9f"
+    assert store.backbone() == v2
+    assert {line["backbone"] for line in store.episodes()} == {v2}
 
 
 def test_export_refuses_its_own_folder_and_a_non_results_folder(

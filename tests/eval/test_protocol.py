@@ -107,6 +107,11 @@ def test_sweeps_name_scenes_by_strength_and_take_protocols_whole(tmp_path: Path)
     assert sweep.env_scene("reach", "protocol") == "hard@2"
     assert sweep.env_scene("push", "easy") == "easy"
     assert sweep.strongest == 2.0
+    # a file rewritten in the same process is read again, not served from the cache
+    counts = {"reach": [(10, 20), (0, 20)], "push": [(10, 20), (0, 20)]}
+    write_protocol(protocol_from_counts(counts, (0.0, 2.0)), path)
+    assert sweep.env_scene("reach", "protocol") == "easy"
+    assert {(g.task, g.scene) for g in groups(sweep, ("reach", "push"))} >= {("push", "protocol")}
     # the protocol's path counts in the fingerprint; a sweep without one keeps its old print
     assert sweep.fingerprint() != SweepConfig(tasks="reach,push", scenes=("easy",)).fingerprint()
     assert "protocol" not in json.dumps(

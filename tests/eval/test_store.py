@@ -52,14 +52,28 @@ def test_a_folder_that_ran_on_other_weights_is_refused(tmp_path: Path) -> None:
     store.create(grown.to_dict(), grown.fingerprint(), "a" * 64)  # growing keeps the record
     assert store.sweep()["backbone"] == "a" * 64
     assert store.sweep()["grown_from"] == [a.fingerprint()]
-    # a folder written before the digest was recorded takes the first one it meets
+
+
+def test_a_folder_from_before_the_digests_ran_on_what_its_checkpoint_meant_then(tmp_path) -> None:
+    """checkpoint None meant v2 (`REFERENCE_BEFORE_DIGESTS`) until the reference changed: such
+    a folder continues on v2's weights only, and is then stamped with them."""
+    from wcd.wam.tiny.checkpoint import REFERENCES, WEIGHTS_FILE, weights_digest
+
+    if not (REFERENCES["mt10"] / WEIGHTS_FILE).exists():
+        pytest.skip("no mt10 checkpoint in this checkout")
+    v2, reference = weights_digest("mt10"), weights_digest(None)
+    assert v2 != reference
+    a = SweepConfig(tasks="reach")
     legacy = ResultsStore(tmp_path / "legacy")
-    legacy.create(a.to_dict(), a.fingerprint())
-    assert "backbone" not in legacy.sweep()
-    legacy.create(a.to_dict(), a.fingerprint(), "c" * 64)
-    assert legacy.backbone() == "c" * 64
+    legacy.create(a.to_dict(), a.fingerprint())  # as written before the digests
+    assert "backbone" not in legacy.sweep() and legacy.backbone() == v2
     with pytest.raises(ValueError, match="ran on the backbone"):
-        legacy.create(a.to_dict(), a.fingerprint(), "a" * 64)
+        legacy.create(a.to_dict(), a.fingerprint(), reference)  # None means another one now
+    grown = SweepConfig(tasks="reach", episodes=30)
+    with pytest.raises(ValueError, match="ran on the backbone"):
+        legacy.create(grown.to_dict(), grown.fingerprint(), reference)
+    legacy.create(a.to_dict(), a.fingerprint(), v2)
+    assert legacy.sweep()["backbone"] == v2
 
 
 def test_prune_keeps_the_newest_state(tmp_path: Path) -> None:

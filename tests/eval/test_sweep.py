@@ -348,3 +348,18 @@ def test_a_sweep_grown_by_candidate_counts_keeps_its_episodes(
     assert len(grown) == len(first) + 2  # WCD at N = 3 on each of the 2 tasks
     with pytest.raises(ValueError, match="may only grow"):  # dropping N = 2 is no growth
         run_sweep(three, tmp_path / "grown", workers=0, progress=False)
+
+
+def test_a_worker_whose_backbone_changed_under_the_sweep_stops(checkpoint: str | None) -> None:
+    """A group's runner loads the backbone itself: weights other than those the folder ran on
+    (a checkpoint folder rewritten mid-sweep) stop it before any episode."""
+    from wcd.eval.config import Group
+    from wcd.eval.runner import GroupRunner
+    from wcd.wam.tiny.checkpoint import weights_digest
+
+    sweep = quick_config(checkpoint)
+    group = Group("reach", "easy", "base", 1, 0)
+    with pytest.raises(RuntimeError, match="ran on weights sha256 000000000000"):
+        GroupRunner(sweep, group, weights="0" * 64)
+    runner = GroupRunner(sweep, group, weights=weights_digest(checkpoint))
+    runner.close()

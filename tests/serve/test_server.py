@@ -29,6 +29,7 @@ from wcd.serve import (
     run_remote_episode,
 )
 from wcd.testing.serve_process import ServeProcess
+from wcd.testing.tiny import random_tiny_wam
 
 STEPS = 32  # four decision steps of 8 actions: short, ends on a chunk boundary
 
@@ -481,3 +482,16 @@ def test_the_server_loads_the_progress_head_once_and_refuses_a_selector_without_
                 progress = reply["scores"]["demo_progress"]
                 assert len(progress) == 3 and reply["chosen"] == int(np.argmin(progress))
     assert len(loads) == 1
+
+
+def test_the_reference_is_served_from_its_own_folder(wam, tmp_path) -> None:
+    """ServeProcess passes no --checkpoint for the shipped reference (wcd serve's default,
+    with its camera and progress head beside it), and a copy of any other model."""
+    from wcd.wam.tiny.checkpoint import weights_digest
+
+    if wam.weights_sha256 != weights_digest(None):
+        pytest.skip("the served model is not the shipped reference")
+    assert "--checkpoint" not in ServeProcess(model=wam).cmd
+    other = random_tiny_wam((TASK, "reach"), video_steps=2, action_steps=2)
+    cmd = ServeProcess(model=other, workdir=tmp_path).cmd
+    assert cmd[cmd.index("--checkpoint") + 1] == str(tmp_path / "ckpt")

@@ -28,7 +28,8 @@ def _drop_later_fields(config: object, stored: dict) -> None:
 
 def test_a_testbed_stored_before_the_new_planner_settings_still_resumes(tmp_path) -> None:
     root = write_testbed(tmp_path)  # every group is there: a build has nothing left to run
-    config = TestbedConfig(tasks="reach", scenes=("hard",), n=3)
+    # on a named checkpoint: with None it would have been built on the reference of then (v2)
+    config = TestbedConfig(tasks="reach", scenes=("hard",), n=3, checkpoint="mt10")
     old = config.to_dict()
     # what testbed.json held before the settings added since existed, at every level
     _drop_later_fields(config, old)
@@ -36,6 +37,10 @@ def test_a_testbed_stored_before_the_new_planner_settings_still_resumes(tmp_path
     assert "target" not in old["planner"]["predictor"]
     (root / CONFIG).write_text(json.dumps(old))
     assert build_testbed(config, root, progress=False)["built"] == {}
+    # and it now records the weights it was built on
+    from wcd.wam.tiny.checkpoint import weights_digest
+
+    assert json.loads((root / CONFIG).read_text())["backbone_sha256"] == weights_digest("mt10")
     changed = dataclasses.replace(config, planner=PlannerConfig(coherence_actions=3))
     with pytest.raises(ValueError, match="another testbed"):
         build_testbed(changed, root, progress=False)

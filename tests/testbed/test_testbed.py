@@ -112,6 +112,25 @@ def test_a_testbed_whose_checkpoint_now_holds_other_weights_is_refused(testbed, 
     assert testbed_weights(moved) == "9" * 64
 
 
+def test_a_testbed_from_before_the_digests_names_the_reference_of_then(testbed, tmp_path) -> None:
+    """Stored with checkpoint None before the weights digest was: built on v2, which scoring
+    loads, and which a build on today's reference may not continue."""
+    import shutil
+
+    from wcd.testbed.store import testbed_backbone, testbed_checkpoint, testbed_weights
+    from wcd.wam.tiny.checkpoint import weights_digest
+
+    old = tmp_path / "old"
+    shutil.copytree(testbed, old)
+    stored = json.loads((old / "testbed.json").read_text())
+    del stored["backbone_sha256"]
+    (old / "testbed.json").write_text(json.dumps(stored))
+    assert testbed_checkpoint(old) == "mt10" and testbed_weights(old) == weights_digest("mt10")
+    assert testbed_backbone(old).weights_sha256 == weights_digest("mt10")
+    with pytest.raises(ValueError, match="was built on the backbone"):
+        build_testbed(SMALL, old, workers=1, progress=False)
+
+
 def test_not_a_testbed_is_a_clear_error(tmp_path) -> None:
     with pytest.raises(FileNotFoundError, match="not a testbed"):
         load_states(tmp_path)

@@ -1,7 +1,7 @@
 """``wcd progress-head``: train a demonstration-progress head on a backbone's latents.
 
-    wcd progress-head --data data/mt10 --out runs/progress-head.safetensors
-    wcd progress-head --data data/mt10 --checkpoint runs/tiny-mt10 \\
+    wcd progress-head --data data/mt10-ws-200 --out runs/progress-head.safetensors
+    wcd progress-head --data data/mt10 --checkpoint mt10 \\
         --out runs/progress-head.safetensors --head.steps 5000
 
 The head (`wcd.scores.demo_progress`) learns from the demonstrations alone where in its
@@ -60,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     from wcd.scores.demo_progress_train import train_progress_head
     from wcd.wam.tiny import load_model
     from wcd.wam.tiny.batches import load_demos
+    from wcd.wam.tiny.checkpoint import REFERENCE
 
     opts = parsed_config(ProgressHeadArgs, args)
     cfg, data_cfg = opts.head, opts.dataset
@@ -92,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     head, accuracy = train_progress_head(wam, demos, cfg, progress=not opts.no_progress)
     extra = {
         "backbone": wam.spec.name,
-        "checkpoint": opts.checkpoint,
+        "checkpoint": opts.checkpoint or REFERENCE,
         "dataset": str(opts.data),
         "episodes": demos.n_episodes,
     }

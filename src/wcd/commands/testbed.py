@@ -241,10 +241,14 @@ def _per_step_states(root: str) -> list:
 
 def _testbed_tasks(*roots: str) -> tuple[str, ...]:
     """The task list of the backbone the testbeds were built with (one backbone)."""
+    from wcd.testbed.store import testbed_weights
+
     checkpoints = {_checkpoint(root) for root in roots}
-    if len(checkpoints) != 1:
+    weights = {testbed_weights(root) for root in roots}
+    if len(checkpoints) != 1 or len(weights) != 1:
         raise UserError(
             f"the testbeds were built with different backbones: {sorted(map(str, checkpoints))}"
+            f" (weights {sorted(str(w)[:12] for w in weights)})"
         )
     tasks = getattr(_backbone(roots[0]), "tasks", None)
     if not tasks:

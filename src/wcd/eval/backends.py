@@ -61,7 +61,7 @@ def run_group_local(
         if done >= sweep.episodes:
             return 0
         state_dir = store.state_dir(group.filename, done) if done else None
-        runner = GroupRunner(sweep, group, state_dir, done)
+        runner = GroupRunner(sweep, group, state_dir, done, store.sweep().get("backbone"))
         try:
             for k in range(done, sweep.episodes):
                 if parent is not None and os.getppid() != parent:
@@ -132,7 +132,14 @@ def run_pool(work: Work, workers: int, tick: Callable) -> None:
 class _GroupActor:
     """A Ray actor holding one group's backbone, environment and planner."""
 
-    def __init__(self, sweep_dict: dict[str, Any], group: Group, state: bytes | None, done: int):
+    def __init__(
+        self,
+        sweep_dict: dict[str, Any],
+        group: Group,
+        state: bytes | None,
+        done: int,
+        weights: str | None = None,
+    ):
         self.sweep = from_dict(SweepConfig, sweep_dict)
         self.group = group
         self.tmp = Path(tempfile.mkdtemp(prefix="wcd-actor-"))
@@ -141,7 +148,7 @@ class _GroupActor:
             state_dir = self.tmp / "in"
             state_dir.mkdir()
             (state_dir / task_filename(group.task)).write_bytes(state)
-        self.runner = GroupRunner(self.sweep, group, state_dir, done)
+        self.runner = GroupRunner(self.sweep, group, state_dir, done, weights)
 
     def run(self, index: int) -> tuple[dict[str, Any], bytes]:
         record = self.runner.run(index)
@@ -219,7 +226,7 @@ def run_ray(work: Work, workers: int, tick: Callable, address: str | None = None
         if k:
             path = store.state_dir(g.filename, k) / task_filename(g.task)
             state = path.read_bytes()
-        actor = actor_cls.remote(d, g, state, k)
+        actor = actor_cls.remote(d, g, state, k, store.sweep().get("backbone"))
         inflight[actor.run.remote(k)] = ("group", actor, g)
 
     def relaunch(g: Group, actor: Any, exc: BaseException) -> None:

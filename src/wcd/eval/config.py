@@ -14,6 +14,7 @@ import dataclasses
 import functools
 import hashlib
 import json
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -229,9 +230,18 @@ class Group:
         return SELECTORS[selector].privileged or (sweep.hindsight_all and self.n > 1)
 
 
-@functools.lru_cache(maxsize=8)
 def load_protocol_cached(path: str) -> Protocol:
-    """`load_protocol`, once per process and path (workers ask for it at every group)."""
+    """`load_protocol`, once per process and version of the file (workers ask for it at every
+    group); a file rewritten since is read again, never its old levels."""
+    try:
+        stat = os.stat(path)
+    except OSError:
+        return load_protocol(path)  # its own error for a missing file
+    return _load_protocol_version(path, stat.st_mtime_ns, stat.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _load_protocol_version(path: str, mtime_ns: int, size: int) -> Protocol:
     return load_protocol(path)
 
 

@@ -4,9 +4,9 @@
 fields. Each is the `SweepConfig` of the command line it replaced, with the same fingerprint,
 so the results folders of those command lines resume under the name
 (tests/eval/test_experiments.py checks every one). The sweeps that ran on a backbone which is no
-longer the reference name it (`V2`), so they run on it still; their folders from before they
-named it hold ``checkpoint`` null, and are refused as another sweep rather than continued on
-another backbone.
+longer the reference name it (`V2`), so they run on it still; that changed their fingerprints
+once, and `reward-free`'s, whose head moved to the new reference's. Their folders from before
+hold ``checkpoint`` null and are refused as another sweep rather than continued.
 """
 
 from __future__ import annotations
@@ -162,8 +162,8 @@ EXPERIMENTS: dict[str, Experiment] = {
         ),
     ),
     "protocol-v2": Experiment(
-        "the main contrasts on the reference's calibrated protocol: Base, Random-N and WCD, "
-        "N = 8, 143 episodes per task (docs/results/protocol.md)",
+        "the main contrasts on v2's calibrated protocol: Base, Random-N and WCD, N = 8, 143 "
+        "episodes per task (docs/results/protocol.md)",
         _PROTOCOL_V2,
     ),
     "protocol-v2-ablation": Experiment(

@@ -46,7 +46,8 @@ CARRIED = (SWEEP, HORIZONS, PROTOCOL_COPY)
 
 
 def outcome_line(record: dict[str, Any], backbone: str) -> dict[str, Any]:
-    """An episode line (`wcd.eval.runner.episode_record`) reduced to its outcome.
+    """An episode line (`wcd.eval.runner.episode_record`) reduced to its outcome, ``backbone``
+    the folder's weights digest unless the line names its own (an outcome line exported again).
 
     Raises:
         KeyError: the line lacks one of `OUTCOME_FIELDS` (not an episode line of a sweep).
@@ -57,7 +58,7 @@ def outcome_line(record: dict[str, Any], backbone: str) -> dict[str, Any]:
     return {
         **{k: record[k] for k in OUTCOME_FIELDS},
         "env_scene": record.get("env_scene", record["scene"]),
-        "backbone": backbone,
+        "backbone": record.get("backbone", backbone),
     }
 
 

@@ -53,10 +53,18 @@ class GroupRunner:
         state_dir: a `TaskStateStore` folder holding the group's online state after the
             episodes already done (None: a fresh state).
         done: how many of the group's episodes are done (the next one to run).
+        weights: the weights sha256 the results folder ran on; a backbone loaded here from
+            other weights (its checkpoint folder rewritten since the sweep began) is a
+            RuntimeError before any episode. None: not checked.
     """
 
     def __init__(
-        self, sweep: SweepConfig, group: Group, state_dir: str | Path | None = None, done: int = 0
+        self,
+        sweep: SweepConfig,
+        group: Group,
+        state_dir: str | Path | None = None,
+        done: int = 0,
+        weights: str | None = None,
     ) -> None:
         from wcd.online.store import TaskStateStore
         from wcd.planner import Planner
@@ -66,6 +74,12 @@ class GroupRunner:
 
         self.sweep, self.group = sweep, group
         self.wam = load_backbone(sweep.checkpoint, sweep.threads)
+        loaded = getattr(self.wam, "weights_sha256", None)
+        if weights is not None and loaded is not None and loaded != weights:
+            raise RuntimeError(
+                f"{group.key}: the results folder ran on weights sha256 {weights[:12]}..., "
+                f"{sweep.checkpoint or 'the reference'} now holds {loaded[:12]}..."
+            )
         # rendered from the camera the backbone was trained on
         self.env = make_env(
             self.wam, group.task, max_steps=sweep.max_steps, strongest=sweep.strongest

@@ -130,13 +130,16 @@ class ResultsStore:
         `backbone` is the weights' sha256. A folder that ran on other weights is refused even
         under the same options: ``checkpoint`` None (the reference) or a run folder trained
         again names other weights then, and its episodes would mix two backbones. A folder
-        written before the digest was recorded takes this one."""
+        written before the digest was recorded ran on `weights_of_record` of its checkpoint,
+        and is stamped with it when that is this sweep's."""
         self.root.mkdir(parents=True, exist_ok=True)
         path = self.root / SWEEP
         record: dict[str, Any] = {"fingerprint": fingerprint, "config": sweep}
         if path.exists():
             old = json.loads(path.read_text())
             ran_on = old.get("backbone")
+            if ran_on is None and backbone is not None:
+                ran_on = _weights_of_record(old.get("config", {}).get("checkpoint"))
             if backbone is not None and ran_on is not None and ran_on != backbone:
                 raise ValueError(
                     f"{self.root} ran on the backbone with weights sha256 {ran_on[:12]}..., this "
@@ -144,7 +147,7 @@ class ResultsStore:
                     "folder holds another training); use another --out or that checkpoint"
                 )
             if old.get("fingerprint") == fingerprint:
-                if ran_on is None and backbone is not None:
+                if "backbone" not in old and backbone is not None:
                     write_json(path, {**old, "backbone": backbone})
                 return
             if not grows(old.get("config", {}), sweep):
@@ -161,14 +164,12 @@ class ResultsStore:
         write_json(path, record)
 
     def backbone(self) -> str:
-        """The sha256 of the weights the folder's episodes ran on (`create`). For a folder
-        written before it was recorded: the weights its checkpoint names today."""
+        """The sha256 of the weights the folder's episodes ran on (`create`); for a folder
+        written before it was recorded, `weights_of_record` of its checkpoint."""
         recorded = self.sweep().get("backbone")
         if recorded is not None:
             return str(recorded)
-        from wcd.wam.tiny.checkpoint import weights_digest
-
-        return weights_digest(self.sweep()["config"].get("checkpoint"))
+        return _weights_of_record(self.sweep()["config"].get("checkpoint"))
 
     def sweep(self) -> dict[str, Any]:
         return json.loads((self.root / SWEEP).read_text())
@@ -242,3 +243,9 @@ def grows(old: dict[str, Any], new: dict[str, Any]) -> bool:
         return more_variants and more_counts and int(new["episodes"]) >= int(old["episodes"])
     except (KeyError, TypeError, ValueError):
         return False
+
+
+def _weights_of_record(checkpoint: str | None) -> str:
+    from wcd.wam.tiny.checkpoint import weights_of_record
+
+    return weights_of_record(checkpoint)

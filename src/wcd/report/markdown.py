@@ -52,7 +52,12 @@ def _header(data: ReportData) -> list[str]:
         f"`{data.sweep.get('fingerprint')}`; tasks `{cfg.get('tasks')}`, scenes "
         f"{cfg.get('scenes')}, N {cfg.get('n')}, {cfg.get('episodes')} episodes per group x "
         f"{cfg.get('seed_groups')} seed group(s), step budget {cfg.get('max_steps')}, "
-        f"checkpoint `{cfg.get('checkpoint') or 'reference'}`.",
+        f"checkpoint `{cfg.get('checkpoint') or 'the reference'}`"
+        + (
+            f", weights sha256 `{data.sweep['backbone'][:12]}...`."
+            if data.sweep.get("backbone")
+            else "."
+        ),
         "",
         "Rates: percent with a 95 % Wilson interval and (successes/episodes). Differences: "
         "percentage points, paired by episode seed, with a 95 % Newcombe interval for paired "

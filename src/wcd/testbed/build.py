@@ -164,7 +164,7 @@ def build_testbed(
 ) -> dict[str, Any]:
     """Build (or finish building) the testbed of `config` in `root`; returns a summary."""
     from wcd.envs import resolve_tasks
-    from wcd.wam.tiny.checkpoint import weights_digest
+    from wcd.wam.tiny.checkpoint import weights_digest, weights_of_record
 
     root = Path(root)
     stored = root / CONFIG
@@ -176,12 +176,16 @@ def build_testbed(
         built_on = old.pop(BACKBONE_KEY, None)
         if old != described:
             raise ValueError(f"{root} holds another testbed (see {stored}); use a new folder")
-        if built_on is not None and built_on != backbone:
+        # a testbed stored before the digest was: what its checkpoint meant then
+        if (built_on or weights_of_record(config.checkpoint)) != backbone:
+            was = built_on or weights_of_record(config.checkpoint)
             raise ValueError(
-                f"{root} was built on the backbone with weights sha256 {built_on[:12]}..., "
+                f"{root} was built on the backbone with weights sha256 {was[:12]}..., "
                 f"{config.checkpoint or 'the reference'} now has {backbone[:12]}...; use a new "
                 "folder"
             )
+        if built_on is None:
+            atomic_write_json(stored, {**described, BACKBONE_KEY: backbone})
     else:
         atomic_write_json(stored, {**described, BACKBONE_KEY: backbone})
     todo = [

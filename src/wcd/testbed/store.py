@@ -106,8 +106,15 @@ class State:
 
 
 def testbed_checkpoint(root: str | Path) -> str | None:
-    """The checkpoint the testbed in `root` was built with (None: the shipped reference)."""
-    return _stored(root).get("checkpoint")
+    """The checkpoint the testbed in `root` was built with (None: the shipped reference). A
+    testbed stored before the weights digest was recorded, with None, was built on the
+    reference of then (`REFERENCE_BEFORE_DIGESTS`), which it names."""
+    from wcd.wam.tiny.checkpoint import REFERENCE_BEFORE_DIGESTS
+
+    stored = _stored(root)
+    if stored.get("checkpoint") is None and BACKBONE_KEY not in stored:
+        return REFERENCE_BEFORE_DIGESTS
+    return stored.get("checkpoint")
 
 
 def testbed_backbone(root: str | Path) -> Any:
@@ -116,28 +123,28 @@ def testbed_backbone(root: str | Path) -> Any:
     again), whose latents the stored candidates are not."""
     from wcd.eval.runner import load_backbone
 
-    stored = _stored(root)
-    model = load_backbone(stored.get("checkpoint"))
-    built_on, now = stored.get(BACKBONE_KEY), getattr(model, "weights_sha256", None)
+    checkpoint = testbed_checkpoint(root)
+    model = load_backbone(checkpoint)
+    built_on, now = testbed_weights(root), getattr(model, "weights_sha256", None)
     if built_on is not None and now is not None and built_on != now:
         raise ValueError(
             f"{root} was built on the backbone with weights sha256 {built_on[:12]}...; its "
-            f"checkpoint ({stored.get('checkpoint') or 'the reference'}) now holds "
-            f"{now[:12]}..."
+            f"checkpoint ({checkpoint or 'the reference'}) now holds {now[:12]}..."
         )
     return model
 
 
 def testbed_weights(root: str | Path) -> str | None:
     """The weights digest of the backbone the testbed in `root` was built on: as recorded, or
-    for a testbed built before it was, its checkpoint's today (None where that is gone)."""
-    from wcd.wam.tiny.checkpoint import weights_digest
+    for a testbed built before it was, `weights_of_record` of its checkpoint (None where that
+    is gone)."""
+    from wcd.wam.tiny.checkpoint import weights_of_record
 
     stored = _stored(root)
     if stored.get(BACKBONE_KEY) is not None:
         return str(stored[BACKBONE_KEY])
     try:
-        return weights_digest(stored.get("checkpoint"))
+        return weights_of_record(stored.get("checkpoint"))
     except FileNotFoundError:
         return None
 

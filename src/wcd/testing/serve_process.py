@@ -31,9 +31,6 @@ from typing import Any
 LISTENING = re.compile(r"listening on ws://127\.0\.0\.1:(\d+)")
 """The line `wcd serve` logs once it accepts connections, with the bound port."""
 
-REFERENCE = "tiny-wam:reference"
-"""The backbone `wcd serve` loads when no ``--checkpoint`` is given."""
-
 
 class ServeProcess:
     """A `wcd serve` subprocess on 127.0.0.1 whose output is collected by a thread.
@@ -64,7 +61,7 @@ class ServeProcess:
             raise ValueError("ServeProcess always binds 127.0.0.1; drop --server.host")
         self.cmd = [sys.executable, "-m", "wcd.cli", "serve", "--server.host", "127.0.0.1"]
         self.cmd += ["--server.port", "0", "--threads", str(threads), *args]
-        if model is not None and model.spec.name != REFERENCE:
+        if model is not None and not _is_the_reference(model):
             if workdir is None:
                 raise ValueError("a model to serve needs a workdir for its checkpoint")
             from wcd.wam.tiny import save_model
@@ -170,3 +167,12 @@ class ServeProcess:
 
     def __exit__(self, *exc: object) -> None:
         self.kill()
+
+
+def _is_the_reference(model: Any) -> bool:
+    """Whether `model` was loaded from the shipped reference's weights, which `wcd serve` loads
+    when no ``--checkpoint`` is given."""
+    from wcd.wam.tiny.checkpoint import weights_digest
+
+    sha = getattr(model, "weights_sha256", None)
+    return sha is not None and sha == weights_digest(None)

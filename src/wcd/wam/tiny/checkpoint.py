@@ -80,6 +80,9 @@ REFERENCES: dict[str, Path] = {
 ``mt50`` (all fifty tasks); docs/model-card.md."""
 REFERENCE = "mt10-workspace"
 """The name of the reference: the checkpoint a `checkpoint` of None means."""
+REFERENCE_BEFORE_DIGESTS = "mt10"
+"""The reference when results did not yet record their weights' digest (until 2026-12-24): what
+a `checkpoint` of None in such a record meant (`weights_of_record`)."""
 REFERENCE_DIR = REFERENCES[REFERENCE]
 """The reference checkpoint's folder."""
 
@@ -105,6 +108,13 @@ def weights_file(checkpoint: str | Path | None) -> Path:
             f"shipped checkpoints by name: {', '.join(REFERENCES)}"
         )
     return path
+
+
+def weights_of_record(checkpoint: str | Path | None) -> str:
+    """The weights digest a results folder or testbed written before digests were recorded ran
+    on, from its `checkpoint`: None then meant `REFERENCE_BEFORE_DIGESTS`, not today's
+    reference; a folder or name, the weights it holds today (the best that is known)."""
+    return weights_digest(REFERENCE_BEFORE_DIGESTS if checkpoint is None else checkpoint)
 
 
 def weights_digest(checkpoint: str | Path | None) -> str:
