@@ -19,7 +19,6 @@ from typing import Any
 from wcd.eval.config import EXPERT_BUDGET, SweepConfig, groups
 from wcd.eval.runner import expert_lengths, horizon_groups, load_backbone, pilot_jobs
 from wcd.eval.store import HORIZONS, PROTOCOL_COPY, SUMMARY, ResultsStore, write_json
-from wcd.wam.tiny.checkpoint import weights_digest
 
 
 class _LineCounter:
@@ -108,7 +107,8 @@ def run_sweep(
     root = Path(out)
     store = ResultsStore(root)
     tasks = resolve_sweep_tasks(sweep)
-    backbone = weights_digest(sweep.checkpoint)
+    # the weights resolve_sweep_tasks loaded (and the in-process backend runs), hashed once
+    backbone = load_backbone(sweep.checkpoint, sweep.threads).weights_sha256
     if sweep.protocol is not None:
         check_protocol_backbone(sweep.protocol, backbone)
     store.create(sweep.to_dict(), sweep.fingerprint(), backbone)

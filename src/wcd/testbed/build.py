@@ -177,8 +177,8 @@ def build_testbed(
         if old != described:
             raise ValueError(f"{root} holds another testbed (see {stored}); use a new folder")
         # a testbed stored before the digest was: what its checkpoint meant then
-        if (built_on or weights_of_record(config.checkpoint)) != backbone:
-            was = built_on or weights_of_record(config.checkpoint)
+        was = built_on or weights_of_record(config.checkpoint)
+        if was != backbone:
             raise ValueError(
                 f"{root} was built on the backbone with weights sha256 {was[:12]}..., "
                 f"{config.checkpoint or 'the reference'} now has {backbone[:12]}...; use a new "

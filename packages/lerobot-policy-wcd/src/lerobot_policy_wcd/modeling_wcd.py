@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 import torch
@@ -28,13 +27,11 @@ def load_backbone(backbone: str, device: str | None = None) -> Any:
     checkpoint folder (its config.json of type ``lingbot_va``; served in the robot's units from
     the checkpoint's action quantiles)."""
     from wcd.wam.tiny import load_model
-    from wcd.wam.tiny.checkpoint import REFERENCES
+    from wcd.wam.tiny.checkpoint import checkpoint_dir
 
     if backbone == "reference":
         return load_model(None)
-    if backbone in REFERENCES and not Path(backbone).is_dir():
-        return load_model(backbone)
-    config = Path(backbone) / "config.json"
+    config = checkpoint_dir(backbone) / "config.json"  # a shipped name is its folder
     if not config.exists():
         raise FileNotFoundError(f"the backbone {backbone!r} is no folder with a config.json")
     if json.loads(config.read_text()).get("type") == "lingbot_va":
