@@ -199,11 +199,21 @@ EXPERIMENTS: dict[str, Experiment] = {
         _PROTOCOL_WORKSPACE,
     ),
     "protocol-workspace-ablation": Experiment(
-        "the module ablation and Progress-Oracle-N on mt10-workspace's protocol, 43 episodes "
+        "the module ablation and Progress-Oracle-N on mt10-workspace's protocol, 72 episodes "
         "per task (docs/results/protocol.md)",
         dataclasses.replace(
             _PROTOCOL_WORKSPACE,
             variants=_ABLATION,
+            episodes=72,
+        ),
+    ),
+    "protocol-workspace-scaling": Experiment(
+        "N-scaling on mt10-workspace's protocol (the paper's Figure 6): Random-N, WCD and "
+        "Progress-Oracle-N at N = 2, 4 and 16, 43 episodes per task (docs/results/protocol.md)",
+        dataclasses.replace(
+            _PROTOCOL_WORKSPACE,
+            variants=("base", "random", "wcd", "oracle-progress"),
+            n=(2, 4, 16),
             episodes=43,
         ),
     ),
