@@ -23,15 +23,14 @@ mean, what Progress-Oracle-N gains over a random pick at that state. The **progr
 the mean gain of the shared-action-noise sets over that of the independent sets.
 
 Episode seeds are 300000 + i, disjoint from the sweeps' and the success table's (100000 + i).
-Each episode is one JSON line in `--out` (its states' spreads and gains); a rerun skips the
-episodes already there. Prints ``ratio NAME VALUE`` lines, then each with its 95 % interval
+Each episode is one JSON line in `--out` (its states' spreads and gains, and the weights it ran on);
+a rerun skips the episodes already there, and refuses a file of other weights. Prints ``ratio NAME VALUE`` lines, then each with its 95 % interval
 from a bootstrap over episodes.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -192,13 +191,14 @@ def main(argv: list[str] | None = None) -> None:
     opts = parsed_config(ShareArgs, parser.parse_args(argv))
     torch.set_num_threads(opts.threads)
     from wcd.envs.tasks import resolve_tasks
+    from wcd.eval.store import append_line, resumable_lines
     from wcd.rollout.agents import make_env
     from wcd.wam.tiny import load_model
 
     wam = load_model(opts.checkpoint)
     out = Path(opts.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    done = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
+    done = resumable_lines(out, wam.weights_sha256)
     seen = {(e["task"], e["scene"], e["seed"], e["n"]) for e in done}
     tasks = resolve_tasks(opts.tasks)
     jobs = [
@@ -209,21 +209,19 @@ def main(argv: list[str] | None = None) -> None:
     ]
     print(f"{len(done)} episodes in {out}, {len(jobs)} to run", flush=True)
     t0 = time.perf_counter()
-    with out.open("a") as fh:
-        for k, (task, seed) in enumerate(jobs, 1):
-            env = make_env(wam, task)
-            try:
-                line = measure_episode(wam, env, task, seed, opts)
-            finally:
-                env.close()
-            fh.write(json.dumps(line) + "\n")
-            fh.flush()
-            done.append(line)
-            print(
-                f"  {k}/{len(jobs)} {task} seed {seed}: {len(line['states'])} states, "
-                f"{time.perf_counter() - t0:.0f} s",
-                flush=True,
-            )
+    for k, (task, seed) in enumerate(jobs, 1):
+        env = make_env(wam, task)
+        try:
+            line = {"backbone": wam.weights_sha256, **measure_episode(wam, env, task, seed, opts)}
+        finally:
+            env.close()
+        append_line(out, line)
+        done.append(line)
+        print(
+            f"  {k}/{len(jobs)} {task} seed {seed}: {len(line['states'])} states, "
+            f"{time.perf_counter() - t0:.0f} s",
+            flush=True,
+        )
     report([e for e in done if e["scene"] == opts.scene and e["n"] == opts.n])
 
 

@@ -14,15 +14,15 @@ imagined latent chunk against the encoded real key frames, and every branch is f
 Prints the median over prefixes of max/min hindsight error, and how often some branches succeed
 while others fail.
 
-Results are appended one JSON line per episode (or prefix) to `--out`; a rerun skips what is
-there, so an interrupted measurement continues where it stopped.
+Results are appended one JSON line per episode (or prefix) to `--out`, each naming the weights it
+ran on (`backbone`); a rerun skips what is there, so an interrupted measurement continues where it
+stopped, and refuses a file of other weights.
 """
 
 from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
-import json
 import multiprocessing as mp
 import statistics
 import time
@@ -63,6 +63,7 @@ def _success_job(job: tuple[str, str, int]) -> dict:
     agent = BaseAgent(_STATE["wam"])
     res = run_episode(agent, _env(task), seed, scene)
     return {
+        "backbone": _STATE["wam"].weights_sha256,
         "task": task,
         "scene": scene,
         "seed": seed,
@@ -78,38 +79,54 @@ def _branch_job(job: tuple[str, str, int, int]) -> dict:
 
     task, scene, seed, prefix = job
     res = branch_prefix(_STATE["wam"], _env(task), seed, scene, prefix, n=8)
+    backbone = _STATE["wam"].weights_sha256
     if res is None:
-        return {"task": task, "scene": scene, "seed": seed, "prefix": prefix, "ended_early": True}
-    return asdict(res)
+        return {
+            "backbone": backbone,
+            "task": task,
+            "scene": scene,
+            "seed": seed,
+            "prefix": prefix,
+            "ended_early": True,
+        }
+    return {"backbone": backbone, **asdict(res)}
 
 
 def _run(
     jobs: list, fn, out: Path, key, workers: int, checkpoint: str | None, threads: int
 ) -> list[dict]:
+    """Run the jobs not yet in `out` and append one line each; every line names the weights it
+    ran on, and a file of other weights is refused (`resumable_lines`)."""
+    from wcd.eval.store import append_line, resumable_lines
+    from wcd.wam.tiny.checkpoint import weights_digest
+
     out.parent.mkdir(parents=True, exist_ok=True)
-    done = [json.loads(line) for line in out.read_text().splitlines()] if out.exists() else []
+    backbone = weights_digest(checkpoint)
+    done = resumable_lines(out, backbone)
     seen = {key(r) for r in done}
     todo = [j for j in jobs if tuple(j) not in seen]
     print(f"{len(done)} results already in {out}, {len(todo)} to run", flush=True)
     t0 = time.perf_counter()
-    with out.open("a") as f:
-        if workers <= 0:
-            _init(checkpoint, threads)
-            results = map(fn, todo)
-            pool = None
-        else:
-            pool = cf.ProcessPoolExecutor(
-                workers, mp.get_context("spawn"), initializer=_init, initargs=(checkpoint, threads)
-            )
-            results = pool.map(fn, todo)
+    if workers <= 0:
+        _init(checkpoint, threads)
+        results = map(fn, todo)
+        pool = None
+    else:
+        pool = cf.ProcessPoolExecutor(
+            workers, mp.get_context("spawn"), initializer=_init, initargs=(checkpoint, threads)
+        )
+        results = pool.map(fn, todo)
+    try:
         for i, r in enumerate(results, 1):
-            f.write(json.dumps(r) + "\n")
-            f.flush()
+            if r["backbone"] != backbone:  # the checkpoint was rewritten while this ran
+                raise RuntimeError(f"{checkpoint} changed weights during the run")
+            append_line(out, r)
             done.append(r)
             if i % 10 == 0 or i == len(todo):
                 print(f"  {i}/{len(todo)} in {time.perf_counter() - t0:.0f} s", flush=True)
+    finally:
         if pool is not None:
-            pool.shutdown()
+            pool.shutdown(cancel_futures=True)
     return done
 
 
@@ -235,6 +252,7 @@ def main() -> None:
     )
     args = parser.parse_args()
 
+    from wcd.eval.store import read_lines
     from wcd.wam.tiny import load_config
     from wcd.wam.tiny.checkpoint import checkpoint_dir
 
@@ -246,7 +264,7 @@ def main() -> None:
         jobs = [(t, s, SEED_BASE + i) for t in tasks for s in scenes for i in range(args.episodes)]
         key = lambda r: (r["task"], r["scene"], r["seed"])
         if args.report_only:
-            results = [json.loads(line) for line in out.read_text().splitlines()]
+            results = read_lines(out)
         else:
             results = _run(
                 jobs, _success_job, out, key, args.workers, args.checkpoint, args.threads
@@ -254,7 +272,7 @@ def main() -> None:
         mine = [r for r in results if tuple(key(r)) in set(jobs)]
         report_success(mine)
         if args.against:
-            baseline = [json.loads(line) for line in Path(args.against).read_text().splitlines()]
+            baseline = read_lines(args.against)
             report_paired(mine, baseline)
     else:
         jobs = [
@@ -265,7 +283,7 @@ def main() -> None:
         ]
         key = lambda r: (r["task"], r["scene"], r["seed"], r["prefix"])
         if args.report_only:
-            results = [json.loads(line) for line in out.read_text().splitlines()]
+            results = read_lines(out)
         else:
             results = _run(jobs, _branch_job, out, key, args.workers, args.checkpoint, args.threads)
         report_branching([r for r in results if tuple(key(r)) in set(jobs)])

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from wcd.eval.config import Group, SweepConfig, episode_seed, groups
-from wcd.eval.store import ResultsStore, append_line, read_lines
+from wcd.eval.store import ResultsStore, append_line, read_lines, resumable_lines
 
 
 def test_append_and_read_skip_a_torn_last_line(tmp_path: Path) -> None:
@@ -21,6 +21,18 @@ def test_append_and_read_skip_a_torn_last_line(tmp_path: Path) -> None:
     assert [r["episode"] for r in read_lines(path)] == [0, 1, 2]
     assert path.read_bytes().count(b"\n") == 3
     assert read_lines(tmp_path / "missing.jsonl") == []
+
+
+def test_a_results_file_is_continued_only_on_the_weights_it_names(tmp_path: Path) -> None:
+    path = tmp_path / "r.jsonl"
+    assert resumable_lines(path, "a" * 64) == []
+    append_line(path, {"backbone": "a" * 64, "seed": 1})
+    assert resumable_lines(path, "a" * 64) == [{"backbone": "a" * 64, "seed": 1}]
+    with pytest.raises(ValueError, match="weights aaaaaaaaaaaa"):
+        resumable_lines(path, "b" * 64)
+    append_line(path, {"seed": 2})  # a line from before lines named their weights
+    with pytest.raises(ValueError, match="no weights"):
+        resumable_lines(path, "a" * 64)
 
 
 def test_done_episodes_and_a_different_sweep_is_refused(tmp_path: Path) -> None:

@@ -103,6 +103,22 @@ def read_lines(path: str | Path) -> list[dict[str, Any]]:
     return out
 
 
+def resumable_lines(path: str | Path, backbone: str) -> list[dict[str, Any]]:
+    """The complete lines of an append-only results file (`read_lines`) that a rerun continues
+    with the weights `backbone` (sha256). ValueError where a line names other weights in its
+    ``backbone`` field, or none (a file written before its lines named them): continuing it
+    would mix two backbones' results in one file with nothing to tell them apart."""
+    lines = read_lines(path)
+    other = sorted({str(line.get("backbone")) for line in lines} - {backbone})
+    if other:
+        named = ", ".join("no weights" if d == "None" else f"weights {d[:12]}..." for d in other)
+        raise ValueError(
+            f"{path} holds results of {named}, not of this backbone's {backbone[:12]}...: "
+            "write to another file, or move this one away"
+        )
+    return lines
+
+
 def write_json(path: str | Path, data: Any) -> None:
     """Write a JSON file (indented, NaN allowed) atomically and durably (`wcd.base.atomic`)."""
     atomic_write_json(path, data, indent=2)
