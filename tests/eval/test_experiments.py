@@ -69,14 +69,16 @@ REPLACED = {
     f"--sweep.variants base,random,wcd --sweep.n 8 --sweep.episodes 143 {LEAN}",
     "protocol-workspace-ablation": f"--sweep.tasks mt10 --sweep.scenes protocol "
     f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
-    "--sweep.variants base,random,action,surprisal,predictor,wcd,oracle-progress --sweep.n 8 "
-    f"--sweep.episodes 72 {LEAN}",
+    "--sweep.variants base,random,action,surprisal,predictor,wcd,oracle-progress,motion,oracle "
+    f"--sweep.n 8 --sweep.episodes 72 {LEAN}",
     "protocol-workspace-scaling": f"--sweep.tasks mt10 --sweep.scenes protocol "
     f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
     "--sweep.variants base,random,wcd,oracle-progress --sweep.n 2,4,16 "
     f"--sweep.episodes 43 {LEAN}",
     "standard-v2": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes easy,hard --sweep.variants base,random,wcd "
     f"--sweep.n 8 --sweep.episodes 50 {LEAN}",
+    "standard-workspace": f"--sweep.checkpoint {WORKSPACE} --sweep.tasks mt10 --sweep.scenes "
+    f"easy,hard --sweep.variants base,random,wcd --sweep.n 8 --sweep.episodes 50 {LEAN}",
     "reward-free": "--sweep.variants base,random,demo-progress,wcd-progress,coherence "
     f"--sweep.planner.progress_head {REFERENCE_HEAD}",
 }
@@ -98,16 +100,18 @@ FINGERPRINTS = {
     "protocol-v2-progress-predictor": "7db7dc086a56ec33",
     "protocol-v2-progress-confirm": "ecc7b0d01a803a7f",
     "protocol-workspace": "240492d9cc6fe984",
-    "protocol-workspace-ablation": "3beef07cd8389a65",
+    "protocol-workspace-ablation": "eaf5c11577cf2587",
     "protocol-workspace-scaling": "de2055fd5998b372",
     "standard-v2": "e34221b3aae219c7",
+    "standard-workspace": "83e694ab42492cf6",
     "reward-free": "98d443911fc9bb8c",
 }
 """The fingerprints those command lines gave when the names replaced them: their results folders
 resume under the names as long as these hold. The v2 sweeps' changed once, when they came to
 name v2 (``--sweep.checkpoint mt10``) as the reference moved on, and so did ``reward-free``'s,
 whose head is the new reference's. ``protocol-workspace-ablation``'s changed when its folder
-grew from 43 to 72 episodes per task (the episode count is part of a fingerprint)."""
+grew from 43 to 72 episodes per task and by `motion` and Oracle-N (the episode count and the
+variants are part of a fingerprint)."""
 
 
 def parsed(line: str) -> EvalArgs:

@@ -199,11 +199,11 @@ EXPERIMENTS: dict[str, Experiment] = {
         _PROTOCOL_WORKSPACE,
     ),
     "protocol-workspace-ablation": Experiment(
-        "the module ablation and Progress-Oracle-N on mt10-workspace's protocol, 72 episodes "
-        "per task (docs/results/protocol.md)",
+        "the module ablation, motion, Oracle-N and Progress-Oracle-N on mt10-workspace's "
+        "protocol, 72 episodes per task (docs/results/protocol.md)",
         dataclasses.replace(
             _PROTOCOL_WORKSPACE,
-            variants=_ABLATION,
+            variants=(*_ABLATION, "motion", "oracle"),
             episodes=72,
         ),
     ),
@@ -227,6 +227,19 @@ EXPERIMENTS: dict[str, Experiment] = {
             n=(8,),
             episodes=50,
             checkpoint=V2,
+            **_LEAN,
+        ),
+    ),
+    "standard-workspace": Experiment(
+        "the paper's no-harm claims on the standard scenes on mt10-workspace: Base, Random-N and "
+        "WCD, MT10 Easy and Hard, N = 8, 50 episodes per task (docs/results/protocol.md)",
+        _sweep(
+            tasks="mt10",
+            scenes=("easy", "hard"),
+            variants=("base", "random", "wcd"),
+            n=(8,),
+            episodes=50,
+            checkpoint=WORKSPACE,
             **_LEAN,
         ),
     ),
