@@ -2,25 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
 from wcd.eval.store import read_lines
 from wcd.wam.tiny.checkpoint import weights_digest
-
-SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "tiny_wam_eval.py"
-
-
-@pytest.fixture(scope="module")
-def tiny_wam_eval():
-    spec = importlib.util.spec_from_file_location("tiny_wam_eval", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _job(tiny_wam_eval):

@@ -104,6 +104,16 @@ _PROGRESS_PREDICTOR = dataclasses.replace(
     planner=PlannerConfig(progress_head=V2_HEAD, predictor=PredictorConfig(target="demo-progress")),
 )
 
+_STANDARD_V2 = _sweep(
+    tasks="mt10",
+    scenes=("easy", "hard"),
+    variants=("base", "random", "wcd"),
+    n=(8,),
+    episodes=50,
+    checkpoint=V2,
+    **_LEAN,
+)
+
 EXPERIMENTS: dict[str, Experiment] = {
     "mt10-hard": Experiment(
         "v1's main sweep: MT10 Hard, every default variant, N = 8, 20 episodes (results/sweeps.md)",
@@ -220,28 +230,12 @@ EXPERIMENTS: dict[str, Experiment] = {
     "standard-v2": Experiment(
         "the paper's no-harm claims on the standard scenes: Base, Random-N and WCD, MT10 Easy and "
         "Hard, N = 8, 50 episodes per task (docs/results/protocol.md)",
-        _sweep(
-            tasks="mt10",
-            scenes=("easy", "hard"),
-            variants=("base", "random", "wcd"),
-            n=(8,),
-            episodes=50,
-            checkpoint=V2,
-            **_LEAN,
-        ),
+        _STANDARD_V2,
     ),
     "standard-workspace": Experiment(
         "the paper's no-harm claims on the standard scenes on mt10-workspace: Base, Random-N and "
         "WCD, MT10 Easy and Hard, N = 8, 50 episodes per task (docs/results/protocol.md)",
-        _sweep(
-            tasks="mt10",
-            scenes=("easy", "hard"),
-            variants=("base", "random", "wcd"),
-            n=(8,),
-            episodes=50,
-            checkpoint=WORKSPACE,
-            **_LEAN,
-        ),
+        dataclasses.replace(_STANDARD_V2, checkpoint=WORKSPACE),
     ),
     "reward-free": Experiment(
         "the reward-free selectors with the default sweep's settings and the shipped head "
