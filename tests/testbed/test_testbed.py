@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from wcd.eval.config import SweepConfig, episode_seed
+from wcd.planner import PlannerConfig
 from wcd.testbed.build import build_testbed, states_path
 from wcd.testbed.config import TestbedConfig
 from wcd.testbed.score import rule_picks, score_states
@@ -186,6 +187,7 @@ PER_STEP = TestbedConfig(
     then_base=1,
     n=3,
     max_steps=40,
+    planner=PlannerConfig(score_lookahead=True),
 )
 
 
@@ -232,6 +234,19 @@ def test_a_per_step_testbed_scores_rules_by_the_progress_they_pick(per_step) -> 
     assert result["outcomes"]["hard"]["progress_spread"] == pytest.approx(
         np.median([np.ptp(s.progress) for s in states])
     )
+
+
+def test_a_testbed_that_scored_the_lookahead_rates_the_lookahead_rule(per_step, testbed) -> None:
+    states = load_states(per_step)
+    result = score_states(states)
+    picks = [rule_picks(s)["lookahead-motion"][0] for s in states]
+    assert picks == [int(np.argmin(s.record.scores["lookahead_motion"])) for s in states]
+    gains = [s.progress[p] - s.progress.mean() for s, p in zip(states, picks, strict=True)]
+    rated = result["rules"]["lookahead-motion"]["progress_gain"]["mean"]
+    assert rated == pytest.approx(np.mean(gains))
+    # its horizon's motion is not the first chunk's
+    assert any(s.record.scores["lookahead_motion"] != s.record.scores["motion"] for s in states)
+    assert "lookahead-motion" not in rule_picks(load_states(testbed)[1])  # not recorded there
 
 
 def test_per_step_settings_are_refused_where_they_mean_nothing() -> None:

@@ -41,6 +41,11 @@ class PlannerConfig:
     (so the buffer is not fed only the predictor's favourites). Off by default."""
     score_all: bool = False
     """Compute every score at every step (for analysis), not only those the selector uses."""
+    score_lookahead: bool = field(default=False, metadata=LATER)
+    """Also compute the lookahead scores at every step (`lookahead_motion`, and
+    `lookahead_progress` where a progress head is given), which imagine lookahead_chunks - 1
+    more chunks per candidate: what a testbed needs to rate the lookahead selectors. Costly, so
+    off, and left out of score_all."""
     train_predictor: bool = True
     """Train the online predictor on every audited step. Off: the predictor is neither trained
     nor read (plain best-of-N keeps only the audit); selectors that read it refuse this."""

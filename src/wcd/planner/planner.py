@@ -71,16 +71,18 @@ class Planner:
         self.config = config or PlannerConfig()
         self.selector = make_selector(self.config.selector, self.config.progress_weight)
         self.progress_head = progress_head_for(model, self.config, progress_head)
-        # the head is read when the selector needs it, or for score_all
+        # the head is read when the selector needs it, or for score_all or score_lookahead
         self._reads_head = self.progress_head is not None and (
             self.config.score_all
+            or self.config.score_lookahead
             or reads_head(selector_needs(self.selector), "progress")
             or self.config.predictor.target == "demo-progress"
         )
         self.verifier = verifier_for(model, self.config)
-        if selector_needs(self.selector) & LOOKAHEAD_SCORES and not model.spec.imagines_ahead:
+        ahead = self.config.score_lookahead or selector_needs(self.selector) & LOOKAHEAD_SCORES
+        if ahead and not model.spec.imagines_ahead:
             raise ValueError(
-                f"selector {self.config.selector!r} imagines ahead; the backbone "
+                f"selector {self.config.selector!r} (or score_lookahead) imagines ahead; the backbone "
                 f"{model.spec.name} does not declare imagines_ahead"
             )
         self.dims = feature_dims(model.spec)
@@ -272,9 +274,8 @@ class Planner:
         t_start = time.perf_counter()
         warm = self.state.warm
         needs: set[Score] = set(self.selector.needs(warm))
-        if cfg.score_all:
-            heads = {"progress": self.progress_head, "verifier": self.verifier}
-            needs |= computable(heads, warm, hindsight is not None)
+        heads = {"progress": self.progress_head, "verifier": self.verifier}
+        needs |= computable(heads, warm, hindsight is not None, cfg.score_all, cfg.score_lookahead)
         if needs & PRIVILEGED_SCORES and hindsight is None:
             raise ValueError(f"selector {cfg.selector!r} needs the privileged hindsight hook")
 

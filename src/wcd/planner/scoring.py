@@ -2,7 +2,8 @@
 
 The planner asks for what its selector needs, plus, with `PlannerConfig.score_all`, every
 score it can give at the step (`computable`): the predictor's once it is warm, the privileged
-ones where a simulator's hook is given, a learned head's where the planner holds that head.
+ones where a simulator's hook is given, a learned head's where the planner holds that head; the
+costly lookahead ones only with `PlannerConfig.score_lookahead`.
 `compute_context_scores` fills in those computed from the `DecisionContext`, timing the costly
 ones.
 """
@@ -12,16 +13,21 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 
-from wcd.scores.registry import SCORES, DecisionContext, Score
+from wcd.scores.registry import LOOKAHEAD_SCORES, SCORES, DecisionContext, Score
 from wcd.select import StepScores
 
 
-def computable(heads: Mapping[str, object | None], warm: bool, hook: bool) -> set[Score]:
-    """The scores `score_all` computes at a step: every registered one it can, given the learned
-    `heads` the planner holds (name -> head or None), the phase and whether a hook is given."""
+def computable(
+    heads: Mapping[str, object | None], warm: bool, hook: bool, every: bool, lookahead: bool
+) -> set[Score]:
+    """The scores computed at a step beside the selector's: with `every`
+    (`PlannerConfig.score_all`) every registered one it can, with `lookahead`
+    (`PlannerConfig.score_lookahead`) the costly lookahead ones, given the learned `heads` the
+    planner holds (name -> head or None), the phase and whether a hook is given."""
     out = set()
     for name, spec in SCORES.items():
-        if not spec.score_all or (spec.head is not None and heads.get(spec.head) is None):
+        wanted = (every and spec.score_all) or (lookahead and name in LOOKAHEAD_SCORES)
+        if not wanted or (spec.head is not None and heads.get(spec.head) is None):
             continue
         if (spec.source == "predictor" and not warm) or (spec.source == "privileged" and not hook):
             continue

@@ -227,7 +227,8 @@ def _latent_consensus(ctx: DecisionContext) -> Tensor:
 @score(
     "lookahead_motion",
     "Minus how much each candidate's future moves over lookahead_chunks imagined chunks "
-    "(`wcd.scores.lookahead`); costly, so computed only where a selector reads it.",
+    "(`wcd.scores.lookahead`); costly, so computed only where a selector reads it or "
+    "score_lookahead asks.",
     score_all=False,
     timed=True,
 )
@@ -238,7 +239,8 @@ def _lookahead_motion(ctx: DecisionContext) -> Tensor:
 @score(
     "lookahead_progress",
     "Minus the demonstration progress of the last frame each candidate's future reaches over "
-    "lookahead_chunks imagined chunks; computed only where a selector reads it.",
+    "lookahead_chunks imagined chunks; computed only where a selector reads it or "
+    "score_lookahead asks.",
     head="progress",
     score_all=False,
     timed=True,
