@@ -18,6 +18,7 @@ from wcd.eval.experiments import (
     V2_PROTOCOL,
     WORKSPACE,
     WORKSPACE_PROTOCOL,
+    WORKSPACE_VERIFIER,
 )
 
 LEAN = "--sweep.hindsight_all false --sweep.score_all false --sweep.pilot_seeds 0"
@@ -75,6 +76,10 @@ REPLACED = {
     f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
     "--sweep.variants base,random,wcd,oracle-progress --sweep.n 2,4,16 "
     f"--sweep.episodes 43 {LEAN}",
+    "selection-workspace": f"--sweep.tasks mt10 --sweep.scenes protocol "
+    f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
+    "--sweep.variants base,random,magnitude,verifier --sweep.n 8 --sweep.episodes 100 "
+    f"--sweep.seed 1 {LEAN} --sweep.planner.verifier {WORKSPACE_VERIFIER}",
     "standard-v2": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes easy,hard --sweep.variants base,random,wcd "
     f"--sweep.n 8 --sweep.episodes 50 {LEAN}",
     "standard-workspace": f"--sweep.checkpoint {WORKSPACE} --sweep.tasks mt10 --sweep.scenes "
@@ -102,6 +107,7 @@ FINGERPRINTS = {
     "protocol-workspace": "240492d9cc6fe984",
     "protocol-workspace-ablation": "eaf5c11577cf2587",
     "protocol-workspace-scaling": "de2055fd5998b372",
+    "selection-workspace": "d31f3af0424af48e",
     "standard-v2": "e34221b3aae219c7",
     "standard-workspace": "83e694ab42492cf6",
     "reward-free": "98d443911fc9bb8c",

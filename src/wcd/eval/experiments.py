@@ -25,6 +25,8 @@ REFERENCE_HEAD = "src/wcd/wam/tiny/reference-mt10-workspace/progress_head.safete
 """The reference's demonstration-progress head (relative to the repository root: the path
 enters the fingerprint as written)."""
 WORKSPACE_PROTOCOL = "protocols/tinywam-mt10-workspace.json"
+WORKSPACE_VERIFIER = "results/testbed/verifier-workspace.safetensors"
+"""The verifier (`wcd testbed probe`) trained on mt10-workspace's per-step tune testbed."""
 """The reference's calibrated protocol (`wcd calibrate`; docs/benchmark.md)."""
 V2 = "mt10"
 """TinyWAM v2 (`corner3`), the reference the sweeps named ``*-v2*`` ran on, which name it."""
@@ -225,6 +227,18 @@ EXPERIMENTS: dict[str, Experiment] = {
             variants=("base", "random", "wcd", "oracle-progress"),
             n=(2, 4, 16),
             episodes=43,
+        ),
+    ),
+    "selection-workspace": Experiment(
+        "the rules chosen on mt10-workspace's per-step tune testbed, against Base and Random-N on "
+        "its protocol, fresh seeds (sweep seed 1): action-magnitude (reward-free) and the "
+        "verifier (trained on rewards), 100 episodes per task (docs/results/selection.md)",
+        dataclasses.replace(
+            _PROTOCOL_WORKSPACE,
+            variants=("base", "random", "magnitude", "verifier"),
+            episodes=100,
+            seed=1,
+            planner=PlannerConfig(verifier=WORKSPACE_VERIFIER),
         ),
     ),
     "standard-v2": Experiment(
