@@ -23,9 +23,9 @@ mean, what Progress-Oracle-N gains over a random pick at that state. The **progr
 the mean gain of the shared-action-noise sets over that of the independent sets.
 
 Episode seeds are 300000 + i, disjoint from the sweeps' and the success table's (100000 + i).
-Each episode is one JSON line in `--out` (its states' spreads and gains, and the weights it ran on);
-a rerun skips the episodes already there, and refuses a file of other weights. Prints ``ratio NAME VALUE`` lines, then each with its 95 % interval
-from a bootstrap over episodes.
+Each episode is one JSON line in `--out` (its states' spreads and gains, and the weights it ran
+on); a rerun skips the episodes already there, and refuses a file of other weights. Prints
+``ratio NAME VALUE`` lines, then each with its 95 % interval from a bootstrap over episodes.
 """
 
 from __future__ import annotations

@@ -25,9 +25,9 @@ REFERENCE_HEAD = "src/wcd/wam/tiny/reference-mt10-workspace/progress_head.safete
 """The reference's demonstration-progress head (relative to the repository root: the path
 enters the fingerprint as written)."""
 WORKSPACE_PROTOCOL = "protocols/tinywam-mt10-workspace.json"
+"""The reference's calibrated protocol (`wcd calibrate`; docs/benchmark.md)."""
 WORKSPACE_VERIFIER = "results/testbed/verifier-workspace.safetensors"
 """The verifier (`wcd testbed probe`) trained on mt10-workspace's per-step tune testbed."""
-"""The reference's calibrated protocol (`wcd calibrate`; docs/benchmark.md)."""
 V2 = "mt10"
 """TinyWAM v2 (`corner3`), the reference the sweeps named ``*-v2*`` ran on, which name it."""
 V2_HEAD = "src/wcd/wam/tiny/reference-mt10/progress_head.safetensors"
