@@ -24,7 +24,9 @@ def computable(
     (`PlannerConfig.score_all`) every registered one it can, with `lookahead`
     (`PlannerConfig.score_lookahead`) the costly lookahead ones, given the learned `heads` the
     planner holds (name -> head or None), the phase and whether a hook is given."""
-    out = set()
+    out: set[Score] = set()
+    if not (every or lookahead):  # the usual decision: the selector's scores only
+        return out
     for name, spec in SCORES.items():
         wanted = (every and spec.score_all) or (lookahead and name in LOOKAHEAD_SCORES)
         if not wanted or (spec.head is not None and heads.get(spec.head) is None):
