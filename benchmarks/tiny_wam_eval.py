@@ -79,17 +79,11 @@ def _branch_job(job: tuple[str, str, int, int]) -> dict:
 
     task, scene, seed, prefix = job
     res = branch_prefix(_STATE["wam"], _env(task), seed, scene, prefix, n=8)
-    backbone = _STATE["wam"].weights_sha256
     if res is None:
-        return {
-            "backbone": backbone,
-            "task": task,
-            "scene": scene,
-            "seed": seed,
-            "prefix": prefix,
-            "ended_early": True,
-        }
-    return {"backbone": backbone, **asdict(res)}
+        line = {"task": task, "scene": scene, "seed": seed, "prefix": prefix, "ended_early": True}
+    else:
+        line = asdict(res)
+    return {"backbone": _STATE["wam"].weights_sha256, **line}
 
 
 def _run(

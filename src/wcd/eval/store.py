@@ -109,9 +109,11 @@ def resumable_lines(path: str | Path, backbone: str) -> list[dict[str, Any]]:
     ``backbone`` field, or none (a file written before its lines named them): continuing it
     would mix two backbones' results in one file with nothing to tell them apart."""
     lines = read_lines(path)
-    other = sorted({str(line.get("backbone")) for line in lines} - {backbone})
+    other = {line.get("backbone") for line in lines} - {backbone}
     if other:
-        named = ", ".join("no weights" if d == "None" else f"weights {d[:12]}..." for d in other)
+        named = ", ".join(
+            "no weights" if d is None else f"weights {d[:12]}..." for d in sorted(other, key=str)
+        )
         raise ValueError(
             f"{path} holds results of {named}, not of this backbone's {backbone[:12]}...: "
             "write to another file, or move this one away"
