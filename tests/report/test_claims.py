@@ -139,3 +139,48 @@ def test_the_table_has_one_line_per_claim() -> None:
     text = claims_table(rows)
     assert len(text) == 2 + len(rows) == 9
     assert all(line.count("|") == 6 for line in text)
+
+
+def test_each_claim_is_measured_at_an_n_all_its_variants_ran() -> None:
+    # an ablation folder whose WCD and Random-N have also run N = 16 (a growing sweep), its
+    # single modules only N = 8: the module claim is measured at N = 8, not refused
+    ablation = source(
+        lines("protocol", "base", 8, {"a": 50, "b": 50, "c": 50}),
+        lines("protocol", "wcd", 8, {"a": 55, "b": 55, "c": 55}),
+        lines("protocol", "wcd", 16, {"a": 70, "b": 70, "c": 70}),
+        lines("protocol", "random", 16, {"a": 50, "b": 50, "c": 50}),
+        lines("protocol", "action", 8, {"a": 50, "b": 50, "c": 50}),
+        lines("protocol", "surprisal", 8, {"a": 54, "b": 54, "c": 54}),
+        lines("protocol", "predictor", 8, {"a": 51, "b": 51, "c": 51}),
+    )
+    rows = claim_rows([ablation])
+    modules = by_claim(rows, "module")
+    assert modules.measured.startswith("+1.0 [") and "against surprisal" in modules.measured
+    # WCD against Random-N: only N = 16 has both
+    assert by_claim(rows, "same N candidates").measured.startswith("+20.0 [")
+    # WCD against Base: WCD's largest N
+    assert by_claim(rows, "beats Base").measured.startswith("+20.0 [")
+
+
+def test_a_no_harm_claim_is_refuted_by_a_harm_shown_within_the_margin(tmp_path) -> None:
+    from wcd.eval.store import append_line, write_json
+    from wcd.report.claims import claims_section
+
+    assert no_harm_verdict(-0.025, -0.005) == REFUTED
+    for line in lines("easy", "base", 8, {"a": 90}, per_task=100) + lines(
+        "easy", "wcd", 8, {"a": 80}, per_task=100
+    ):
+        append_line(tmp_path / "episodes.jsonl", line)
+    write_json(tmp_path / "horizons.json", {"group": HORIZONS})
+    text = "\n".join(claims_section([tmp_path]))
+    assert "a no-harm claim is refuted when the interval lies below 0" in text
+    assert "| WCD does no harm on the standard Easy scenes (WCD minus Base) |" in text
+    assert "**refuted**" in text
+
+
+def test_claims_over_folders_of_two_backbones_are_refused() -> None:
+    one = ClaimSource("one", lines("protocol", "base", 8, {"a": 5}), HORIZONS, "a" * 64)
+    two = ClaimSource("two", lines("protocol", "wcd", 8, {"a": 5}), HORIZONS, "b" * 64)
+    with pytest.raises(ValueError, match="different backbones"):
+        claim_rows([one, two])
+    assert len(claim_rows([one, ClaimSource("three", [], HORIZONS, "a" * 64)])) == 7

@@ -177,3 +177,75 @@ def test_the_report_states_the_n_scaling_gains_over_base(tmp_path: Path) -> None
     assert "| Random-N | +0.0 [" in gains and "| WCD | +10.0 [" in gains and "+50.0 [" in gains
     data = json.loads((path.parent / "report.json").read_text())
     assert data["scenes"]["hard"]["n_scaling_vs_base"]["wcd"]["4"]["diff"] == pytest.approx(0.5)
+
+
+def test_a_duplicated_line_counts_once_in_the_rates_as_in_the_pairs(tmp_path: Path) -> None:
+    from wcd.eval.store import append_line, read_lines
+    from wcd.report import build_report
+
+    _first_k_succeed(tmp_path, {("base", 1): 6, ("wcd", 4): 6})
+    # a resumed sweep that wrote Base's four failed episodes twice
+    for line in read_lines(tmp_path / "episodes.jsonl")[6:10]:
+        append_line(tmp_path / "episodes.jsonl", line)
+    text = build_report(tmp_path).read_text()
+    lo, hi = wilson(6, 10)
+    assert f"| Base (N=1) | - | - | - | 60.0 [{100 * lo:.1f}, {100 * hi:.1f}] (6/10) |" in text
+    assert "(6/14)" not in text
+    data = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert data["completeness"] == {"episodes": 20, "duplicates": 4}
+
+
+def test_the_paired_table_says_which_episodes_had_no_pair(tmp_path: Path) -> None:
+    from wcd.report import build_report
+
+    _first_k_succeed(tmp_path, {("base", 1): 5, ("wcd", 4): 6})
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines(keepends=True)
+    # an unfinished sweep: Base has run 7 of WCD's 10 seeds
+    (tmp_path / "episodes.jsonl").write_text("".join(lines[:7] + lines[10:]))
+    text = build_report(tmp_path).read_text()
+    assert "Episodes without a pair, left out: WCD 3 and Base 0." in text
+    complete = tmp_path / "complete"
+    complete.mkdir()
+    _first_k_succeed(complete, {("base", 1): 5, ("wcd", 4): 6})
+    assert "without a pair" not in build_report(complete).read_text()
+
+
+def test_a_folder_mixing_two_backbones_is_refused(tmp_path: Path) -> None:
+    from wcd.eval.store import append_line, read_lines, write_json
+    from wcd.report import build_report
+
+    _first_k_succeed(tmp_path, {("base", 1): 5, ("wcd", 4): 6})
+    lines = read_lines(tmp_path / "episodes.jsonl")
+    (tmp_path / "episodes.jsonl").unlink()
+    for i, line in enumerate(lines):
+        append_line(
+            tmp_path / "episodes.jsonl", {**line, "backbone": "a" * 64 if i < 10 else "b" * 64}
+        )
+    with pytest.raises(ValueError, match="several backbones"):
+        build_report(tmp_path)
+    # one backbone in the lines, another in sweep.json: refused as well
+    (tmp_path / "episodes.jsonl").unlink()
+    for line in lines:
+        append_line(tmp_path / "episodes.jsonl", {**line, "backbone": "a" * 64})
+    write_json(tmp_path / "sweep.json", {"fingerprint": "x", "config": {}, "backbone": "b" * 64})
+    with pytest.raises(ValueError, match="several backbones"):
+        build_report(tmp_path)
+    write_json(tmp_path / "sweep.json", {"fingerprint": "x", "config": {}, "backbone": "a" * 64})
+    assert build_report(tmp_path).exists()
+
+
+def test_an_empty_or_missing_folder_is_an_error_not_an_empty_report(tmp_path: Path) -> None:
+    from wcd.report import build_report
+
+    main = tmp_path / "main"
+    main.mkdir()
+    _first_k_succeed(main, {("base", 1): 5, ("wcd", 4): 6})
+    with pytest.raises(FileNotFoundError, match="typo"):
+        build_report(main, also=[tmp_path / "typo"])
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    (empty / "episodes.jsonl").write_text('{"torn": ')  # only a torn line
+    with pytest.raises(FileNotFoundError, match="no complete line"):
+        build_report(empty)
+    with pytest.raises(FileNotFoundError):
+        build_report(main, also=[empty])

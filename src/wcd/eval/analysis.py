@@ -118,7 +118,8 @@ def paired_differences(
 ) -> list[dict[str, Any]]:
     """Each variant minus `reference`, paired by (task, scene, episode seed), by column.
 
-    Only episodes that both variants ran enter a pair.
+    Only episodes that both variants ran enter a pair; a row's ``unpaired`` counts the episodes
+    of the variant and of the reference left out for want of one (an unfinished sweep).
     """
     ref = {_paired_key(e): bool(e["success"]) for e in _select(episodes, scene, reference, n)}
     rows = []
@@ -139,6 +140,7 @@ def paired_differences(
                 "label": VARIANT_LABELS.get(variant, variant),
                 "reference": reference,
                 "cells": cells,
+                "unpaired": {"variant": len(mine) - len(keys), "reference": len(ref) - len(keys)},
             }
         )
     return rows

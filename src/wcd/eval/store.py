@@ -195,6 +195,29 @@ class ResultsStore:
     def episodes(self) -> list[dict[str, Any]]:
         return read_lines(self.episodes_path)
 
+    def report_episodes(self) -> list[dict[str, Any]]:
+        """The episode lines a report reads: one per episode (the first line, where a crash
+        and a resume wrote one twice: counted twice, it would weigh double in a rate but once
+        in a pair). ValueError where the lines name more than one backbone, or one other than
+        the folder's (sweep.json): a table over them would mix two models' results."""
+        seen: set[tuple[str, int]] = set()
+        lines = []
+        for line in self.episodes():
+            key = (str(line["group"]), int(line["episode"]))
+            if key not in seen:
+                seen.add(key)
+                lines.append(line)
+        named = {str(line["backbone"]) for line in lines if line.get("backbone") is not None}
+        if (self.root / SWEEP).exists():
+            named.add(self.backbone())
+        if len(named) > 1:
+            listed = ", ".join(f"{d[:12]}..." for d in sorted(named))
+            raise ValueError(
+                f"{self.root} mixes the results of several backbones (weights {listed}): "
+                "report each backbone's episodes from a folder of their own"
+            )
+        return lines
+
     def horizons(self) -> dict[str, Any] | None:
         """horizons.json (None if the folder has none)."""
         path = self.root / HORIZONS

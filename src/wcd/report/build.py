@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from wcd.eval.store import EPISODES, PILOT
+from wcd.eval.store import EPISODES, PILOT, ResultsStore
 from wcd.report.claims import claims_section
 from wcd.report.document import FIGURES
 from wcd.report.json_file import write_report_json
@@ -24,8 +24,10 @@ def build_report(
     path of report.md (default folder: `root`/report). The paper's claims are measured on
     `root`, then on the folders `also` (`wcd.report.claims`)."""
     root = Path(root)
-    if not (root / EPISODES).exists() and not (root / PILOT).exists():
-        raise FileNotFoundError(f"{root} holds no {EPISODES} or {PILOT}")
+    for folder in (root, *map(Path, also)):
+        store = ResultsStore(folder)
+        if not store.episodes() and not store.pilot():
+            raise FileNotFoundError(f"{folder} holds no complete line in {EPISODES} or {PILOT}")
     out = Path(out) if out is not None else root / "report"
     figures = out / FIGURES
     figures.mkdir(parents=True, exist_ok=True)

@@ -14,8 +14,9 @@ MOVER rule (`mover_difference`), treating them as independent.
 Verdicts (`verdict`), for a claim the paper puts at +p points with our 95 % interval [lo, hi]:
 ``confirmed`` (lo > 0: an effect of the claimed sign), ``reversed`` (hi < 0), ``refuted``
 (hi < p: no effect shown, and the paper's size excluded), otherwise ``undecided``. A claim of
-no harm (the standard scenes) is ``confirmed`` when lo > -`NO_HARM_MARGIN` and ``refuted`` when
-hi < 0. A claim whose variants no folder ran reads ``not run``.
+no harm (the standard scenes) is ``refuted`` when hi < 0 (a harm shown, however small), and
+otherwise ``confirmed`` when lo > -`NO_HARM_MARGIN`. A claim whose variants no folder ran reads
+``not run``.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from typing import Any
 
 from wcd.eval import analysis as A
 from wcd.eval.protocol import PROTOCOL_SCENE
-from wcd.eval.store import ResultsStore
+from wcd.eval.store import SWEEP, ResultsStore
 from wcd.report.cells import table
 
 Cell = dict[str, Any]
@@ -57,11 +58,19 @@ class ClaimSource:
     """How the table names the folder (its path as given)."""
     episodes: list[dict[str, Any]]
     horizons: dict[str, Any] | None
+    backbone: str | None = None
+    """The sha256 of the weights its episodes ran on (None where the folder does not say)."""
 
     @classmethod
     def load(cls, root: str | Path) -> ClaimSource:
         store = ResultsStore(root)
-        return cls(str(root), store.episodes(), store.horizons())
+        episodes = store.report_episodes()
+        named = [e["backbone"] for e in episodes if e.get("backbone") is not None]
+        if (store.root / SWEEP).exists():
+            backbone: str | None = store.backbone()
+        else:
+            backbone = str(named[0]) if named else None
+        return cls(str(root), episodes, store.horizons(), backbone)
 
     def ran(self, scene: str, variants: Sequence[str], n: int | None = None) -> bool:
         """Whether the folder holds episodes of every variant in `scene` (at N = `n` for the
@@ -72,6 +81,17 @@ class ClaimSource:
             if e["scene"] == scene and (n is None or e["variant"] == "base" or e["n"] == n)
         }
         return set(variants) <= have
+
+    def shared_n(self, scene: str, variants: Sequence[str]) -> int | None:
+        """The largest N at which the folder ran every variant of `variants` in `scene` (Base
+        at its N = 1); None where there is none."""
+        selecting = [v for v in variants if v != "base"]
+        if "base" in variants and not self.ran(scene, ("base",)):
+            return None
+        if not selecting:
+            return 1
+        common = set.intersection(*(set(self.candidate_counts(scene, v)) for v in selecting))
+        return max(common) if common else None
 
     def candidate_counts(self, scene: str, variant: str) -> list[int]:
         return sorted(
@@ -84,10 +104,6 @@ class ClaimSource:
             if row["variant"] == variant:
                 return dict(row["cells"])
         raise ValueError(f"{self.name} holds no pairs of {variant} and {reference} in {scene}")
-
-    def main_n(self, scene: str) -> int:
-        counts = [n for v in ("wcd", "random") for n in self.candidate_counts(scene, v)]
-        return max(counts) if counts else 1
 
 
 @dataclass(frozen=True)
@@ -119,7 +135,8 @@ def verdict(lo: float, hi: float, paper: float | None) -> str:
 
 
 def no_harm_verdict(lo: float, hi: float) -> str:
-    """The verdict of a claim that a variant does no harm (the module docstring)."""
+    """The verdict of a claim that a variant does no harm (the module docstring): a harm the
+    interval shows refutes it before a narrow interval could confirm it."""
     if hi < 0:
         return REFUTED
     if lo > -NO_HARM_MARGIN:
@@ -147,10 +164,14 @@ def _paired_text(cell: Cell) -> str:
 _NAMES = {"base": "Base", "random": "Random-N"}
 
 
-def _first(sources: Sequence[ClaimSource], scene: str, variants: Sequence[str]) -> ClaimSource:
+def _first(
+    sources: Sequence[ClaimSource], scene: str, variants: Sequence[str]
+) -> tuple[ClaimSource, int]:
+    """The first source that ran every variant of `variants` at one N, and the largest such N."""
     for source in sources:
-        if source.ran(scene, variants):
-            return source
+        n = source.shared_n(scene, variants)
+        if n is not None:
+            return source, n
     raise LookupError
 
 
@@ -160,10 +181,10 @@ def _not_run(claim: str, paper: str, needs: str) -> Claim:
 
 def _gain(sources: Sequence[ClaimSource], claim: str, paper: str, p: float, ref: str) -> Claim:
     try:
-        src = _first(sources, PROTOCOL_SCENE, ("wcd", ref))
+        src, n = _first(sources, PROTOCOL_SCENE, ("wcd", ref))
     except LookupError:
         return _not_run(claim, paper, f"WCD and {_NAMES[ref]} on the protocol")
-    cell = src.paired(PROTOCOL_SCENE, "wcd", ref, src.main_n(PROTOCOL_SCENE))["overall"]
+    cell = src.paired(PROTOCOL_SCENE, "wcd", ref, n)["overall"]
     return Claim(claim, paper, _paired_text(cell), verdict(cell["lo"], cell["hi"], p), src.name)
 
 
@@ -171,10 +192,10 @@ def _longest_horizon(sources: Sequence[ClaimSource]) -> Claim:
     claim = "The gain is largest on the longest horizon (H3 minus the better of H1, H2)"
     paper = "+12.07 (Table 2: H3 +16.43, H2 +4.36, H1 +3.39)"
     try:
-        src = _first(sources, PROTOCOL_SCENE, ("wcd", "base"))
+        src, n = _first(sources, PROTOCOL_SCENE, ("wcd", "base"))
     except LookupError:
         return _not_run(claim, paper, "WCD and Base on the protocol")
-    cells = src.paired(PROTOCOL_SCENE, "wcd", "base", src.main_n(PROTOCOL_SCENE))
+    cells = src.paired(PROTOCOL_SCENE, "wcd", "base", n)
     if not all(cells[c]["n"] for c in ("H1", "H2", "H3")):
         return _not_run(claim, paper, "protocol tasks in every horizon group")
     other = max(("H1", "H2"), key=lambda c: cells[c]["diff"])
@@ -190,10 +211,9 @@ def _modules(sources: Sequence[ClaimSource]) -> Claim:
     claim = "Each module alone is weaker than WCD (WCD minus the best single module)"
     paper = "+1.6 (Table 3: 60.9 against Predictor-only 59.3)"
     try:
-        src = _first(sources, PROTOCOL_SCENE, ("wcd", *MODULES))
+        src, n = _first(sources, PROTOCOL_SCENE, ("wcd", *MODULES))
     except LookupError:
         return _not_run(claim, paper, "Action-, Surprisal- and Predictor-only on the protocol")
-    n = src.main_n(PROTOCOL_SCENE)
     rates = {
         row["variant"]: row["cells"]["overall"]["rate"]
         for row in A.success_table(src.episodes, src.horizons, PROTOCOL_SCENE, n)
@@ -228,10 +248,10 @@ def _scaling(sources: Sequence[ClaimSource]) -> Claim:
 def _no_harm(sources: Sequence[ClaimSource], scene: str, paper: str) -> Claim:
     claim = f"WCD does no harm on the standard {scene.capitalize()} scenes (WCD minus Base)"
     try:
-        src = _first(sources, scene, ("wcd", "base"))
+        src, n = _first(sources, scene, ("wcd", "base"))
     except LookupError:
         return _not_run(claim, paper, f"WCD and Base on {scene} scenes")
-    cell = src.paired(scene, "wcd", "base", src.main_n(scene))["overall"]
+    cell = src.paired(scene, "wcd", "base", n)["overall"]
     return Claim(
         claim, paper, _paired_text(cell), no_harm_verdict(cell["lo"], cell["hi"]), src.name
     )
@@ -239,7 +259,12 @@ def _no_harm(sources: Sequence[ClaimSource], scene: str, paper: str) -> Claim:
 
 def claim_rows(sources: Sequence[ClaimSource]) -> list[Claim]:
     """The paper's claims, in the order of its text, each measured on the first source that
-    ran what it needs."""
+    ran what it needs. ValueError where the sources ran on different backbones: each claim
+    would then be measured on whichever model's folder came first."""
+    named = {s.backbone for s in sources if s.backbone is not None}
+    if len(named) > 1:
+        listed = "; ".join(f"{s.name}: {str(s.backbone)[:12]}..." for s in sources)
+        raise ValueError(f"the folders ran on different backbones ({listed}): claim them apart")
     return [
         _gain(
             sources,
@@ -291,8 +316,8 @@ def claims_section(roots: Sequence[str | Path]) -> list[str]:
         + ", ".join(f"`{r}`" for r in roots)
         + ". Verdicts: confirmed (the interval excludes 0, on the claimed side), reversed (it "
         "excludes 0 on the other), refuted (it holds 0 and excludes the paper's number), "
-        "undecided (it holds both); a no-harm claim is confirmed when the interval stays above "
-        f"-{100 * NO_HARM_MARGIN:.0f} points.",
+        "undecided (it holds both); a no-harm claim is refuted when the interval lies below 0, "
+        f"and otherwise confirmed when it stays above -{100 * NO_HARM_MARGIN:.0f} points.",
         "",
         *claims_table(rows),
         "",

@@ -103,7 +103,7 @@ def _scene(
 def analyse(root: str | Path) -> ReportData:
     """Every analysis of the results folder `root`."""
     store = ResultsStore(root)
-    episodes = store.episodes()
+    episodes = store.report_episodes()
     horizons = store.horizons()
     # Base's N = 1 is not a candidate count of its own: every other variant's N is
     ns = sorted({e["n"] for e in episodes if e["variant"] != "base"}) or [1]
@@ -113,7 +113,7 @@ def analyse(root: str | Path) -> ReportData:
         root=Path(root),
         sweep=store.sweep() if (store.root / "sweep.json").exists() else {},
         horizons=horizons,
-        completeness=A.check_complete(episodes),
+        completeness=A.check_complete(store.episodes()),
         n_main=n_main,
         scenes={
             scene: _scene(episodes, horizons, scene, ns, n_main)

@@ -47,6 +47,13 @@ def _paired(sd: SceneResults, n_main: int) -> list[str]:
                 [[r["label"], *(diff_cell(r["cells"][c]) for c in COLUMNS)] for r in rows],
             )
             lines += [""]
+            left = [
+                f"{r['label']} {r['unpaired']['variant']} and {name} {r['unpaired']['reference']}"
+                for r in rows
+                if r["unpaired"]["variant"] or r["unpaired"]["reference"]
+            ]
+            if left:
+                lines += [f"Episodes without a pair, left out: {'; '.join(left)}.", ""]
     return lines
 
 
