@@ -470,3 +470,34 @@ def test_both_dialects_apply_one_seed_rule(wam, seed: Any) -> None:
 
 def test_every_code_is_declared() -> None:
     assert {"malformed_message", "payload_too_large", "bad_request"} <= set(ERROR_CODES)
+
+
+@pytest.mark.parametrize("executed", [1, 3, 5, 6])
+def test_a_lingbot_feedback_cut_short_audits_the_key_frames_the_loop_would(
+    wam, executed: int
+) -> None:
+    """An episode that ends `executed` actions into a chunk: the client captured a frame every
+    `lingbot_capture_every` actions, and the server audits the key frames of the latent frames
+    reached (the episode loop's `key_frame_indices`), never another latent frame's capture."""
+    from wcd_client.keyframes import key_frame_indices, lingbot_capture_every
+
+    k, per = wam.spec.frames_per_chunk, wam.spec.chunk_length // wam.spec.frames_per_chunk
+    every = lingbot_capture_every(per)
+    s = session(Delegate(wam))
+    s.handle({"reset": True, "prompt": TASK, "seed": 3})
+    ret = s.handle({"obs": {"observation.images.cam_high": observation()["image"]}})
+    audited: list[list[int]] = []
+    observe = s.core.observe
+
+    def spy(obs: Any, executed_actions: Any, trailing: bool = False) -> Any:
+        audited.append(np.asarray(obs.frames)[:, 0, 0, 0].tolist())
+        return observe(obs, executed_actions, trailing)
+
+    s.core.observe = spy  # type: ignore[method-assign]
+    captures = executed // every  # frame i tagged with the value i
+    frames = [
+        {"observation.images.cam_high": np.full((64, 64, 3), i, np.uint8)} for i in range(captures)
+    ]
+    s.handle({"compute_kv_cache": True, "obs": frames, "state": ret["action"]})
+    want = key_frame_indices(captures, per // every, k) if captures > k else list(range(captures))
+    assert audited == [want]

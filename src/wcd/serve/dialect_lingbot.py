@@ -25,6 +25,7 @@ from wcd.serve.errors import ProtocolError
 from wcd.serve.frames import FramePadding
 from wcd.serve.inputs import InputReader, as_array, parse_flag, parse_seed, parse_task
 from wcd.wam.protocol import Observation
+from wcd_client.keyframes import key_frame_indices, lingbot_capture_every
 
 CAPTURES_PER_LATENT = 4
 """Key frames LingBot-VA's clients capture per latent frame (one every N_per / 4 actions, as its
@@ -138,12 +139,20 @@ class LingBotDialect:
 
     def _key_frames(self, observation: Observation) -> Observation:
         """LingBot-VA clients send several frames per latent frame (its VAE compresses 4 frames
-        into one); keep the last frame of each latent frame's group."""
+        into one); keep the last frame of each latent frame's group.
+
+        A group has the client's captures per latent frame (`lingbot_capture_every`), so a
+        chunk cut short by the episode's end keeps the key frames it reached, as the episode
+        loop does (`key_frame_indices`), and none of another latent frame's captures; more
+        frames than that rate gives are a client's own even rate."""
         frames = np.asarray(observation.frames)
-        t, k = frames.shape[0], self.core.spec.frames_per_chunk
+        spec = self.core.spec
+        t, k = frames.shape[0], spec.frames_per_chunk
         if t <= k or self.inputs.frames_per_latent > 1:  # the backbone encodes the groups itself
             return observation
-        group = t // k
-        idx = [group * (i + 1) - 1 for i in range(k)]
+        per = spec.chunk_length // k
+        captures = per // lingbot_capture_every(per)
+        group = captures if t <= captures * k else t // k
+        idx = key_frame_indices(t, group, k)
         state = None if observation.state is None else np.asarray(observation.state)[idx]
         return Observation(frames=frames[idx], state=state)

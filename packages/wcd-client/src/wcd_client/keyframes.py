@@ -24,3 +24,10 @@ def key_frame_indices(n: int, stride: int, frames: int, per_latent: int = 1) -> 
     if per_latent == 1:
         return ends or [n - 1]
     return [i for end in ends for i in range(end - per_latent + 1, end + 1)]
+
+
+def lingbot_capture_every(per: int) -> int:
+    """How many actions apart LingBot-VA's client captures a frame while it executes a latent
+    frame of `per` actions: every `per` // 4 (its VAE compresses 4 frames into one latent
+    frame), at least every action. A latent frame's last capture is its key frame."""
+    return max(1, per // 4)

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from wcd_client.client import PolicyClient
+from wcd_client.keyframes import lingbot_capture_every
 from wcd_client.loop import Agent, ChunkOutcome, Environment, run_episode
 
 
@@ -173,7 +174,7 @@ class LingBotAgent(_ClientAgent):
 
     def key_frames(self, n: int) -> list[int]:
         """Every N / 4 actions of each latent frame executed (the last frame if none)."""
-        every = max(1, self._action.shape[2] // 4)
+        every = lingbot_capture_every(self._action.shape[2])
         idx = [i for i in range(n) if (i % self._action.shape[2] + 1) % every == 0]
         return idx or [n - 1]
 
