@@ -336,6 +336,40 @@ def test_server_restart_restores_predictor_and_buffer(wam, env, tmp_path) -> Non
             assert client.status()["buffer"] == first["buffer"] + STEPS // 8
 
 
+def test_a_deferred_training_owed_when_a_connection_closes_is_run_and_saved(wam, tmp_path) -> None:
+    """openpi's and LingBot-VA's clients close without asking for the last trainings of a
+    deferred update: the server runs them when the connection closes, so the saved state is
+    that of a client that asked (``trained``) before closing."""
+    from dataclasses import replace
+
+    from tests.serve.conftest import observation
+
+    deferred = replace(planner_config(3), predictor_update="deferred")
+
+    def served(state: str, ask: bool) -> dict:
+        cfg = ServerConfig(port=0, state_dir=str(tmp_path / state))
+        with BackgroundServer(wam, cfg, deferred) as srv:  # noqa: SIM117
+            with PolicyClient(port=srv.port) as client:
+                client.reset(TASK, seed=0)
+                first = observation(0)
+                client.infer(first["image"], first["state"])
+                for step in (1, 2):
+                    seen = observation(step, 2)
+                    client.feedback(seen["image"], seen["state"])
+                    if step == 1:
+                        client.infer()
+                if ask:
+                    client.trained()
+        with BackgroundServer(wam, cfg, deferred) as srv:  # noqa: SIM117
+            with PolicyClient(port=srv.port) as client:
+                return client.status(TASK)
+
+    asked, closed = served("asked", True), served("closed", False)
+    assert closed["added"] == asked["added"] == 2
+    assert closed["updates"] == asked["updates"] > 0
+    assert closed["predictor_checksum"] == asked["predictor_checksum"]
+
+
 def test_a_corrupt_state_file_is_moved_aside_and_the_server_serves(
     wam, env, tmp_path, caplog
 ) -> None:

@@ -364,12 +364,26 @@ class PolicyServer:
                 await ws.close(CloseCode.GOING_AWAY, "server shutting down")
         finally:
             ws.busy = False
-            task = client.session.task
-            if self.config.state_dir is not None and task is not None:
-                try:
-                    await self._on(self._executor, self.store.save, task)
-                except Exception as exc:  # e.g. a full disk; `stop` tries every task again
-                    log.error("wcd serve: could not save the task state at session end: %s", exc)
+            await self._on(self._executor, self._end_session, client.session)
+
+    def _end_session(self, session: Session) -> None:
+        """On the planner worker, once a connection has closed: the trainings its episode
+        still owes (a deferred update trains at the next step, which will not come; openpi's
+        and LingBot-VA's clients never ask for them), then its task's state saved, so every
+        acknowledged feedback is learned and kept."""
+        task = session.task
+        if task is None:
+            return
+        try:
+            with self._task_lock(task):
+                session.planner.finish_episode()
+        except Exception as exc:  # a failed training; the rows it was given are kept
+            log.error("wcd serve: the session's last training failed: %s", exc)
+        if self.config.state_dir is not None:
+            try:
+                self.store.save(task)
+            except Exception as exc:  # e.g. a full disk; `stop` tries every task again
+                log.error("wcd serve: could not save the task state at session end: %s", exc)
 
     async def _answer(self, client: _Client, data: Any) -> tuple[dict[str, Any] | str, float]:
         """The reply to one frame and the milliseconds spent computing it; a refusal of an
