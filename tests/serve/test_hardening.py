@@ -430,8 +430,15 @@ def test_several_image_keys_are_advertised_and_validated_per_camera(wam) -> None
 
 
 def test_image_keys_that_cannot_split_the_frame_are_refused_at_construction(wam) -> None:
+    from wcd.serve.server import PolicyServer
+
+    bad = SessionConfig(image_keys=("a", "b", "c"))  # 64 is not 3 * w
     with pytest.raises(ValueError, match="width"):
-        session(Delegate(wam), SessionConfig(image_keys=("a", "b", "c")))  # 64 is not 3 * w
+        session(Delegate(wam), bad)
+    # by the server too, before it listens: not by each connection, closed without a reply
+    with pytest.raises(ValueError, match="width"):
+        PolicyServer(wam, ServerConfig(port=0, session=bad), planner_config(3))
+    PolicyServer(wam, ServerConfig(port=0, session=SessionConfig(image_keys=("a", "b"))))
 
 
 # -- smaller refusals ------------------------------------------------------------------------

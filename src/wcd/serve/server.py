@@ -124,6 +124,10 @@ class PolicyServer:
             max_files=self.config.max_task_files,
             max_bytes=self.config.max_task_bytes,
         )
+        # every connection builds a session from these settings: one built now refuses a
+        # setting no connection could be served with (image keys that cannot split the frame)
+        # at start, with its ValueError, not with a closed socket on every connection
+        Session(model, self.planner_config, self.store, self.config.session, self.progress_head)
         self.restored: list[str] = []
         """Tasks whose saved state was found at start (loaded when first used)."""
         if self.config.state_dir is not None:
