@@ -529,3 +529,41 @@ def test_the_reference_is_served_from_its_own_folder(wam, tmp_path) -> None:
     other = random_tiny_wam((TASK, "reach"), video_steps=2, action_steps=2)
     cmd = ServeProcess(model=other, workdir=tmp_path).cmd
     assert cmd[cmd.index("--checkpoint") + 1] == str(tmp_path / "ckpt")
+
+
+def test_requests_that_change_a_task_hold_its_lock_openpi_ones_too(wam) -> None:
+    """A ``status`` on a control thread waits on a task's lock; every request that may change
+    the task's state holds it: an openpi observation that is a chunk's feedback, and a reset
+    to another task holds the old task's and the new one's (once the store has it)."""
+    from tests.serve.conftest import observation
+    from wcd.serve.server import PolicyServer, _Client
+    from wcd.serve.session import Session
+
+    server = PolicyServer(wam, ServerConfig(port=0), planner_config(3))
+    session = Session(wam, server.planner_config, server.store, server.config.session)
+    client = _Client(session)
+    held: list[list[str]] = []
+    handle = session.handle
+
+    def spy(msg):
+        held.append(sorted(t for t, lock in server._task_locks.items() if lock.locked()))
+        return handle(msg)
+
+    session.handle = spy  # type: ignore[method-assign]
+    openpi = {
+        "observation/image": observation(0)["image"],
+        "observation/state": observation(0)["state"],
+    }
+    server._plan(client, {**openpi, "prompt": TASK})  # the episode's start
+    seen = observation(1)
+    reply = server._plan(
+        client, {"observation/image": seen["image"], "observation/state": seen["state"]}
+    )
+    assert "record" in reply  # it was the feedback of the first chunk
+    assert held[1] == [TASK]
+    server._plan(client, {"type": "reset", "task": "reach", "seed": 1})
+    server._plan(client, {"type": "reset", "task": TASK, "seed": 2})  # both in the store now
+    assert held[2] == [TASK] and held[3] == sorted([TASK, "reach"])
+    server._plan(client, {"type": "infer", "observation": observation(2)})
+    assert held[4] == []  # an infer only reads
+    server.close()

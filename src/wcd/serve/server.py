@@ -84,11 +84,23 @@ def _error(code: str, message: str, dialect_wcd: bool = True) -> dict[str, Any]:
 
 def _writes_task_state(msg: dict[str, Any]) -> bool:
     """Whether a planner request may change a task's shared state (reset, feedback) and not only
-    read it (infer). When unsure, True: the price is a ``status`` that waits a little."""
+    read it (infer). When unsure, True: the price is a ``status`` that waits a little. Only our
+    ``infer`` and LingBot-VA's plain ``obs`` only read; an openpi observation may start an
+    episode or be the feedback of the chunk before it."""
     kind = msg.get("type")
     if kind is not None:
         return kind != "infer"
-    return bool(msg.get("reset") or msg.get("compute_kv_cache"))
+    lingbot_infer = "obs" in msg and not (msg.get("reset") or msg.get("compute_kv_cache"))
+    return not lingbot_infer
+
+
+def _tasks_touched(session: Session, msg: dict[str, Any], known: set[str]) -> list[str]:
+    """The tasks whose state a writing request may change: the session's, and the one a reset
+    or a prompt names where `known` (the store's tasks) holds it: a ``status`` reads a task on
+    a control thread only once the store has it (a new task's first reset makes it on the
+    worker), and a name from a message is not yet checked."""
+    named = [n for n in (msg.get("task"), msg.get("prompt")) if isinstance(n, str) and n in known]
+    return sorted({t for t in (session.task, *named) if t is not None})
 
 
 class PolicyServer:
@@ -433,8 +445,11 @@ class PolicyServer:
     def _plan(self, client: _Client, msg: dict[str, Any]) -> dict[str, Any]:
         """On the planner worker: one planner request, and the save it calls for."""
         session = client.session
-        lock = self._task_lock(session.task if _writes_task_state(msg) else None)
-        with lock:
+        with contextlib.ExitStack() as locks:
+            if _writes_task_state(msg):
+                known = set(self.store.tasks())
+                for task in _tasks_touched(session, msg, known):  # in one order: no deadlock
+                    locks.enter_context(self._task_lock(task))
             reply = session.handle(msg)
         if "record" in reply and session.task is not None:
             client.feedbacks += 1
