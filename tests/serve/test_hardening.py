@@ -508,3 +508,23 @@ def test_a_lingbot_feedback_cut_short_audits_the_key_frames_the_loop_would(
     s.handle({"compute_kv_cache": True, "obs": frames, "state": ret["action"]})
     want = key_frame_indices(captures, per // every, k) if captures > k else list(range(captures))
     assert audited == [want]
+
+
+def test_an_openpi_seed_takes_effect_or_is_refused_never_dropped(wam) -> None:
+    s = session(Delegate(wam))
+    obs = observation(0)
+    flat = {"observation/image": obs["image"], "observation/state": obs["state"]}
+    refused(s, {"reset": True, "seed": "abc"}, "bad_request")
+    assert s.handle({"reset": True, "seed": 123}) == {}
+    s.handle({**flat, "prompt": TASK})
+    assert s.core.seed == 123  # the bare reset's seed is the next episode's
+    s.handle({**flat, "seed": 123})  # the running episode's own seed: fine
+    before = position(s)
+    err = refused(s, {**flat, "seed": 77}, "bad_request")
+    assert "seed 123" in err.message and position(s) == before
+    s.handle({"reset": True, "seed": 5})
+    s.handle({**flat, "prompt": TASK, "seed": 9})  # the first observation's own seed wins
+    assert s.core.seed == 9
+    s.handle({"reset": True})
+    s.handle({**flat, "prompt": TASK})
+    assert s.core.seed not in (5, 9)  # no seed left over from an earlier reset

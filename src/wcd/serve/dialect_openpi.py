@@ -66,6 +66,9 @@ class OpenPiDialect:
         self.padding = padding
         self.restart = False
         """A ``{"reset": True}`` came: the next observation starts a new episode."""
+        self.restart_seed: int | None = None
+        """The seed that reset carried: the next episode's, unless its first observation
+        names one."""
         # the image keys a client may send flat: the configured ones or the backbone's cameras
         self.image_keys: tuple[str, ...] = inputs.cameras or tuple(inputs.image_shapes)
 
@@ -83,7 +86,9 @@ class OpenPiDialect:
         )
 
     def reset(self, msg: dict[str, Any]) -> dict[str, Any]:
-        """Mark the next observation as a new episode's first (nothing else changes yet)."""
+        """Mark the next observation as a new episode's first (nothing else changes yet); a
+        seed it carries is that episode's."""
+        self.restart_seed = parse_seed(msg.get("seed"))
         self.restart = True
         return {}
 
@@ -110,9 +115,16 @@ class OpenPiDialect:
         if new_episode:
             # the whole message is checked before the running episode is given up
             observation = self.inputs.observation(source, first=True)
-            core.start(task, seed)
-            self.restart = False
+            restart_seed = self.restart_seed if self.restart else None
+            core.start(task, seed if seed is not None else restart_seed)
+            self.restart, self.restart_seed = False, None
             return self._decide(observation, options)
+        if seed is not None and seed != core.seed:
+            raise ProtocolError(
+                "bad_request",
+                f"a seed takes effect when an episode starts; this episode runs seed {core.seed} "
+                "(send reset: true, or the seed with the episode's first observation)",
+            )
         if core.pending:  # this observation is the feedback of the chunk just returned
             seen = self.inputs.observation(source, first=False)
             record = core.observe(seen, None, trailing=True)
