@@ -9,6 +9,7 @@ import re
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -203,3 +204,39 @@ def test_a_fresh_venv_installs_the_client_with_its_dependencies_and_no_torch(
     assert check.returncode == 0, check.stdout + check.stderr
     out = _run_without_torch(python)
     assert set(out["third_party"]) <= {"wcd-client"} | _client_deps(), out["third_party"]
+
+
+def test_a_client_that_cannot_read_the_metadata_closes_its_connection() -> None:
+    """A server that answers the handshake with something other than the metadata map: the
+    client raises, and the connection it opened is closed (the server sees it end), not left
+    open with no object to close it."""
+    import threading
+
+    from websockets.sync.server import serve
+
+    from wcd_client import PolicyClient
+    from wcd_client.wire import WireError
+
+    ended: list[str] = []
+
+    def handler(ws) -> None:
+        ws.send("not the metadata")  # a text frame where the msgpack map belongs
+        try:
+            ws.recv(timeout=5)
+            ended.append("a message")
+        except TimeoutError:
+            ended.append("still open")
+        except Exception as exc:  # the connection closed
+            ended.append(type(exc).__name__)
+
+    with serve(handler, "127.0.0.1", 0) as server:
+        port = server.socket.getsockname()[1]
+        threading.Thread(target=server.serve_forever, daemon=True).start()
+        with pytest.raises(WireError):
+            PolicyClient(port=port, connect_timeout=2)
+        for _ in range(100):
+            if ended:
+                break
+            time.sleep(0.05)
+        server.shutdown()
+    assert ended and ended[0] not in ("still open", "a message")

@@ -68,7 +68,11 @@ class PolicyClient:
                 if time.monotonic() > deadline:
                     raise
                 time.sleep(0.2)
-        self.metadata: dict[str, Any] = unpackb(self._ws.recv())
+        try:
+            self.metadata: dict[str, Any] = unpackb(self._ws.recv())
+        except BaseException:  # no client is returned to close it: close it here
+            self._ws.close()
+            raise
         self.last_timing: dict[str, float] = {}
 
     # -- raw ------------------------------------------------------------------------------------
