@@ -542,3 +542,61 @@ def test_a_predictor_aimed_at_progress_learns_minus_the_heads_gain_on_the_real_f
         TaskStateStore(aimed, planner.dims, directory=tmp_path).get("t")
     with pytest.raises(ValueError, match="label_all_candidates"):
         PredictorConfig(target="demo-progress", label_all_candidates=True)
+
+
+def _nan_candidates(monkeypatch, wam, which):
+    """TinyWAM whose action velocity is NaN for the candidates `which` (a patched method: the
+    trained model gives no NaN on demand)."""
+    velocity = type(wam).action_velocity
+
+    def broken(self, *args, **kwargs):
+        v = velocity(self, *args, **kwargs).clone()
+        v[list(which)] = float("nan")
+        return v
+
+    monkeypatch.setattr(type(wam), "action_velocity", broken)
+
+
+@pytest.mark.parametrize("selector", ["first", "random", "wcd", "action"])
+def test_a_chunk_with_nan_is_never_returned_a_finite_candidate_is(monkeypatch, selector) -> None:
+    import dataclasses
+
+    from tests.serve.conftest import TASK, planner_config, tiny_wam
+
+    wam = tiny_wam()
+    frame = np.random.default_rng(0).integers(0, 256, (1, *wam.spec.frame_shape), dtype=np.uint8)
+    _nan_candidates(monkeypatch, wam, [0, 1])
+    cfg = dataclasses.replace(planner_config(4), selector=selector)
+    planner = Planner(wam, cfg)
+    planner.reset(TASK, seed=0)
+    decision = planner.act(Observation(frames=frame))
+    assert np.isfinite(decision.actions).all()
+    assert decision.record.chosen in (2, 3)
+    np.testing.assert_array_equal(
+        decision.actions, decision.candidates.actions[decision.record.chosen].float().numpy()
+    )
+
+
+def test_an_act_with_no_finite_chunk_raises_and_is_withdrawn(monkeypatch) -> None:
+    import dataclasses
+
+    from tests.serve.conftest import TASK, planner_config, tiny_wam
+
+    wam = tiny_wam()
+    frame = np.random.default_rng(0).integers(0, 256, (1, *wam.spec.frame_shape), dtype=np.uint8)
+    cfg = dataclasses.replace(planner_config(3), selector="random")
+    clean = Planner(wam, cfg)
+    clean.reset(TASK, seed=5)
+    want = clean.act(Observation(frames=frame))
+    with monkeypatch.context() as patched:
+        _nan_candidates(patched, wam, [0, 1, 2])
+        planner = Planner(wam, cfg)
+        planner.reset(TASK, seed=5)
+        with pytest.raises(ValueError, match="NaN or inf"):
+            planner.act(Observation(frames=frame))
+        assert planner.step == 0 and not planner.pending and planner.last_real is None
+    # the retry sees the episode as it was: the first observation committed once
+    again = planner.act(Observation(frames=frame))
+    assert again.record.chosen == want.record.chosen
+    np.testing.assert_array_equal(again.actions, want.actions)
+    assert len(planner.cache.latents) == len(clean.cache.latents)

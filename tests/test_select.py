@@ -222,3 +222,18 @@ def test_uniform_marks_the_picks_that_ignore_every_score():
         "random",
         "coherence",
     ]
+
+
+def test_finite_choice_keeps_a_finite_pick_and_replaces_a_non_finite_one() -> None:
+    from wcd.select import Choice, finite_choice
+
+    actions = torch.zeros(4, 2, 3)
+    actions[1, 0, 0] = float("nan")
+    actions[3, 1, 2] = float("inf")
+    fused = torch.tensor([0.5, -2.0, 0.1, -3.0])
+    assert finite_choice(Choice(index=2, fused=fused), actions).index == 2
+    # the pick (1) has NaN: the best-ranked finite candidate (2: 0.1 < 0.5) instead
+    assert finite_choice(Choice(index=1, fused=fused), actions).index == 2
+    assert finite_choice(Choice(index=3), actions).index == 0  # no ranking: the lowest index
+    with pytest.raises(ValueError, match="NaN or inf"):
+        finite_choice(Choice(index=0), torch.full((2, 2, 3), float("nan")))

@@ -42,7 +42,7 @@ from it; those marked `in_default_sweep = False` run only when a sweep names the
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import ClassVar, Literal
 
 import torch
@@ -328,6 +328,29 @@ class Coherence(Selector):
         if scores.first:
             return Choice(index=_random(scores.n, generator))
         return _argmin_of(scores, "coherence", z_eps)
+
+
+def finite_choice(choice: Choice, actions: Tensor) -> Choice:
+    """`choice`, or, where its candidate's actions are not all finite, the finite candidate the
+    selector ranks best (the lowest finite fused score, else the lowest index): a chunk with
+    NaN or inf is never returned to be executed. ValueError where no candidate's is finite.
+
+    actions: [N, L, A], as they will be returned (after any cast)."""
+    ok = torch.isfinite(actions.reshape(actions.shape[0], -1)).all(dim=1)
+    if bool(ok[choice.index]):
+        return choice
+    if not bool(ok.any()):
+        raise ValueError(
+            "every candidate's actions are not finite (NaN or inf): no chunk to execute"
+        )
+    index = int(torch.nonzero(ok)[0])
+    if choice.fused is not None:
+        fused = torch.as_tensor(choice.fused, dtype=torch.float64)
+        usable = ok & torch.isfinite(fused)
+        if bool(usable.any()):
+            worst = torch.full_like(fused, float(torch.finfo(fused.dtype).max))
+            index = argmin_choice(torch.where(usable, fused, worst))
+    return replace(choice, index=index)
 
 
 def _finite_argmin(x: Tensor) -> Choice:

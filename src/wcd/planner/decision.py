@@ -16,6 +16,7 @@ import torch
 from torch import Tensor
 
 from wcd.record import StepRecord
+from wcd.scores.features import Features
 from wcd.wam.protocol import Candidates
 
 
@@ -53,6 +54,15 @@ def privileged_scores(hook: HindsightFn, candidates: Candidates, n: int) -> Priv
         hindsight=_per_candidate(out.hindsight, n, "hindsight errors"),
         progress=_per_candidate(out.progress, n, "progress values"),
     )
+
+
+@dataclass
+class PendingDecision:
+    """A decision waiting for its real outcome (`Planner.observe`)."""
+
+    record: StepRecord
+    candidates: Candidates
+    features: Features
 
 
 @dataclass(frozen=True)

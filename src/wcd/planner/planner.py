@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 from concurrent.futures import Future
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -18,8 +17,8 @@ from wcd.online.state import TaskState
 from wcd.online.store import TaskStateStore
 from wcd.online.updater import PredictorUpdater, Trained
 from wcd.planner.config import PlannerConfig, progress_head_for, selector_needs, verifier_for
-from wcd.planner.decision import Decision, HindsightFn, PlannerPosition, privileged_scores
-from wcd.planner.scoring import computable, compute_context_scores
+from wcd.planner.decision import Decision, HindsightFn, PendingDecision, PlannerPosition
+from wcd.planner.scoring import computable, compute_context_scores, compute_privileged_scores
 from wcd.record import StepRecord
 from wcd.scores.demo_progress import ProgressHead
 from wcd.scores.features import Features, candidate_features, feature_dims
@@ -30,6 +29,7 @@ from wcd.select import (
     Choice,
     Score,
     StepScores,
+    finite_choice,
     make_selector,
 )
 from wcd.wam.protocol import Candidates, Observation, WorldActionModel, encode_observation
@@ -37,15 +37,6 @@ from wcd.wam.protocol import Candidates, Observation, WorldActionModel, encode_o
 
 def _list(x: Tensor | None) -> list[float] | None:
     return None if x is None else [float(v) for v in x.detach().to(torch.float64).flatten()]
-
-
-@dataclass
-class _Pending:
-    """A decision waiting for its real outcome."""
-
-    record: StepRecord
-    candidates: Candidates
-    features: Features
 
 
 class Planner:
@@ -109,7 +100,7 @@ class Planner:
         self._episode_seed = 0
         self._generator = torch.Generator()
         self._fusion = FusionWeight(self.config.lambda_base, self.config.backward_eps)
-        self._pending: _Pending | None = None
+        self._pending: PendingDecision | None = None
         self._updater = PredictorUpdater(self.config.predictor_update)
         self._training: list[tuple[StepRecord, Future[Trained]]] = []
         """Observed steps of the episode whose training result is not in their record yet."""
@@ -255,11 +246,23 @@ class Planner:
             observation: the first frame(s) of the episode; required at the first step and not
                 accepted later (later frames arrive through `observe`).
             hindsight: privileged hindsight errors of every candidate (Oracle-N, analysis).
+
+        An act that raises (a missing hook, a failing score, no finite chunk) is withdrawn
+        (`withdraw`), so that a retry sees the episode as it was.
         """
         if self.task is None or self.state is None:
             raise RuntimeError("call reset(task) before act()")
         if self._pending is not None:
             raise RuntimeError("observe() the outcome of the previous decision before acting again")
+        before = self.position()
+        try:
+            return self._act(observation, hindsight)
+        except BaseException:
+            self.withdraw(before)
+            raise
+
+    def _act(self, observation: Observation | None, hindsight: HindsightFn | None) -> Decision:
+        assert self.state is not None  # checked by act
         if self._step == 0:
             if observation is None:
                 raise ValueError("the first act() of an episode needs the initial observation")
@@ -310,6 +313,8 @@ class Planner:
                 index=int(torch.randint(0, n, (1,), generator=self._generator)), fused=choice.fused
             )
             explored = True
+        # the float32 chunk returned: one with NaN or inf is never executed
+        choice = finite_choice(choice, candidates.actions.detach().to(torch.float32))
         timings["total"] = time.perf_counter() - t_start
 
         record = StepRecord(
@@ -327,7 +332,7 @@ class Planner:
             },
             timings=timings,
         )
-        self._pending = _Pending(record=record, candidates=candidates, features=features)
+        self._pending = PendingDecision(record=record, candidates=candidates, features=features)
         # a deferred update trains on the last label now that this step has scored: while the
         # chunk executes
         self._updater.release()
@@ -373,15 +378,7 @@ class Planner:
             scores.set("predictor", self.state.score(features))
             timings["predictor_score"] = time.perf_counter() - t0
         if needs & PRIVILEGED_SCORES and hindsight is not None:
-            t0 = time.perf_counter()
-            out = privileged_scores(hindsight, candidates, scores.n)
-            for name, value in (("hindsight", out.hindsight), ("progress", out.progress)):
-                if value is not None:
-                    scores.set(name, value)
-            missing = sorted(n for n in needs & PRIVILEGED_SCORES if scores.find(n) is None)
-            if missing:
-                raise ValueError(f"the hindsight hook gave no {', '.join(missing)} scores")
-            timings["hindsight"] = time.perf_counter() - t0
+            compute_privileged_scores(hindsight, candidates, scores, needs, timings)
         return features
 
     # -- audit and learn ------------------------------------------------------------------------

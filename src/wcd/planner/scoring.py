@@ -5,7 +5,7 @@ score it can give at the step (`computable`): the predictor's once it is warm, t
 ones where a simulator's hook is given, a learned head's where the planner holds that head; the
 costly lookahead ones only with `PlannerConfig.score_lookahead`.
 `compute_context_scores` fills in those computed from the `DecisionContext`, timing the costly
-ones.
+ones; `compute_privileged_scores` those a simulator's hook gives.
 """
 
 from __future__ import annotations
@@ -13,8 +13,10 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 
+from wcd.planner.decision import HindsightFn, privileged_scores
 from wcd.scores.registry import LOOKAHEAD_SCORES, SCORES, DecisionContext, Score
-from wcd.select import StepScores
+from wcd.select import PRIVILEGED_SCORES, StepScores
+from wcd.wam.protocol import Candidates
 
 
 def computable(
@@ -48,3 +50,23 @@ def compute_context_scores(
             scores.set(name, spec.compute(context))
             if spec.timed:
                 timings[name] = time.perf_counter() - t0
+
+
+def compute_privileged_scores(
+    hook: HindsightFn,
+    candidates: Candidates,
+    scores: StepScores,
+    needs: set[Score],
+    timings: dict[str, float],
+) -> None:
+    """Set the privileged scores the simulator's `hook` gives for the step's candidates;
+    ValueError where it gives none of one that `needs` asks for."""
+    t0 = time.perf_counter()
+    out = privileged_scores(hook, candidates, scores.n)
+    for name, value in (("hindsight", out.hindsight), ("progress", out.progress)):
+        if value is not None:
+            scores.set(name, value)
+    missing = sorted(n for n in needs & PRIVILEGED_SCORES if scores.find(n) is None)
+    if missing:
+        raise ValueError(f"the hindsight hook gave no {', '.join(missing)} scores")
+    timings["hindsight"] = time.perf_counter() - t0
