@@ -600,3 +600,21 @@ def test_an_act_with_no_finite_chunk_raises_and_is_withdrawn(monkeypatch) -> Non
     assert again.record.chosen == want.record.chosen
     np.testing.assert_array_equal(again.actions, want.actions)
     assert len(planner.cache.latents) == len(clean.cache.latents)
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("z_eps", 0.0),
+        ("z_eps", -1.0),
+        ("backward_eps", float("nan")),
+        ("effort_eps", float("inf")),
+        ("effort_eps", 0.0),
+        ("progress_weight", -5.0),
+        ("progress_weight", float("nan")),
+    ],
+)
+def test_an_eps_that_could_flip_a_ranking_or_divide_by_zero_is_refused(field, value) -> None:
+    with pytest.raises(ValueError, match=field):
+        PlannerConfig(**{field: value})
+    PlannerConfig(z_eps=1e-3, backward_eps=1e-6, effort_eps=1e-6, progress_weight=0.0)

@@ -3,6 +3,7 @@ reads (`progress_head_for`, `verifier_for`)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from wcd.config import LATER
@@ -93,6 +94,15 @@ class PlannerConfig:
             raise ValueError(f"exploration must be in [0, 1], got {self.exploration}")
         if not 0.0 <= self.lambda_base <= 1.0:
             raise ValueError(f"lambda_base must be in [0, 1], got {self.lambda_base}")
+        for name in ("z_eps", "backward_eps", "effort_eps"):
+            # a zero or negative eps divides by zero or flips a ranking where a spread is small
+            eps = getattr(self, name)
+            if not (math.isfinite(eps) and eps > 0):
+                raise ValueError(f"{name} must be a finite number > 0, got {eps}")
+        if not (math.isfinite(self.progress_weight) and self.progress_weight >= 0):
+            raise ValueError(
+                f"progress_weight must be >= 0 (0: WCD itself), got {self.progress_weight}"
+            )
         if self.predictor_update not in UPDATE_MODES:
             raise ValueError(
                 f"predictor_update must be one of {', '.join(UPDATE_MODES)}, "
