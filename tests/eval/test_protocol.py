@@ -17,6 +17,7 @@ from wcd.eval.protocol import (
     protocol_from_counts,
     write_protocol,
 )
+from wcd.eval.sweep import run_sweep
 
 LEVELS = (0.0, 0.5, 1.0, 2.0)
 
@@ -66,6 +67,14 @@ def test_protocol_from_counts_keeps_lists_and_round_trips(tmp_path: Path) -> Non
     assert back.excluded == protocol.excluded
 
 
+def _entry(fields: str, counts: bool = True) -> str:
+    """A protocol file whose one task's entry has `fields` (and valid counts unless `counts` is
+    False; a level of 1 where `fields` gives none)."""
+    extra = ', "successes": 5, "episodes": 10' if counts else ""
+    level = "" if '"level"' in fields else '"level": 1, '
+    return f'{{"format": "wcd-protocol/1", "tasks": {{"reach": {{{level}{fields}{extra}}}}}}}'
+
+
 @pytest.mark.parametrize(
     "content, match",
     [
@@ -77,6 +86,13 @@ def test_protocol_from_counts_keeps_lists_and_round_trips(tmp_path: Path) -> Non
             ' "successes": 5}}}',
             "bad entry",
         ),
+        ('{"format": "wcd-protocol/1", "tasks": ["reach"]}', "must map each task"),
+        ('{"format": "wcd-protocol/1", "tasks": {"reach": 1.0}}', "needs level"),
+        (_entry('"level": true'), "finite level and whole counts"),
+        (_entry('"successes": 2.9, "episodes": 3.7', counts=False), "whole counts"),
+        (_entry('"successes": "2", "episodes": 3', counts=False), "whole counts"),
+        (_entry('"level": 1.0, "scene": "easy"'), "not its level's"),
+        (_entry('"level": 1.0, "lvl": 2'), "unknown fields"),
     ],
 )
 def test_bad_protocol_files_are_refused(tmp_path: Path, content: str, match: str) -> None:
@@ -86,6 +102,25 @@ def test_bad_protocol_files_are_refused(tmp_path: Path, content: str, match: str
         load_protocol(path)
     with pytest.raises(FileNotFoundError, match="wcd calibrate"):
         load_protocol(tmp_path / "missing.json")
+
+
+def test_a_sweep_that_would_run_nothing_or_a_group_twice_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="N >= 2"):
+        SweepConfig(variants=("base", "wcd"), n=(1,))
+    SweepConfig(variants=("base",), n=(1,))  # Base alone needs no N
+    with pytest.raises(ValueError, match="variants lists a value twice"):
+        SweepConfig(variants=("wcd", "wcd"))
+    with pytest.raises(ValueError, match="n lists a value twice"):
+        SweepConfig(n=(8, 8))
+    with pytest.raises(ValueError, match="scenes lists a value twice"):
+        SweepConfig(scenes=("hard", "hard"))
+    # a protocol whose tasks are named otherwise than the backbone's keeps none of them
+    counts = {"drawer_close": [(10, 20), (0, 20)]}
+    path = write_protocol(protocol_from_counts(counts, (0.0, 2.0)), tmp_path / "p.json")
+    sweep = SweepConfig(tasks="drawer-close", scenes=("protocol",), protocol=str(path))
+    with pytest.raises(ValueError, match="runs no episode"):
+        run_sweep(sweep, tmp_path / "run", workers=0, progress=False)
+    assert not (tmp_path / "run" / "sweep.json").exists()
 
 
 def test_sweeps_name_scenes_by_strength_and_take_protocols_whole(tmp_path: Path) -> None:

@@ -149,6 +149,16 @@ class SweepConfig:
             )
         if any(n < 1 for n in self.n) or not self.n:
             raise ValueError(f"candidate counts must be >= 1, got {self.n}")
+        for name in ("variants", "scenes", "n"):
+            values = getattr(self, name)
+            if len(set(values)) != len(values):  # a group run twice under one key
+                raise ValueError(f"{name} lists a value twice: {values}")
+        selecting = [v for v in self.variants if not VARIANTS[v][1]]
+        if selecting and max(self.n) < 2:
+            raise ValueError(
+                f"variants {', '.join(selecting)} choose among candidates: give an N >= 2 "
+                f"(--sweep.n), got {self.n} (N = 1 is Base's)"
+            )
         if self.episodes < 1 or self.seed_groups < 1 or self.max_steps < 1:
             raise ValueError("episodes, seed_groups and max_steps must be >= 1")
         if self.pilot_seeds < 0 or self.pilot_n < 1 or any(p < 0 for p in self.pilot_prefixes):

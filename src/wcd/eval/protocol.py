@@ -188,6 +188,30 @@ def protocol_from_counts(
     )
 
 
+_ENTRY_KEYS = {"level", "scene", "successes", "episodes", "rate", "interval"}
+"""The fields of a task's entry (`Protocol.to_json`); the last three are derived, and ``scene``
+must agree with ``level``."""
+
+
+def _task_level(path: Path, task: str, v: Any) -> TaskLevel:
+    """One task's entry, checked: a real level that names a scene, whole counts with
+    0 <= successes <= episodes, a ``scene`` that is the level's, no unknown field."""
+    bad = f"{path}: bad entry for {task}: {v!r:.200}"
+    if not isinstance(v, dict) or not {"level", "successes", "episodes"} <= set(v):
+        raise ValueError(f"{bad} (it needs level, successes and episodes)")
+    if set(v) - _ENTRY_KEYS:
+        raise ValueError(f"{bad} (unknown fields {sorted(set(v) - _ENTRY_KEYS)})")
+    level, n, s = v["level"], v["episodes"], v["successes"]
+    numbers = isinstance(level, int | float) and not isinstance(level, bool)
+    counts = all(isinstance(c, int) and not isinstance(c, bool) for c in (n, s))
+    if not (numbers and counts and math.isfinite(level) and n > 0 and 0 <= s <= n):
+        raise ValueError(f"{bad} (a finite level and whole counts, 0 <= successes <= episodes)")
+    scene_strength(scene_name(float(level)))  # a valid strength
+    if "scene" in v and v["scene"] != scene_name(float(level)):
+        raise ValueError(f"{bad} (its scene is not its level's, {scene_name(float(level))})")
+    return TaskLevel(level=float(level), successes=s, episodes=n)
+
+
 def load_protocol(path: str | Path) -> Protocol:
     """Read a protocol file; ValueError for one that is not (or not a valid) protocol."""
     path = Path(path)
@@ -201,14 +225,10 @@ def load_protocol(path: str | Path) -> Protocol:
         raise ValueError(f"{path} is not JSON: {exc}") from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise ValueError(f"{path} is not a {FORMAT} protocol file")
-    tasks: dict[str, TaskLevel] = {}
-    for task, v in data.get("tasks", {}).items():
-        level = float(v["level"])
-        scene_strength(scene_name(level))  # a valid strength
-        n, s = int(v["episodes"]), int(v["successes"])
-        if n <= 0 or not 0 <= s <= n or not math.isfinite(level):
-            raise ValueError(f"{path}: bad entry for {task}: {v}")
-        tasks[task] = TaskLevel(level=level, successes=s, episodes=n)
+    entries = data.get("tasks", {})
+    if not isinstance(entries, dict):
+        raise ValueError(f"{path}: 'tasks' must map each task to its level, got {entries!r:.80}")
+    tasks = {str(task): _task_level(path, task, v) for task, v in entries.items()}
     if not tasks:
         raise ValueError(f"{path}: the protocol keeps no task")
     return Protocol(

@@ -111,6 +111,11 @@ def run_sweep(
     backbone = load_backbone(sweep.checkpoint, sweep.threads).weights_sha256
     if sweep.protocol is not None:
         check_protocol_backbone(sweep.protocol, backbone)
+    if not groups(sweep, tasks):  # before a folder is made for it
+        raise ValueError(
+            f"the sweep runs no episode: no task of {sweep.tasks!r} runs in its scenes "
+            f"{', '.join(sweep.scenes)} (a protocol keeps only its own tasks, by their names)"
+        )
     store.create(sweep.to_dict(), sweep.fingerprint(), backbone)
     if sweep.protocol is not None:
         _keep_protocol(root, sweep.protocol)
