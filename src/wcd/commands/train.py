@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
             progress=not opts.no_progress,
             meta=meta,
         )
-    except ValueError as exc:
+    except (ValueError, FloatingPointError, OSError) as exc:  # e.g. a damaged step folder
         raise UserError(str(exc)) from None
     print(f"model written to {out / WEIGHTS_FILE} and {out / CONFIG_FILE}")
     if opts.export:

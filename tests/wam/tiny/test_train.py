@@ -131,3 +131,42 @@ def test_a_state_saved_before_the_detail_weighting_resumes_with_plain_mse(demos,
     del meta["train"]["ae_detail"]  # as written before the field existed
     (folder / STATE_META).write_text(json.dumps(meta))
     assert load_state(folder)[2].ae_detail == 0.0
+
+
+def test_a_resume_runs_on_the_saved_threads_not_the_callers(demos, tmp_path) -> None:
+    """The message says a changed thread count is ignored: the run then uses the saved one."""
+    import dataclasses
+
+    train(demos, TINY_TRAIN, tmp_path / "cut", small_cfg(demos.tasks), progress=False, stop_after=6)
+    before = torch.get_num_threads()
+    try:
+        two = dataclasses.replace(TINY_TRAIN, threads=2)
+        train(demos, two, tmp_path / "cut", None, resume=True, progress=False, stop_after=8)
+        assert torch.get_num_threads() == TINY_TRAIN.threads == 1
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_a_non_finite_loss_stops_the_run_before_it_saves_nan_weights(
+    demos, tmp_path, monkeypatch
+) -> None:
+    import wcd.wam.tiny.train as train_module
+
+    real = train_module.ae_loss
+    calls = {"n": 0}
+
+    def poisoned(*args, **kwargs):
+        loss = real(*args, **kwargs)
+        if len(args) < 3:  # a validation batch (no detail weighting)
+            return loss
+        calls["n"] += 1  # a training step
+        return loss * float("nan") if calls["n"] == 5 else loss
+
+    monkeypatch.setattr(train_module, "ae_loss", poisoned)
+    with pytest.raises(FloatingPointError, match="the ae loss is nan at step 5"):
+        train(demos, TINY_TRAIN, tmp_path / "run", small_cfg(demos.tasks), progress=False)
+    from wcd.wam.tiny.checkpoint import last_checkpoint, load_state
+
+    state, _, _ = load_state(last_checkpoint(tmp_path / "run"))
+    assert state.step == 4  # the last checkpoint before the NaN, every weight finite
+    assert all(torch.isfinite(v).all() for v in state.ema.values())

@@ -92,6 +92,10 @@ def load_demos(
     eps = [e for e in eps if e.task in names]
     if not eps:
         raise ValueError("no episodes to train on")
+    # a task without an episode would still become one the model claims to know, untrained
+    empty = sorted(set(names) - {e.task for e in eps})
+    if empty:
+        raise ValueError(f"no episodes of the tasks {', '.join(empty)} in the dataset")
     frames, states, actions, targets, offsets, lengths = [], [], [], [], [], []
     row = 0
     for e in eps:
@@ -103,10 +107,14 @@ def load_demos(
             raise ValueError(
                 f"an episode has {len(f)} frames for {len(a)} actions (expected T + 1)"
             )
-        frames.append(f)
-        states.append(np.asarray(e.states, dtype=np.float32))
-        actions.append(a)
+        st = np.asarray(e.states, dtype=np.float32)
         expert = np.asarray(getattr(e, "expert_actions", np.zeros((0, 4))), dtype=np.float32)
+        for name, values in (("states", st), ("actions", a), ("expert_actions", expert)):
+            if not np.isfinite(values).all():  # it would make every weight NaN, silently
+                raise ValueError(f"an episode of {e.task} has NaN or inf {name}")
+        frames.append(f)
+        states.append(st)
+        actions.append(a)
         use_expert = action_target == "expert" and expert.shape == a.shape
         targets.append(expert if use_expert else a)
         offsets.append(row)

@@ -191,7 +191,6 @@ def train(
     clean_checkpoints(out)
     remove_stale_temporaries(out / SNAPSHOTS)
     (out / LOG_FILE).touch()
-    torch.set_num_threads(cfg.threads)
     state: TrainState | None = None
     if saved is not None:
         state, model_cfg, saved_cfg = load_state(saved)
@@ -199,6 +198,8 @@ def train(
             changed = [k for k, v in to_dict(cfg).items() if to_dict(saved_cfg)[k] != v]
             print(f"resuming with the saved training config (ignoring changes to {changed})")
         cfg = saved_cfg
+    # the saved run's threads: another count sums in another order and changes the weights
+    torch.set_num_threads(cfg.threads)
     if model_cfg is None:
         model_cfg = TinyWAMConfig(tasks=demos.tasks)
     if tuple(model_cfg.tasks) != tuple(demos.tasks):
@@ -270,6 +271,11 @@ def train(
                 lv, la = wam_losses(net, w, g, cfg.action_cond_noise)
                 loss = lv + la
                 parts = {"video": lv.item(), "action": la.item()}
+            if not torch.isfinite(loss):  # NaN weights would follow, and be saved
+                raise FloatingPointError(
+                    f"the {stage} loss is {loss.item()} at step {state.step + 1}: the run stops "
+                    f"before the step; its last good state is in {out}"
+                )
             state.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_([p for _, p in params], cfg.grad_clip)
