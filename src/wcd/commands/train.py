@@ -3,7 +3,7 @@
 Example (the reference checkpoint's recipe; see docs/model-card.md)::
 
     wcd train --data data/mt10-ws-200 --out runs/tiny-ws-200 --train.action_target expert \
-        --train.action_cond_noise 0.0 --export runs/export
+        --train.action_cond_noise 0.0 --train.threads 2 --export runs/export
 
 Stages: the autoencoder, then the video and action flows. The run folder holds the resumable
 state as immutable step folders (``checkpoints/wam-000500/``, one every

@@ -77,8 +77,10 @@ def run_expert_episode(
         scene: ``easy`` or ``hard``.
         noise_scale: standard deviation of the noise added to each action component, in action
             units ([-1, 1]); 0 gives the unperturbed expert.
-        noise_correlation: AR(1) coefficient of the noise across steps (0: independent per
-            step); the marginal standard deviation stays `noise_scale`.
+        noise_correlation: AR(1) coefficient rho of the noise across steps (0: independent
+            per step). The noise starts from zero, so its standard deviation is `noise_scale`
+            x sqrt(1 - rho^(2 t)) at step t (t = 1, 2, ...): sqrt(1 - rho^2) of it at the
+            first action, rising to `noise_scale` within a few steps.
         noise_seed: seed of the noise stream (default: derived from `seed`).
         style: how the episode's demonstrator bends the expert's labels (default: not at all).
     """

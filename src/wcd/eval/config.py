@@ -78,7 +78,9 @@ class SweepConfig:
     episodes: int = 20
     """Episodes per group (run in order; the predictor carries over between them)."""
     seed_groups: int = 1
-    """Independent seed groups per (task, scene, variant, N): each starts a fresh predictor."""
+    """Seed groups per (task, scene, variant, N): each runs its own episode seeds with a fresh
+    predictor, from the same initial weights and minibatch stream as the other groups (the
+    planner's seed is the sweep's), so the groups differ by their episodes only."""
     seed: int = 0
     """Sweep seed: the episode seeds and the predictors' initial weights derive from it."""
     max_steps: int = 300
