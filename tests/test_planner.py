@@ -531,7 +531,7 @@ def test_a_predictor_aimed_at_progress_learns_minus_the_heads_gain_on_the_real_f
             assert decision.record.chosen == int(torch.tensor(predicted).argmin())
     assert decision.record.phase == "post-warm"
     # a store whose predictors learn the mismatch cannot serve it, nor its saved states
-    with pytest.raises(ValueError, match="train towards mismatch"):
+    with pytest.raises(ValueError, match="target 'mismatch' -> 'demo-progress'"):
         Planner(
             model, cfg, progress_head=head, store=TaskStateStore(PredictorConfig(), planner.dims)
         )

@@ -87,6 +87,18 @@ def test_store_shares_states_and_restores_them_after_a_restart(tmp_path):
         TaskStateStore(PredictorConfig(), (11, 8, 2), directory=tmp_path).get("reach")
 
 
+def test_a_saved_state_of_other_predictor_settings_is_refused_not_silently_kept(tmp_path):
+    store = TaskStateStore(PredictorConfig(warmup=10), DIMS, directory=tmp_path)
+    store.get("reach").learn(*synthetic(12, seed=0))
+    store.save()
+    # the file's warmup (10) would have won: the one asked for would have done nothing
+    other = TaskStateStore(PredictorConfig(warmup=2, capacity=3), DIMS, directory=tmp_path)
+    with pytest.raises(ValueError, match="warmup 10 -> 2, capacity 4096 -> 3"):
+        other.get("reach")
+    same = TaskStateStore(PredictorConfig(warmup=10), DIMS, directory=tmp_path)
+    assert same.get("reach").config.warmup == 10 and same.get("reach").warm
+
+
 def test_task_filenames_are_distinct_and_safe():
     names = {task_filename(t) for t in ["a/b", "a_b", "a b", "A/B"]}
     assert len(names) == 4

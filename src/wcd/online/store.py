@@ -10,6 +10,7 @@ with a ValueError (it belongs to another backbone or version, not to the bin).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import sys
@@ -165,6 +166,12 @@ class TaskStateStore:
                 f"{path}: a predictor trained towards {state.config.target}; this store's "
                 f"predictors train towards {self.config.target} (use another state directory)"
             )
+        changed = config_changes(state.config, self.config)
+        if changed:  # the file's settings would win, and the ones asked for do nothing
+            raise ValueError(
+                f"{path}: a predictor saved with other settings ({changed}); pass the same "
+                "predictor settings, or use another state directory"
+            )
         return state
 
     def _evict(self, keep: str) -> None:
@@ -214,3 +221,9 @@ class TaskStateStore:
             )
             return
         log.warning("wcd state: %s; moved it to %s, the task starts afresh", why, target.name)
+
+
+def config_changes(saved: PredictorConfig, asked: PredictorConfig) -> str:
+    """The fields where `asked` differs from `saved`, as ``name saved -> asked``; '' if none."""
+    a, b = dataclasses.asdict(saved), dataclasses.asdict(asked)
+    return ", ".join(f"{k} {a[k]!r} -> {b[k]!r}" for k in a if a[k] != b[k])

@@ -14,7 +14,7 @@ from wcd.base.seeds import derive_seed
 from wcd.online.audit import FusionWeight, frame_errors
 from wcd.online.labels import step_labels
 from wcd.online.state import TaskState
-from wcd.online.store import TaskStateStore
+from wcd.online.store import TaskStateStore, config_changes
 from wcd.online.updater import PredictorUpdater, Trained
 from wcd.planner.config import PlannerConfig, progress_head_for, selector_needs, verifier_for
 from wcd.planner.decision import Decision, HindsightFn, PendingDecision, PlannerPosition
@@ -81,10 +81,10 @@ class Planner:
             raise ValueError(
                 f"the state store expects feature sizes {store.dims}, the backbone gives {self.dims}"
             )
-        if store is not None and store.config.target != self.config.predictor.target:
-            raise ValueError(
-                f"the state store's predictors train towards {store.config.target}, this "
-                f"planner's towards {self.config.predictor.target}"
+        if store is not None and store.config != self.config.predictor:
+            raise ValueError(  # the store's settings would win, and the planner's do nothing
+                "the state store's predictor settings differ from this planner's: "
+                f"{config_changes(store.config, self.config.predictor)}"
             )
         self.store = store or TaskStateStore(
             self.config.predictor, self.dims, seed=self.config.seed
