@@ -113,3 +113,12 @@ def test_collection_records_each_style_and_accepts_folders_from_before_styles(
     assert check_root(old, plain_cfg) == "resume"
     with pytest.raises(fmt.DatasetError, match="style"):
         check_root(old, cfg)
+    # and one from before a nested field existed (the environment's observation names)
+    record = json.loads((root / fmt.COLLECT_CONFIG).read_text())
+    del record["env"]["observation_names"]
+    (old / fmt.COLLECT_CONFIG).write_text(json.dumps(record))
+    assert check_root(old, cfg) == "resume"
+    record["env"]["width"] = 32  # a nested field that differs is still refused
+    (old / fmt.COLLECT_CONFIG).write_text(json.dumps(record))
+    with pytest.raises(fmt.DatasetError, match="fields differ: env"):
+        check_root(old, cfg)

@@ -193,8 +193,8 @@ def check_root(root: Path, cfg: CollectConfig) -> str:
             f"{root} is not empty and holds no {fmt.COLLECT_CONFIG}: not a WCD dataset folder; "
             "choose a new or empty folder"
         )
-    # fields added since the folder was collected read as their defaults
-    saved = {**_config_record(CollectConfig()), **fmt.read_json(cfg_path)}
+    # fields added since the folder was collected, nested ones too, read as their defaults
+    saved = _with_defaults(fmt.read_json(cfg_path), _config_record(CollectConfig()))
     if saved != record:
         diff = sorted(k for k in set(saved) | set(record) if saved.get(k) != record.get(k))
         raise fmt.DatasetError(
@@ -205,6 +205,16 @@ def check_root(root: Path, cfg: CollectConfig) -> str:
         fmt.read_json(root / "meta" / "info.json")  # corrupt -> DatasetError
         return "complete"
     return "resume"
+
+
+def _with_defaults(saved: Any, defaults: Any) -> Any:
+    """`saved` with every field of `defaults` it lacks, at any depth (maps within maps)."""
+    if not (isinstance(saved, dict) and isinstance(defaults, dict)):
+        return saved
+    return {
+        **defaults,
+        **{k: _with_defaults(v, defaults.get(k)) for k, v in saved.items()},
+    }
 
 
 def _run_pool(
