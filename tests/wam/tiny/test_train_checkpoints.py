@@ -189,3 +189,15 @@ def test_a_pointer_to_no_step_folder_is_an_error(tmp_path) -> None:
     with pytest.raises(ValueError, match="no step folder"):
         last_checkpoint(tmp_path)
     assert step_folders(tmp_path) == []
+
+
+def test_a_damaged_last_step_folder_resumes_from_the_one_kept_before_it(
+    demos, tmp_path, uninterrupted, capsys
+) -> None:
+    run = tmp_path / "run"
+    _run(demos, run, stop_after=8)
+    assert _names(run) == ["ae-000004", "ae-000008", "last.json"]
+    (run / CHECKPOINTS / "ae-000008" / STATE_FILE).unlink()  # a disk that lost a file
+    resumed = _run(demos, run, resume=True)
+    assert "ae-000008 is damaged" in capsys.readouterr().out
+    assert _equal(resumed.state_dict(), uninterrupted)  # from step 4: the same run

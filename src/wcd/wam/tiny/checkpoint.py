@@ -238,6 +238,11 @@ def _order(name: str) -> tuple[int, int] | None:
     return list(STAGE_PARTS).index(match["stage"]), int(match["step"])
 
 
+def _before(name: str, at: tuple[int, int]) -> bool:
+    order = _order(name)
+    return order is not None and order < at
+
+
 def step_folders(run: Path) -> list[Path]:
     """The run's step folders, oldest first (the complete ones: see `clean_checkpoints`)."""
     try:
@@ -339,6 +344,27 @@ def append_log(run: Path, record: dict[str, Any]) -> None:
     between validations, and a crash loses at most the line being written)."""
     with (run / LOG_FILE).open("a") as fh:
         fh.write(json.dumps(record) + "\n")
+
+
+def load_last_good_state(
+    run: Path, last: Path
+) -> tuple[TrainState, TinyWAMConfig, TrainConfig, Path]:
+    """`load_state` of the run's last state `last` (`last_checkpoint`), or, where that folder
+    is damaged, of the newest older step folder that loads (the run keeps two for this), with
+    a line saying so; the first error where none loads. Also returns the folder loaded."""
+    at = _order(last.name)  # None: a run saved before step folders, which has no older one
+    older = [f for f in reversed(step_folders(run)) if at is not None and _before(f.name, at)]
+    try:
+        return (*load_state(last), last)
+    except Exception as first:  # a missing or damaged file: an older folder may still load
+        for folder in older:
+            try:
+                loaded = load_state(folder)
+            except Exception:
+                continue
+            print(f"{last} is damaged ({first!r}); resuming from {folder}")
+            return (*loaded, folder)
+        raise
 
 
 def load_state(directory: Path) -> tuple[TrainState, TinyWAMConfig, TrainConfig]:

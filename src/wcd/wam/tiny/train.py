@@ -57,7 +57,7 @@ from wcd.wam.tiny.checkpoint import (
     append_log,
     clean_checkpoints,
     last_checkpoint,
-    load_state,
+    load_last_good_state,
     make_optimizer,
     save_model,
     save_state,
@@ -193,7 +193,7 @@ def train(
     (out / LOG_FILE).touch()
     state: TrainState | None = None
     if saved is not None:
-        state, model_cfg, saved_cfg = load_state(saved)
+        state, model_cfg, saved_cfg, _ = load_last_good_state(out, saved)
         if saved_cfg != cfg:
             changed = [k for k, v in to_dict(cfg).items() if to_dict(saved_cfg)[k] != v]
             print(f"resuming with the saved training config (ignoring changes to {changed})")
