@@ -170,3 +170,12 @@ def test_a_non_finite_loss_stops_the_run_before_it_saves_nan_weights(
     state, _, _ = load_state(last_checkpoint(tmp_path / "run"))
     assert state.step == 4  # the last checkpoint before the NaN, every weight finite
     assert all(torch.isfinite(v).all() for v in state.ema.values())
+
+
+def test_a_resume_on_other_demonstrations_is_refused(demos, tmp_path) -> None:
+    train(demos, TINY_TRAIN, tmp_path / "cut", small_cfg(demos.tasks), progress=False, stop_after=6)
+    other = load_demos(ToyDemos(n=4, length=20, seed=5))  # the same tasks, other episodes
+    assert other.digest() != demos.digest() == load_demos(ToyDemos(n=4, length=20)).digest()
+    with pytest.raises(ValueError, match="trains on other demonstrations"):
+        train(other, TINY_TRAIN, tmp_path / "cut", None, resume=True, progress=False)
+    train(demos, TINY_TRAIN, tmp_path / "cut", None, resume=True, progress=False, stop_after=8)

@@ -13,6 +13,8 @@ by the `torch.Generator` it is given, so both are functions of their seeds.
 
 from __future__ import annotations
 
+import hashlib
+import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -68,6 +70,17 @@ class DemoArrays:
     @property
     def n_episodes(self) -> int:
         return len(self.offsets)
+
+    def digest(self) -> str:
+        """sha256 of what training reads but the frames' pixels (their shape only; hashing
+        them would take seconds): tasks, episode lengths, scenes and tasks per episode, states,
+        actions and labels. A resumed run on other demonstrations differs here."""
+        h = hashlib.sha256(json.dumps([list(self.tasks), list(self.frames.shape)]).encode())
+        for array in (self.lengths, self.task_index, self.hard, self.states):
+            h.update(np.ascontiguousarray(array).tobytes())
+        for a, t in zip(self.actions, self.targets, strict=True):
+            h.update(np.ascontiguousarray(a).tobytes() + np.ascontiguousarray(t).tobytes())
+        return h.hexdigest()
 
 
 def load_demos(

@@ -214,6 +214,9 @@ class TrainState:
     """Validation records so far."""
     wall: float = 0.0
     """Seconds spent training so far (over all sessions of the run)."""
+    data: str | None = None
+    """The digest of the demonstrations the run trains on (`DemoArrays.digest`; None for a
+    state saved before it was recorded)."""
 
 
 def make_optimizer(net: TinyWAMNet, stage: str, cfg: TrainConfig) -> torch.optim.Optimizer:
@@ -334,6 +337,7 @@ def _write_state(
         "param_groups": opt["param_groups"],
         "model": to_dict(model_cfg),
         "train": to_dict(cfg),
+        "data": state.data,
     }
     save_file(tensors, str(folder / STATE_FILE))
     (folder / STATE_META).write_text(json.dumps(meta, indent=1))
@@ -392,5 +396,6 @@ def load_state(directory: Path) -> tuple[TrainState, TinyWAMConfig, TrainConfig]
         optimizer=optimizer,
         history=meta["history"],
         wall=meta["wall"],
+        data=meta.get("data"),
     )
     return state, model_cfg, cfg

@@ -192,8 +192,15 @@ def train(
     remove_stale_temporaries(out / SNAPSHOTS)
     (out / LOG_FILE).touch()
     state: TrainState | None = None
+    data = demos.digest()
     if saved is not None:
         state, model_cfg, saved_cfg, _ = load_last_good_state(out, saved)
+        if state.data is not None and state.data != data:  # one run, one set of demonstrations
+            raise ValueError(
+                f"{out} trains on other demonstrations (digest {state.data[:12]}..., these "
+                f"{data[:12]}...): resume it on the same data, or start a new run"
+            )
+        state.data = data  # a state saved before digests: its later resumes are checked
         if saved_cfg != cfg:
             changed = [k for k, v in to_dict(cfg).items() if to_dict(saved_cfg)[k] != v]
             print(f"resuming with the saved training config (ignoring changes to {changed})")
@@ -226,6 +233,7 @@ def train(
             net=net,
             ema={n: p.detach().clone() for n, p in stage_params(net, "ae")},
             optimizer=make_optimizer(net, "ae", cfg),
+            data=data,
         )
     done_before = 0 if state.stage == "ae" else cfg.ae_steps
     for stage in ("ae", "wam"):
