@@ -171,10 +171,29 @@ def add_config_args(
             dest=name,
             type=parse,
             default=None,
+            action=_StoreGiven,
             required=required,
             help=_escaped(f"{doc} [{'required' if required else f'default: {_shown(default)}'}]"),
             **extra,
         )
+
+
+GIVEN = "_wcd_given"
+"""The namespace attribute holding the options given on the command line (`option_given`)."""
+
+
+class _StoreGiven(argparse.Action):
+    """argparse's store, which also records that the option was given: ``--x None`` sets a
+    field to None, where an option not given leaves the field as it is."""
+
+    def __call__(self, parser: Any, namespace: Any, values: Any, option_string: Any = None) -> None:
+        setattr(namespace, self.dest, values)
+        setattr(namespace, GIVEN, {*getattr(namespace, GIVEN, ()), self.dest})
+
+
+def option_given(args: argparse.Namespace, name: str) -> bool:
+    """Whether the option `name` (``model.tasks``) was given on the command line."""
+    return name in getattr(args, GIVEN, ())
 
 
 def _escaped(text: str) -> str:
@@ -204,7 +223,7 @@ def config_from_args(
             changes[f.name] = config_from_args(tp, args, name, inner)
             continue
         value = getattr(args, name, None)
-        if value is not None:
+        if value is not None or option_given(args, name):  # --x None sets a field to None
             changes[f.name] = value
     return dataclasses.replace(base, **changes) if base is not None else cls(**changes)
 

@@ -154,3 +154,15 @@ def test_list_configs_and_an_unknown_name(capsys) -> None:
     assert "no named sweep 'nope'" in capsys.readouterr().err
     assert main(["eval", "--config", "quick"]) == 2
     assert "--out is required" in capsys.readouterr().err
+
+
+def test_none_on_the_command_line_sets_a_named_sweeps_field_to_none() -> None:
+    named = EXPERIMENTS["protocol-v2-progress-confirm"].sweep
+    assert named.checkpoint is not None and named.planner.progress_head is not None
+    args = parsed(
+        "--config protocol-v2-progress-confirm --sweep.checkpoint None "
+        "--sweep.planner.progress_head None"
+    ).sweep
+    assert args.checkpoint is None and args.planner.progress_head is None
+    # an option not given keeps the named sweep's value
+    assert parsed("--config protocol-v2-progress-confirm").sweep.checkpoint == named.checkpoint

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from wcd.cli import UserError
-from wcd.config import add_config_args, config_from_args
+from wcd.config import add_config_args, config_from_args, option_given
 from wcd.data.config import DataConfig
 from wcd.wam.tiny.model import TinyWAMConfig
 from wcd.wam.tiny.train import TrainConfig
@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         from wcd.data import DemoDataset
 
         dataset = DemoDataset(opts.data, config=data_cfg)
-        tasks = model_cfg.tasks if getattr(args, "model.tasks", None) is not None else None
+        tasks = model_cfg.tasks if option_given(args, "model.tasks") else None
         t0 = time.perf_counter()
         demos = load_demos(
             dataset,

@@ -38,8 +38,14 @@ def test_nan_or_inf_in_an_episode_is_refused_not_trained_on(field: str) -> None:
     assert all(np.isfinite(a).all() for a in demos.actions) and demos.n_episodes == 4
 
 
-def test_a_task_asked_for_without_episodes_is_refused() -> None:
+def test_a_task_asked_for_without_episodes_is_not_trained(tmp_path) -> None:
+    from tests.wam.tiny.test_model import small_cfg
+    from tests.wam.tiny.test_train import TINY_TRAIN
+    from wcd.wam.tiny.train import train
+
     toy = ToyDemos(("left", "right"), n=2, length=6, size=16)
-    with pytest.raises(ValueError, match="no episodes of the tasks up"):
-        load_demos(toy, tasks=("left", "up"))
-    assert load_demos(toy, tasks=("right",)).tasks == ("right",)
+    demos = load_demos(toy, tasks=("left", "up"))  # read: a progress head covers every task
+    assert demos.tasks == ("left", "up") and demos.n_episodes == 2
+    with pytest.raises(ValueError, match="no episodes of the tasks up to train on"):
+        train(demos, TINY_TRAIN, tmp_path / "run", small_cfg(demos.tasks), progress=False)
+    assert not (tmp_path / "run").exists()

@@ -105,10 +105,6 @@ def load_demos(
     eps = [e for e in eps if e.task in names]
     if not eps:
         raise ValueError("no episodes to train on")
-    # a task without an episode would still become one the model claims to know, untrained
-    empty = sorted(set(names) - {e.task for e in eps})
-    if empty:
-        raise ValueError(f"no episodes of the tasks {', '.join(empty)} in the dataset")
     frames, states, actions, targets, offsets, lengths = [], [], [], [], [], []
     row = 0
     for e in eps:

@@ -182,6 +182,11 @@ def train(
     Returns:
         The trained network (EMA weights), in eval mode.
     """
+    # a task without an episode would still become one the model claims to know, untrained
+    counts = np.bincount(demos.task_index, minlength=len(demos.tasks))
+    empty = [t for t, c in zip(demos.tasks, counts, strict=True) if c == 0]
+    if empty:
+        raise ValueError(f"no episodes of the tasks {', '.join(empty)} to train on")
     out = Path(out)
     saved = last_checkpoint(out)
     if saved is not None and not resume:
