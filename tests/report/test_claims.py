@@ -49,6 +49,17 @@ def source(*parts: list[dict[str, Any]], name: str = "main") -> ClaimSource:
     return ClaimSource(name, [e for p in parts for e in p], HORIZONS)
 
 
+def modules_at_8() -> list[dict[str, Any]]:
+    """Base 50 %, WCD 55 % and the single modules (Surprisal-only best, 54 %) at N = 8."""
+    return [
+        *lines("protocol", "base", 8, {"a": 50, "b": 50, "c": 50}),
+        *lines("protocol", "wcd", 8, {"a": 55, "b": 55, "c": 55}),
+        *lines("protocol", "action", 8, {"a": 50, "b": 50, "c": 50}),
+        *lines("protocol", "surprisal", 8, {"a": 54, "b": 54, "c": 54}),
+        *lines("protocol", "predictor", 8, {"a": 51, "b": 51, "c": 51}),
+    ]
+
+
 def by_claim(rows, word: str):
     (row,) = [r for r in rows if word in r.claim]
     return row
@@ -113,11 +124,7 @@ def test_modules_and_scaling_come_from_the_folder_that_ran_them() -> None:
         name="main",
     )
     ablation = source(
-        lines("protocol", "base", 8, {"a": 50, "b": 50, "c": 50}),
-        lines("protocol", "wcd", 8, {"a": 55, "b": 55, "c": 55}),
-        lines("protocol", "action", 8, {"a": 50, "b": 50, "c": 50}),
-        lines("protocol", "surprisal", 8, {"a": 54, "b": 54, "c": 54}),
-        lines("protocol", "predictor", 8, {"a": 51, "b": 51, "c": 51}),
+        modules_at_8(),
         lines("protocol", "random", 2, {"a": 50, "b": 50, "c": 50}),
         lines("protocol", "wcd", 2, {"a": 50, "b": 50, "c": 50}),
         lines("protocol", "random", 8, {"a": 50, "b": 50, "c": 50}),
@@ -145,13 +152,9 @@ def test_each_claim_is_measured_at_an_n_all_its_variants_ran() -> None:
     # an ablation folder whose WCD and Random-N have also run N = 16 (a growing sweep), its
     # single modules only N = 8: the module claim is measured at N = 8, not refused
     ablation = source(
-        lines("protocol", "base", 8, {"a": 50, "b": 50, "c": 50}),
-        lines("protocol", "wcd", 8, {"a": 55, "b": 55, "c": 55}),
+        modules_at_8(),
         lines("protocol", "wcd", 16, {"a": 70, "b": 70, "c": 70}),
         lines("protocol", "random", 16, {"a": 50, "b": 50, "c": 50}),
-        lines("protocol", "action", 8, {"a": 50, "b": 50, "c": 50}),
-        lines("protocol", "surprisal", 8, {"a": 54, "b": 54, "c": 54}),
-        lines("protocol", "predictor", 8, {"a": 51, "b": 51, "c": 51}),
     )
     rows = claim_rows([ablation])
     modules = by_claim(rows, "module")
