@@ -528,3 +528,28 @@ def test_an_openpi_seed_takes_effect_or_is_refused_never_dropped(wam) -> None:
     s.handle({"reset": True})
     s.handle({**flat, "prompt": TASK})
     assert s.core.seed not in (5, 9)  # no seed left over from an earlier reset
+
+
+@pytest.mark.parametrize("dialect", ["wcd", "lingbot", "openpi"])
+def test_actions_sent_are_clipped_to_the_robots_limit_where_one_is_set(wam, dialect) -> None:
+    obs = observation()
+    infer = {
+        "wcd": {"type": "infer", "observation": obs},
+        "lingbot": {"obs": {"observation.images.cam_high": obs["image"], "state": obs["state"]}},
+        "openpi": {"observation/image": obs["image"], "observation/state": obs["state"]},
+    }[dialect]
+
+    def first_chunk(config: SessionConfig) -> tuple[np.ndarray, dict[str, Any]]:
+        s = session(Delegate(wam), config)
+        s.handle({"type": "reset", "task": TASK, "seed": 3})
+        reply = s.handle(infer)
+        return np.asarray(reply.get("actions", reply.get("action"))), s.metadata()
+
+    free, meta = first_chunk(SessionConfig())
+    limit = float(np.quantile(np.abs(free), 0.5))  # half the components lie beyond it
+    clipped, clipped_meta = first_chunk(SessionConfig(action_limit=limit))
+    assert meta["action_limit"] is None and clipped_meta["action_limit"] == limit
+    assert np.abs(free).max() > limit >= np.abs(clipped).max()
+    np.testing.assert_array_equal(clipped, np.clip(free, -limit, limit))
+    with pytest.raises(ValueError, match="action_limit"):
+        SessionConfig(action_limit=0.0)

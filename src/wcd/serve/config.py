@@ -34,8 +34,18 @@ class SessionConfig:
     Larger values are refused: they carry no robot's reading, and they drive the backbone's
     float32 arithmetic to inf and its actions to NaN."""
 
+    action_limit: float | None = None
+    """The largest |action| component the robot takes, in robot units: every action sent (the
+    chosen chunk, in every dialect) is clipped to [-action_limit, action_limit], and the
+    metadata announces it. None: actions are sent as the backbone gives them (the embedded
+    Meta-World clips to [-1, 1] itself; a flow's samples can exceed the range it learned)."""
+
     def __post_init__(self) -> None:
         if not self.image_keys or any(not k for k in self.image_keys):
             raise ValueError("image_keys must name at least one non-empty key")
+        if self.action_limit is not None and not (
+            0 < self.action_limit < float(np.finfo(np.float32).max)
+        ):
+            raise ValueError(f"action_limit must be a positive float32, got {self.action_limit}")
         if not 0 < self.max_abs_value < float(np.finfo(np.float32).max):
             raise ValueError(f"max_abs_value must be a positive float32, got {self.max_abs_value}")

@@ -180,6 +180,9 @@ class SessionCore:
             raise ProtocolError("bad_request", str(exc)) from None
         try:
             actions = _finite(self.to_robot(decision.actions), "actions")
+            limit = self.config.action_limit
+            if limit is not None:  # the robot's range: the chunk sent, as it will execute
+                actions = np.clip(actions, -limit, limit)
             summary = self.summary(decision, options)
             # an audit against a non-finite video could never complete: every feedback of the
             # chunk would be refused, and every infer after it

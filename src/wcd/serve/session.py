@@ -107,6 +107,8 @@ class Session:
             "backbone": spec.name,
             "chunk_length": spec.chunk_length,
             "action_dim": spec.action_shape[1],
+            # every action sent lies in [-action_limit, action_limit] (None: no clipping)
+            "action_limit": self.config.action_limit,
             "frames_per_chunk": spec.frames_per_chunk,
             "latent_shape": list(spec.latent_shape),
             # the camera its frames came from (None: unknown), so a client can render that view
