@@ -58,6 +58,22 @@ def parsed_config(
         raise UserError(str(exc)) from None
 
 
+def episode_seeds(seeds: tuple[int, ...]) -> tuple[int, ...]:
+    """`seeds` (``--seeds``), or a `UserError` for none or a negative one (the simulator takes
+    seeds >= 0)."""
+    if not seeds or any(s < 0 for s in seeds):
+        raise UserError(f"--seeds takes one or more seeds >= 0, got {','.join(map(str, seeds))!r}")
+    return seeds
+
+
+def step_budget(max_steps: int | None) -> dict[str, int]:
+    """The environment option of ``--max_steps`` (none where it is None: the environment's
+    own budget), or a `UserError` for a budget under 1."""
+    if max_steps is None:
+        return {}
+    return {"max_steps": at_least(max_steps, 1, "--max_steps")}
+
+
 def at_least(value: int, minimum: int, option: str) -> int:
     """`value`, or a `UserError` saying that `option` must be >= `minimum`."""
     if value < minimum:

@@ -87,3 +87,26 @@ def test_help_lists_the_options(verb, capsys) -> None:
         main([verb, "--help"])
     assert exc.value.code == 0
     assert "--out" in capsys.readouterr().out
+
+
+def test_demo_and_client_refuse_a_bad_budget_or_seed_and_pass_the_budget_on(
+    tmp_path, capsys
+) -> None:
+    from wcd.cli import step_budget
+    from wcd.rollout.agents import make_env
+    from wcd.testing.tiny import random_tiny_wam
+
+    for verb in (["demo", "--out", str(tmp_path)], ["client", "--port", "9"]):
+        assert main([*verb, "--max_steps", "0"]) == 2
+        assert "--max_steps must be >= 1" in capsys.readouterr().err
+        assert main([*verb, "--seeds", "3,-1"]) == 2
+        assert "--seeds takes one or more seeds >= 0" in capsys.readouterr().err
+    # a budget beyond the environment's default reaches the environment (it used to stop at 300)
+    env = make_env(random_tiny_wam(("reach",)), "reach", **step_budget(500))
+    assert env.config.max_steps == 500
+    assert make_env(random_tiny_wam(("reach",)), "reach").config.max_steps == 300
+    assert not list(tmp_path.glob("*.png"))
+    from wcd.rollout.loop import run_episode
+
+    with pytest.raises(ValueError, match="max_steps must be >= 1"):
+        run_episode(None, env, 0, max_steps=0)  # type: ignore[arg-type]

@@ -17,7 +17,7 @@ import statistics
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from wcd.cli import UserError, parsed_config
+from wcd.cli import UserError, episode_seeds, parsed_config, step_budget
 from wcd.config import add_config_args
 
 
@@ -66,7 +66,8 @@ def run(args: argparse.Namespace) -> int:
     from wcd_client import PolicyClient, ServerError, run_remote_episode
 
     opts = parsed_config(ClientArgs, args)
-    seeds = opts.seeds
+    seeds = episode_seeds(opts.seeds)
+    budget = step_budget(opts.max_steps)
     from wcd.envs import MetaWorldEnv, UnknownTaskError, canonical_task
 
     try:
@@ -82,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"the server refused the connection: {exc}") from None
     meta = client.metadata
     try:
-        env = MetaWorldEnv(opts.task, **env_options(meta))
+        env = MetaWorldEnv(opts.task, **env_options(meta), **budget)
     except ValueError as exc:
         client.close()
         raise UserError(f"cannot render what the server announces: {exc}") from None

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-from wcd.cli import UserError, at_least, parsed_config
+from wcd.cli import UserError, at_least, episode_seeds, parsed_config, step_budget
 from wcd.config import add_config_args
 
 if TYPE_CHECKING:
@@ -102,7 +102,8 @@ def run(args: argparse.Namespace) -> int:
     scenes = opts.scenes
     if not scenes or any(s not in ("easy", "hard") for s in scenes):
         raise UserError(f"--scenes takes easy and/or hard, got {','.join(scenes)!r}")
-    seeds = opts.seeds
+    seeds = episode_seeds(opts.seeds)
+    budget = step_budget(opts.max_steps)
     at_least(opts.n, 1, "--n")
     selectors = opts.selectors
     if not selectors or "base" in selectors or len(set(selectors)) < len(selectors):
@@ -136,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     print(f"{wam.spec.name}: {', '.join(selectors)} (N = {opts.n}) against Base (N = 1)")
     for task in tasks:
-        env = make_env(wam, task)
+        env = make_env(wam, task, **budget)
         for scene in scenes:
             for seed in seeds:
                 row: dict[str, Any] = {"task": task, "scene": scene, "seed": seed}

@@ -222,6 +222,8 @@ class EpisodeRunner:
         task: str | None = None,
         max_steps: int | None = None,
     ) -> None:
+        if max_steps is not None and max_steps < 1:  # it would run 1-step episodes silently
+            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
         self.agent, self.env, self.max_steps = agent, env, max_steps
         self._t0 = time.perf_counter()
         obs, _ = env.reset(seed=int(seed), options={"scene": scene})
