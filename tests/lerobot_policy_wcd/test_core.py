@@ -62,6 +62,11 @@ def test_frames_come_back_exact_and_other_sizes_are_resized_or_refused() -> None
         frame_from_batch(torch.zeros(2, 3, 64, 64), (64, 64, 3), True)
     with pytest.raises(ValueError, match="non-finite"):
         frame_from_batch(torch.full((1, 3, 64, 64), float("nan")), (64, 64, 3), True)
+    # pixels in 0-255 as floats: refused, not clamped to a white frame
+    with pytest.raises(ValueError, match=r"must lie in \[0, 1\]"):
+        frame_from_batch(as_float * 255.0, (64, 64, 3), False)
+    overshoot = frame_from_batch(as_float * 1.005, (64, 64, 3), False)  # a resize's: clamped
+    assert overshoot.dtype == np.uint8 and overshoot.max() == 255
 
 
 def _chunk_loop(wam, task: str, seed: int, steps: int) -> PlannerAgent:

@@ -33,3 +33,25 @@ def test_an_explicit_size_or_camera_overrides_the_backbones() -> None:
     env = make_env(_tiny(96), "reach", width=64, height=64, camera="corner3")
     obs, _ = env.reset(seed=0)
     assert obs["image"].shape == (64, 64, 3) and env.config.camera == "corner3"
+
+
+def test_forked_base_agents_each_commit_the_held_first_frame_actions() -> None:
+    """A backbone whose first chunk holds the observation (LingBot-VA; a spec stand-in here,
+    as it cannot run in CI): every branch forked at the first decision commits the held frame-0
+    actions in front of what it executed, not only the first branch to observe."""
+    from types import SimpleNamespace
+
+    import numpy as np
+
+    from wcd.rollout.agents import BaseAgent
+
+    spec = SimpleNamespace(
+        chunk_length=8, frames_per_chunk=2, frames_per_latent=1, first_chunk_holds_observation=True
+    )
+    base = BaseAgent(SimpleNamespace(spec=spec))  # type: ignore[arg-type]
+    chunk = np.arange(32, dtype=np.float32).reshape(8, 4)
+    executed = base.held.first_chunk(chunk)
+    assert executed.shape == (4, 4)
+    a, b = base.fork(), base.fork()
+    for agent in (a, b, base):
+        np.testing.assert_array_equal(agent.held.executed(executed), chunk)

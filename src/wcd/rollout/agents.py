@@ -247,4 +247,5 @@ class BaseAgent(Agent):
         place, so a shallow copy is an independent branch)."""
         twin = copy.copy(self)
         twin.sampling_seconds = list(self.sampling_seconds)
+        twin.held = copy.copy(self.held)  # each branch commits the held frame-0 actions itself
         return twin

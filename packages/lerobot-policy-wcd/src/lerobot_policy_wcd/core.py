@@ -76,7 +76,17 @@ def _image_tensor(image: Any) -> torch.Tensor:
     x = x.float()
     if not torch.isfinite(x).all():
         raise ValueError("the image holds non-finite values")
+    lo, hi = float(x.min()), float(x.max())
+    if lo < -FLOAT_RANGE_SLACK or hi > 1 + FLOAT_RANGE_SLACK:  # clamped, it would be near white
+        raise ValueError(
+            f"a float image must lie in [0, 1], got values in [{lo:.3g}, {hi:.3g}] "
+            "(pixels 0-255 not divided by 255?)"
+        )
     return x
+
+
+FLOAT_RANGE_SLACK = 0.01
+"""How far a float image may stray outside [0, 1] (a resize's overshoot) before it is refused."""
 
 
 def _to_uint8(x: torch.Tensor) -> np.ndarray:
