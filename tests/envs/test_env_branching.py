@@ -68,3 +68,45 @@ def test_restore_into_a_different_task_is_refused() -> None:
     a.reset(seed=0)
     with pytest.raises(ValueError, match=r"cannot be restored"):
         b.restore(a.snapshot())
+
+
+@pytest.mark.parametrize("task", ["pick-place", "door-open"])
+def test_a_branch_point_changes_nothing_of_the_episode_rewards_included(task: str) -> None:
+    """A snapshot restored at once, in the same or another instance, continues the episode
+    bitwise as if no branch point had been: rewards too, which read Meta-World's live views of
+    the pads' positions (a copy written back froze them)."""
+    expert = E.make_expert(task)
+
+    def rewards(branch_at: int | None, into: E.MetaWorldEnv | None = None) -> list[float]:
+        env = E.MetaWorldEnv(task, image=False)
+        env.reset(seed=2)
+        out = []
+        for t in range(40):
+            if t == branch_at:
+                snap = env.snapshot()
+                if into is not None:
+                    into.restore(snap)
+                    env = into
+                else:
+                    env.restore(snap)
+            out.append(env.step(expert(env.privileged_obs))[1])
+        return out
+
+    plain = rewards(None)
+    other = E.MetaWorldEnv(task, image=False)
+    other.reset(seed=7)
+    assert rewards(10) == plain
+    assert rewards(10, into=other) == plain
+
+
+def test_an_action_of_the_wrong_shape_or_not_finite_is_refused() -> None:
+    env = E.MetaWorldEnv("reach", image=False)
+    env.reset(seed=0)
+    before = env.privileged_obs.copy()
+    for bad in (np.zeros((2, 2)), np.zeros(3), np.array([0.0, np.nan, 0.0, 0.0])):
+        with pytest.raises(ValueError, match="an action"):
+            env.step(bad)
+    np.testing.assert_array_equal(env.privileged_obs, before)  # nothing was stepped
+    assert env.steps == 0
+    env.step(np.zeros((1, 4)))
+    assert env.steps == 1

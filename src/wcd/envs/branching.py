@@ -91,10 +91,27 @@ def set_model_fields(model: mujoco.MjModel, fields: dict[str, np.ndarray]) -> No
 
 def plain_attributes(obj: Any) -> dict[str, Any]:
     """Deep copies of an object's plain attributes (numbers, arrays, containers, generators),
-    leaving out the simulator, spaces and renderer."""
+    leaving out the simulator, spaces and renderer, and the arrays that are views into the
+    simulator's own memory: Meta-World keeps its pads' positions (``init_left_pad``) as live
+    views of ``data.xpos``, which its rewards read at every step. A copy written back would
+    freeze them; left as they are, they follow the restored physics in any environment."""
     return {
-        k: copy.deepcopy(v) for k, v in vars(obj).items() if k not in _SKIP_ATTRS and _is_plain(v)
+        k: copy.deepcopy(v)
+        for k, v in vars(obj).items()
+        if k not in _SKIP_ATTRS and _is_plain(v) and not _simulator_view(v)
     }
+
+
+def _simulator_view(value: Any) -> bool:
+    """Whether `value` is an array whose memory no numpy array owns (MuJoCo's buffers)."""
+    if not isinstance(value, np.ndarray) or value.flags.owndata:
+        return False
+    base = value.base
+    while isinstance(base, np.ndarray):
+        if base.flags.owndata:  # a view of a numpy array: the copy is the state
+            return False
+        base = base.base
+    return base is not None
 
 
 def set_attributes(obj: Any, attrs: dict[str, Any]) -> None:

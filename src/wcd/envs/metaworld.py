@@ -270,7 +270,12 @@ class MetaWorldEnv(gym.Env):
         """
         if self._done:
             raise RuntimeError("the episode is over: call reset() first")
-        action = np.clip(np.asarray(action, dtype=np.float32).reshape(4), -1.0, 1.0)
+        given = np.asarray(action, dtype=np.float32)
+        if given.shape not in ((4,), (1, 4)):
+            raise ValueError(f"an action is [4] (or [1, 4]), got shape {given.shape}")
+        if not np.isfinite(given).all():  # MuJoCo would reset its whole state with a warning
+            raise ValueError(f"an action must be finite, got {given.reshape(4)}")
+        action = np.clip(given.reshape(4), -1.0, 1.0)
         obs, reward, _, _, raw_info = self._raw.step(action)
         self._privileged = obs
         self.steps += 1
