@@ -70,8 +70,9 @@ class SweepConfig:
     `HardSceneConfig.at_strength`) and protocol (each task at its level in `protocol`)."""
     variants: tuple[str, ...] = DEFAULT_VARIANTS
     """Variants: base, random, action, surprisal, predictor, wcd, oracle, oracle-progress,
-    magnitude by default; also demo-progress and wcd-progress (with
-    planner.progress_head), coherence, motion, and verifier (with planner.verifier)."""
+    magnitude by default; also demo-progress, wcd-progress and lookahead (with
+    planner.progress_head), coherence, motion, consensus-action, consensus-latent,
+    lookahead-motion, and verifier (with planner.verifier)."""
     n: tuple[int, ...] = (8,)
     """Candidate counts N for every variant but base (base always samples one); N = 1 of a
     non-base variant is skipped, since it is Base."""

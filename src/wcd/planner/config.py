@@ -26,9 +26,10 @@ class PlannerConfig:
     """N, candidates sampled per decision step."""
     selector: SelectorName = "wcd"
     """random, action, surprisal, predictor, wcd, magnitude, oracle, oracle-progress, or the
-    reward-free demo-progress, wcd-progress (both need progress_head), coherence and motion, or
-    verifier (needs verifier; trained on simulator labels, not reward-free), or first (Base's
-    own sample with every score computed)."""
+    reward-free demo-progress, wcd-progress, lookahead (all three need progress_head),
+    coherence, motion, consensus-action, consensus-latent and lookahead-motion, or verifier
+    (needs verifier; trained on simulator labels, not reward-free), or first (Base's own sample
+    with every score computed)."""
     lambda_base: float = 0.5
     """lambda_base, the fusion weight of the video score at the start of each episode."""
     z_eps: float = 1e-6
