@@ -66,7 +66,7 @@ def episode_seeds(seeds: tuple[int, ...]) -> tuple[int, ...]:
     return seeds
 
 
-def step_budget(max_steps: int | None) -> dict[str, int]:
+def step_budget(max_steps: int | None) -> dict[str, Any]:
     """The environment option of ``--max_steps`` (none where it is None: the environment's
     own budget), or a `UserError` for a budget under 1."""
     if max_steps is None:
