@@ -34,6 +34,16 @@ def refused(s: Session, msg: dict[str, Any], code: str) -> ProtocolError:
     return err.value
 
 
+def first_infer(dialect: str) -> dict[str, Any]:
+    """An episode's first infer, with `observation()`, in `dialect`'s messages."""
+    obs = observation()
+    return {
+        "wcd": {"type": "infer", "observation": obs},
+        "lingbot": {"obs": {"observation.images.cam_high": obs["image"], "state": obs["state"]}},
+        "openpi": {"observation/image": obs["image"], "observation/state": obs["state"]},
+    }[dialect]
+
+
 def position(s: Session) -> dict[str, Any]:
     """Where the session's episode and the task's state stand."""
     st = s.handle({"type": "status"})
@@ -313,12 +323,7 @@ class Blowup(Delegate):
 def test_non_finite_planner_output_is_never_sent_and_changes_nothing(
     wam, broken: str, dialect: str
 ) -> None:
-    obs = observation()
-    infer = {
-        "wcd": {"type": "infer", "observation": obs},
-        "lingbot": {"obs": {"observation.images.cam_high": obs["image"], "state": obs["state"]}},
-        "openpi": {"observation/image": obs["image"], "observation/state": obs["state"]},
-    }[dialect]
+    infer = first_infer(dialect)
     model = Blowup(wam)
     s = session(model)
     s.handle({"type": "reset", "task": TASK, "seed": 3})
@@ -532,12 +537,7 @@ def test_an_openpi_seed_takes_effect_or_is_refused_never_dropped(wam) -> None:
 
 @pytest.mark.parametrize("dialect", ["wcd", "lingbot", "openpi"])
 def test_actions_sent_are_clipped_to_the_robots_limit_where_one_is_set(wam, dialect) -> None:
-    obs = observation()
-    infer = {
-        "wcd": {"type": "infer", "observation": obs},
-        "lingbot": {"obs": {"observation.images.cam_high": obs["image"], "state": obs["state"]}},
-        "openpi": {"observation/image": obs["image"], "observation/state": obs["state"]},
-    }[dialect]
+    infer = first_infer(dialect)
 
     def first_chunk(config: SessionConfig) -> tuple[np.ndarray, dict[str, Any]]:
         s = session(Delegate(wam), config)
