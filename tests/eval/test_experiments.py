@@ -78,7 +78,7 @@ REPLACED = {
     f"--sweep.episodes 43 {LEAN}",
     "selection-workspace": f"--sweep.tasks mt10 --sweep.scenes protocol "
     f"--sweep.protocol {WORKSPACE_PROTOCOL} --sweep.checkpoint {WORKSPACE} "
-    "--sweep.variants base,random,magnitude,verifier --sweep.n 8 --sweep.episodes 72 "
+    "--sweep.variants base,random,magnitude,verifier --sweep.n 8 --sweep.episodes 100 "
     f"--sweep.seed 1 {LEAN} --sweep.planner.verifier {WORKSPACE_VERIFIER}",
     "standard-v2": f"{V2_PIN} --sweep.tasks mt10 --sweep.scenes easy,hard --sweep.variants base,random,wcd "
     f"--sweep.n 8 --sweep.episodes 50 {LEAN}",
@@ -107,7 +107,7 @@ FINGERPRINTS = {
     "protocol-workspace": "240492d9cc6fe984",
     "protocol-workspace-ablation": "eaf5c11577cf2587",
     "protocol-workspace-scaling": "de2055fd5998b372",
-    "selection-workspace": "1d88a4e539792e8d",
+    "selection-workspace": "d31f3af0424af48e",
     "standard-v2": "e34221b3aae219c7",
     "standard-workspace": "83e694ab42492cf6",
     "reward-free": "98d443911fc9bb8c",

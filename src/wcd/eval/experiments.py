@@ -232,11 +232,11 @@ EXPERIMENTS: dict[str, Experiment] = {
     "selection-workspace": Experiment(
         "the rules chosen on mt10-workspace's per-step tune testbed, against Base and Random-N on "
         "its protocol, fresh seeds (sweep seed 1): action-magnitude (reward-free) and the "
-        "verifier (trained on rewards), 72 episodes per task (docs/results/selection.md)",
+        "verifier (trained on rewards), 100 episodes per task (docs/results/selection.md)",
         dataclasses.replace(
             _PROTOCOL_WORKSPACE,
             variants=("base", "random", "magnitude", "verifier"),
-            episodes=72,
+            episodes=100,
             seed=1,
             planner=PlannerConfig(verifier=WORKSPACE_VERIFIER),
         ),
