@@ -97,6 +97,21 @@ def test_step_scores_are_the_recorded_selector_inputs():
         assert all(math.isfinite(x) for x in r.scores["hindsight"])
 
 
+def test_a_non_finite_score_written_as_strict_json_reads_back_as_nan_and_ranks_last():
+    from wcd.base.jsonable import jsonable
+    from wcd.select import make_selector
+
+    record = live_records("wcd")[0]
+    record.scores["surprisal"] = [0.5, math.nan, 0.2, math.inf]
+    back = StepRecord.from_dict(json.loads(json.dumps(jsonable(record.to_dict()))))
+    assert back.scores["surprisal"][1] is None  # strict JSON has no NaN
+    surprisal = back.step_scores().find("surprisal")
+    assert surprisal is not None and surprisal[0] == 0.5 and math.isnan(surprisal[1])
+    # the non-finite candidates are never the pick of the rule that reads the score
+    choice = make_selector("surprisal").choose(back.step_scores(), 0.0, False, torch.Generator())
+    assert choice.index == 2
+
+
 def test_planner_reexports_the_record():
     from wcd.planner import StepRecord as FromPlanner
 

@@ -11,6 +11,7 @@ deterministic selector given `step_scores()` picks what it picked live.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -81,8 +82,14 @@ class StepRecord:
         tensors: dict[str, torch.Tensor | None] = {}
         for name in SCORES:  # the selector inputs (the others, stderr and fused, are outputs)
             values = self.scores.get(name)
-            tensors[name] = None if values is None else torch.tensor(values, dtype=torch.float64)
+            tensors[name] = None if values is None else _finite_or_nan(values)
         return StepScores(n=self.n, first=self.step == 0, **tensors)
+
+
+def _finite_or_nan(values: list[Any]) -> torch.Tensor:
+    """[N] float64; None entries (a non-finite score, which strict JSON writes as null) are NaN,
+    which the selectors rank last, as they did when the score was computed."""
+    return torch.tensor([math.nan if v is None else v for v in values], dtype=torch.float64)
 
 
 def _required(f: dataclasses.Field[Any]) -> bool:
