@@ -89,6 +89,11 @@ def test_bad_settings_and_inputs_are_clear_errors() -> None:
         VerifierConfig(groups=("scores",))
     with pytest.raises(ValueError, match="twice"):
         VerifierConfig(groups=("actions", "actions"))
+    for lr in (0.0, float("nan"), -1e-3):
+        with pytest.raises(ValueError, match="lr must be"):
+            VerifierConfig(lr=lr)
+    with pytest.raises(ValueError, match="weight_decay must be"):
+        VerifierConfig(weight_decay=-1.0)
     verifier = Verifier(SHAPES, ("left",), VerifierConfig(hidden=4))
     video, actions, last, _ = inputs()
     with pytest.raises(ValueError, match="proprioception"):

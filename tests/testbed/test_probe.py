@@ -84,3 +84,29 @@ def test_held_out_episodes_are_whole_and_states_without_differences_are_refused(
     flat = ProbeData(**{**data.__dict__, "progress": np.zeros((40, 6))})
     with pytest.raises(ValueError, match="progress differs"):
         train_verifier(flat, TASKS, CONFIG)
+
+
+def test_a_split_always_leaves_episodes_on_both_sides_and_bad_shares_are_refused() -> None:
+    data = synthetic(12, seed=0)  # three episodes of four states
+    train, held = split_episodes(data, 0.9, seed=0)  # 0.9 of 3 rounds to all of them
+    assert len(train) == 4 and len(held) == 8
+    for share in (0.0, 1.0, 1.5, -3.0):
+        with pytest.raises(ValueError, match="held-out share"):
+            split_episodes(data, share, seed=0)
+    one = ProbeData(**{**data.__dict__, "episodes": ("e0",) * 12})
+    with pytest.raises(ValueError, match="at least 2"):
+        split_episodes(one, 0.3, seed=0)
+
+
+def test_a_diverged_training_and_non_finite_picks_are_refused() -> None:
+    torch.set_num_threads(1)
+    data = synthetic(80, seed=0)
+    actions = data.actions.clone()
+    actions[0, 0, 0, 0] = math.inf  # one corrupt input makes every statistic and weight NaN
+    with pytest.raises(ValueError, match="diverged"):
+        train_verifier(ProbeData(**{**data.__dict__, "actions": actions}), TASKS, CONFIG)
+    verifier, _ = train_verifier(data, TASKS, CONFIG)
+    with torch.no_grad():
+        next(verifier.parameters()).fill_(math.nan)
+    with pytest.raises(ValueError, match="non-finite"):
+        evaluate(verifier, synthetic(20, seed=1))

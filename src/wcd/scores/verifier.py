@@ -22,6 +22,7 @@ within-state differences), so the score is minus it. Files as the progress head'
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,6 +70,10 @@ class VerifierConfig:
             raise ValueError("hidden, epochs and batch must be >= 1")
         if not 0.0 < self.validation < 1.0:
             raise ValueError(f"validation must be in (0, 1), got {self.validation}")
+        if not (math.isfinite(self.lr) and self.lr > 0.0):
+            raise ValueError(f"lr must be finite and > 0, got {self.lr}")
+        if not (math.isfinite(self.weight_decay) and self.weight_decay >= 0.0):
+            raise ValueError(f"weight_decay must be finite and >= 0, got {self.weight_decay}")
 
 
 @dataclass(frozen=True)

@@ -98,7 +98,7 @@ def probe_data(states: Sequence[State], tasks: Sequence[str]) -> ProbeData:
         state=stack("state"),
         task=torch.tensor([index[s.line["task"]] for s in states], dtype=torch.long),
         progress=np.stack([s.progress for s in states]),
-        episodes=tuple(f"{s.line['task']}|{s.line['scene']}|{s.line['seed']}" for s in states),
+        episodes=tuple(s.episode for s in states),
         scenes=tuple(s.line["scene"] for s in states),
     )
 
@@ -144,11 +144,31 @@ def _mean_spearman(predicted: np.ndarray, progress: np.ndarray) -> float:
     return float(np.mean(finite)) if finite else math.nan
 
 
+def check_disjoint(trained_on: Sequence[str], scored: Sequence[str]) -> None:
+    """Refuse scoring a verifier on episodes it was trained on: its numbers there would be
+    training-set numbers, not what it foresees."""
+    shared = sorted(set(trained_on) & set(scored))
+    if shared:
+        raise ValueError(
+            f"{len(shared)} of the scored episodes are among the verifier's training episodes "
+            f"(first: {shared[0]}); score it on a testbed built with --testbed.split test, or "
+            "with another --testbed.seed"
+        )
+
+
 def split_episodes(data: ProbeData, share: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """State indices of (train, held-out) with `share` of the episodes held out (at least one)."""
+    """State indices of (train, held-out) with `share` of the episodes held out: at least one,
+    and at least one left to train on."""
+    if not 0.0 < share < 1.0:
+        raise ValueError(f"the held-out share must be in (0, 1), got {share}")
     episodes = sorted(set(data.episodes))
+    if len(episodes) < 2:
+        raise ValueError(
+            f"{len(episodes)} episode: holding episodes out needs at least 2; build more"
+        )
     rng = np.random.default_rng(derive_seed(seed, "probe-split"))
-    held = set(rng.permutation(episodes)[: max(1, round(share * len(episodes)))].tolist())
+    count = min(max(1, round(share * len(episodes))), len(episodes) - 1)
+    held = set(rng.permutation(episodes)[:count].tolist())
     mask = np.array([e in held for e in data.episodes])
     return np.flatnonzero(~mask), np.flatnonzero(mask)
 
@@ -199,6 +219,10 @@ def train_verifier(
             best = (rho, {k: v.detach().clone() for k, v in verifier.state_dict().items()})
     if best[1]:
         verifier.load_state_dict(best[1])
+    # else no epoch ranked the held-out candidates at all (a verifier blind to what tells them
+    # apart scores them alike): the last epoch's weights stand, unless they are not numbers
+    if not all(torch.isfinite(p).all() for p in verifier.parameters()):
+        raise ValueError("the verifier's training diverged: its weights are not finite")
     return verifier.eval(), history
 
 
@@ -207,6 +231,8 @@ def evaluate(verifier: Verifier, data: ProbeData) -> dict[str, Any]:
     its pick gains over a random pick and the progress oracle's gain, with intervals resampling
     episodes; overall and per scene."""
     predicted = predict(verifier, data)
+    if not np.isfinite(predicted).all():
+        raise ValueError("the verifier predicts non-finite progress for some candidates")
     return _pick_metrics(predicted, data)
 
 
