@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 from pathlib import Path
@@ -196,6 +197,13 @@ def per_step(tmp_path_factory) -> Path:
     return built(tmp_path_factory, "per-step", PER_STEP)
 
 
+@pytest.fixture(scope="module")
+def per_step_test(tmp_path_factory) -> Path:
+    """The same per-step testbed on the test split's seeds (other episodes)."""
+    config = dataclasses.replace(PER_STEP, split="test", episodes=1, then_base=0)
+    return built(tmp_path_factory, "per-step-test", config)
+
+
 def test_a_per_step_testbed_holds_every_decision_and_each_chunks_progress(per_step) -> None:
     states = load_states(per_step)
     for episode in (0, 1):  # 40 steps, chunks of 8: five decisions, unless the task succeeds
@@ -252,6 +260,8 @@ def test_a_testbed_that_scored_the_lookahead_rates_the_lookahead_rule(per_step, 
 def test_per_step_settings_are_refused_where_they_mean_nothing() -> None:
     with pytest.raises(ValueError, match='outcome "chunk"'):
         TestbedConfig(then_base=1)
+    with pytest.raises(ValueError, match='steps is a setting of outcome "episode"'):
+        TestbedConfig(outcome="chunk", steps=(3, 5))
     with pytest.raises(ValueError, match="every"):
         TestbedConfig(outcome="chunk", every=0)
     with pytest.raises(ValueError, match="outcome"):
@@ -265,12 +275,12 @@ def test_per_step_settings_are_refused_where_they_mean_nothing() -> None:
 
 
 def test_the_probe_command_writes_a_verifier_that_the_score_command_reads(
-    per_step, tmp_path, capsys
+    per_step, per_step_test, tmp_path, capsys
 ) -> None:
     from wcd.cli import main
 
     out, metrics = tmp_path / "v.safetensors", tmp_path / "probe.json"
-    args = ["testbed", "probe", str(per_step), "--test", str(per_step), "--out", str(out)]
+    args = ["testbed", "probe", str(per_step), "--test", str(per_step_test), "--out", str(out)]
     assert main([*args, "--verifier.epochs", "2", "--json", str(metrics)]) == 0
     text = capsys.readouterr().out
     assert "probe: trained on" in text and "test hard" in text
@@ -280,8 +290,21 @@ def test_the_probe_command_writes_a_verifier_that_the_score_command_reads(
 
     meta = json.loads(out.with_suffix(".json").read_text())
     assert meta["backbone_sha256"] == weights_digest(None)
-    assert main(["testbed", "score", str(per_step), "--verifier", str(out)]) == 0
+    assert meta["tune_episodes"] == sorted({s.episode for s in load_states(per_step)})
+    assert main(["testbed", "score", str(per_step_test), "--verifier", str(out)]) == 0
     assert "verifier (trained on rewards)" in capsys.readouterr().out
+    # scored on the episodes it learned from, its numbers would be training-set numbers
+    assert main(["testbed", "score", str(per_step), "--verifier", str(out)]) == 2
+    assert "training episodes" in capsys.readouterr().err
+    assert (
+        main(["testbed", "probe", str(per_step), "--test", str(per_step), "--out", str(out)]) == 2
+    )
+    assert "training episodes" in capsys.readouterr().err
     # the eventual-success testbed is not the probe's
     assert main(["testbed", "probe", str(per_step), "--test", str(tmp_path / "none")]) == 2
     assert "not a testbed" in capsys.readouterr().err
+
+
+def test_the_testbed_episodes_are_base_whatever_exploration_the_planner_names() -> None:
+    explored = TestbedConfig(planner=PlannerConfig(exploration=0.3)).planner_config()
+    assert explored.exploration == 0.0 and explored.selector == "first"

@@ -64,7 +64,7 @@ class ScoreArgs:
     progress_head)."""
     verifier: str | None = None
     """A verifier (wcd testbed probe) to score the stored candidates with, for the verifier
-    rule (score it on states it was not trained on)."""
+    rule; refused on episodes it was trained on (its JSON records them since `tune_episodes`)."""
 
 
 @dataclass(frozen=True)
@@ -128,7 +128,8 @@ def _score(args: argparse.Namespace) -> int:
     from wcd.base.atomic import atomic_write_json
     from wcd.base.jsonable import jsonable
     from wcd.scores.demo_progress import load_progress_head
-    from wcd.scores.verifier import load_verifier
+    from wcd.scores.verifier import load_verifier, read_verifier
+    from wcd.testbed.probe import check_disjoint
     from wcd.testbed.score import score_lines, score_states
     from wcd.testbed.store import load_states
 
@@ -148,6 +149,9 @@ def _score(args: argparse.Namespace) -> int:
     head = _checked(load_progress_head, opts.progress_head, model) if opts.progress_head else None
     verifier = _checked(load_verifier, opts.verifier, model) if opts.verifier else None
     try:
+        if opts.verifier:
+            trained_on = read_verifier(opts.verifier)[1].get("tune_episodes", [])
+            check_disjoint(trained_on, [s.episode for s in states])
         result = score_states(states, head, weights, verifier)
     except ValueError as exc:
         raise UserError(str(exc)) from None
@@ -191,7 +195,14 @@ def _probe(args: argparse.Namespace) -> int:
     from wcd.base.atomic import atomic_write_json
     from wcd.base.jsonable import jsonable
     from wcd.scores.verifier import save_verifier
-    from wcd.testbed.probe import ablation, evaluate, probe_data, probe_lines, train_verifier
+    from wcd.testbed.probe import (
+        ablation,
+        check_disjoint,
+        evaluate,
+        probe_data,
+        probe_lines,
+        train_verifier,
+    )
     from wcd.testbed.store import testbed_weights
 
     opts = parsed_config(ProbeArgs, args)
@@ -201,6 +212,7 @@ def _probe(args: argparse.Namespace) -> int:
     try:
         tune = probe_data(_per_step_states(opts.tune), tasks)
         test = probe_data(_per_step_states(opts.test), tasks)
+        check_disjoint(tune.episodes, test.episodes)
         verifier, history = train_verifier(tune, tasks, opts.verifier, progress=True)
     except ValueError as exc:
         raise UserError(str(exc)) from None
@@ -212,7 +224,12 @@ def _probe(args: argparse.Namespace) -> int:
         print(line)
     print(f"trained and scored in {time.perf_counter() - t0:.0f} s")
     if opts.out:
-        extra = {"tune": opts.tune, "test": opts.test, "test_metrics": jsonable(result["test"])}
+        extra = {
+            "tune": opts.tune,
+            "test": opts.test,
+            "test_metrics": jsonable(result["test"]),
+            "tune_episodes": sorted(set(tune.episodes)),
+        }
         verifier.backbone_sha256 = testbed_weights(opts.tune)
         try:
             save_verifier(verifier, opts.out, opts.verifier, extra)

@@ -12,6 +12,7 @@ from wcd.config import LATER
 from wcd.planner import PlannerConfig
 
 SPLITS = ("tune", "test")
+_DEFAULT_STEPS = (1, 4, 8, 14)
 OUTCOMES = ("episode", "chunk")
 
 
@@ -27,7 +28,7 @@ class TestbedConfig:
     """Scenes: easy and/or hard."""
     episodes: int = 3
     """Base episodes per task and scene; each is branched at every step of `steps` it reaches."""
-    steps: tuple[int, ...] = (1, 4, 8, 14)
+    steps: tuple[int, ...] = _DEFAULT_STEPS
     """outcome "episode": the decision steps (0 = the first decision) at which every candidate
     is executed and finished by the base policy."""
     outcome: Literal["episode", "chunk"] = field(default="episode", metadata=LATER)
@@ -75,6 +76,11 @@ class TestbedConfig:
             )
         if self.outcome == "episode" and (self.every != 1 or self.then_base):
             raise ValueError('every and then_base are settings of outcome "chunk"')
+        if self.outcome == "chunk" and self.steps != _DEFAULT_STEPS:
+            raise ValueError(
+                'steps is a setting of outcome "episode"; outcome "chunk" branches at every '
+                "`every`-th decision step"
+            )
 
     def branches_at(self, step: int) -> bool:
         """Whether the testbed branches at decision step `step`."""
@@ -83,9 +89,15 @@ class TestbedConfig:
         return step in self.steps
 
     def planner_config(self) -> PlannerConfig:
-        """The base policy's planner, scoring every candidate: selector First, N = `n`."""
+        """The base policy's planner, scoring every candidate: selector First, N = `n`, and no
+        exploration (its random picks would make the episodes another policy's than Base's)."""
         return dataclasses.replace(
-            self.planner, selector="first", n_candidates=self.n, score_all=True, seed=self.seed
+            self.planner,
+            selector="first",
+            n_candidates=self.n,
+            score_all=True,
+            seed=self.seed,
+            exploration=0.0,
         )
 
     def episode_seed(self, task: str, scene: str, index: int) -> int:

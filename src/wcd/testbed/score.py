@@ -104,7 +104,7 @@ def score_states(
         lambda: defaultdict(lambda: defaultdict(list))
     )
     for state in states:
-        episode = f"{state.line['task']}|{state.line['scene']}|{state.line['seed']}"
+        episode = state.episode
         outcomes = {"progress": state.progress}
         if state.finished:
             outcomes["success"] = state.success.astype(np.float64)

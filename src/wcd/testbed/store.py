@@ -55,6 +55,12 @@ class State:
         return int(self.line["n"])
 
     @property
+    def episode(self) -> str:
+        """The Base episode the state was recorded in: "task|scene|seed" (the unit that the
+        intervals resample and that a tune and a test split must not share)."""
+        return f"{self.line['task']}|{self.line['scene']}|{self.line['seed']}"
+
+    @property
     def finished(self) -> bool:
         """Whether the branches' episodes were finished by Base (outcome "episode"), so that
         their eventual success is known; a per-step testbed's (outcome "chunk") are not."""
@@ -111,7 +117,7 @@ def testbed_checkpoint(root: str | Path) -> str | None:
     reference of then (`REFERENCE_BEFORE_DIGESTS`), which it names."""
     from wcd.wam.tiny.checkpoint import REFERENCE_BEFORE_DIGESTS
 
-    stored = _stored(root)
+    stored = testbed_settings(root)
     if stored.get("checkpoint") is None and BACKBONE_KEY not in stored:
         return REFERENCE_BEFORE_DIGESTS
     return stored.get("checkpoint")
@@ -140,7 +146,7 @@ def testbed_weights(root: str | Path) -> str | None:
     is gone)."""
     from wcd.wam.tiny.checkpoint import weights_of_record
 
-    stored = _stored(root)
+    stored = testbed_settings(root)
     if stored.get(BACKBONE_KEY) is not None:
         return str(stored[BACKBONE_KEY])
     try:
@@ -149,7 +155,8 @@ def testbed_weights(root: str | Path) -> str | None:
         return None
 
 
-def _stored(root: str | Path) -> dict[str, Any]:
+def testbed_settings(root: str | Path) -> dict[str, Any]:
+    """The testbed.json of `root`: the fields of its `TestbedConfig` and the weights digest."""
     path = Path(root) / CONFIG
     if not path.exists():
         raise FileNotFoundError(f"{root} is not a testbed (no {CONFIG}); run wcd testbed build")
