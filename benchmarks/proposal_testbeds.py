@@ -24,6 +24,7 @@ each proposal's oracle gain over the first's.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 import numpy as np
@@ -32,13 +33,34 @@ import torch
 from wcd.base.stats import cluster_bootstrap
 from wcd.scores.verifier import VerifierConfig
 from wcd.testbed.probe import evaluate, probe_data, split_episodes, train_verifier
-from wcd.testbed.store import State, load_states, testbed_checkpoint
+from wcd.testbed.store import (
+    State,
+    load_states,
+    testbed_checkpoint,
+    testbed_settings,
+    testbed_weights,
+)
 
 
 def _tasks(root: str) -> tuple[str, ...]:
     from wcd.eval.runner import load_backbone
 
     return tuple(load_backbone(testbed_checkpoint(root)).tasks)
+
+
+def _incomparable(roots: list[str]) -> str | None:
+    """Why the testbeds in `roots` cannot be paired state by state, or None: they must be
+    per-step testbeds of one backbone (weights) and one split."""
+    for root in roots:
+        if testbed_settings(root).get("outcome") != "chunk":
+            return f"{root} is not a per-step testbed (--testbed.outcome chunk)"
+    for what, values in (
+        ("backbones (weights)", {str(testbed_weights(root)) for root in roots}),
+        ("splits", {str(testbed_settings(root).get("split")) for root in roots}),
+    ):
+        if len(values) != 1:
+            return f"the testbeds were built with different {what}: {sorted(values)}"
+    return None
 
 
 def _interval(values: dict[str, list[float]]) -> str:
@@ -56,6 +78,13 @@ def main(argv: list[str] | None = None) -> int:
     named = [item.split("=", 1) for item in args.testbeds]
     if any(len(pair) != 2 for pair in named):
         parser.error("each testbed is PROPOSAL=DIR")
+    if len({name for name, _ in named}) != len(named):
+        parser.error("a proposal is named twice")
+    if not 0.0 < args.held_out < 1.0:
+        parser.error(f"--held_out must be in (0, 1), got {args.held_out}")
+    problem = _incomparable([root for _, root in named])
+    if problem:
+        parser.error(problem)
     loaded = {name: {s.line["id"]: s for s in load_states(root)} for name, root in named}
     common = sorted(set.intersection(*(set(states) for states in loaded.values())))
     if not common:
@@ -68,13 +97,15 @@ def main(argv: list[str] | None = None) -> int:
         states: list[State] = [states_by_id[i] for i in common]
         gains: dict[str, list[float]] = {}
         for s in states:
-            episode = f"{s.line['task']}|{s.line['scene']}|{s.line['seed']}"
-            gains.setdefault(episode, []).append(float(s.progress.max() - s.progress.mean()))
+            gains.setdefault(s.episode, []).append(float(s.progress.max() - s.progress.mean()))
         spread = float(np.median([np.ptp(s.progress) for s in states]))
-        data = probe_data(states, tasks)
-        train, test = split_episodes(data, args.held_out, args.seed)
-        verifier, _ = train_verifier(data.subset(train), tasks, VerifierConfig(seed=args.seed))
-        probe = evaluate(verifier, data.subset(test))["all"]
+        try:
+            data = probe_data(states, tasks)
+            train, test = split_episodes(data, args.held_out, args.seed)
+            verifier, _ = train_verifier(data.subset(train), tasks, VerifierConfig(seed=args.seed))
+            probe = evaluate(verifier, data.subset(test))["all"]
+        except ValueError as exc:
+            parser.error(f"{name}: {exc}")
         rho, gain = probe["spearman"], probe["gain"]
         mean_gain = float(np.mean([g for v in gains.values() for g in v]))
         reference_gain = mean_gain if reference_gain is None else reference_gain
@@ -83,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
             f"probe rho {rho['mean']:+.3f} [{rho['lo']:+.3f}, {rho['hi']:+.3f}]  "
             f"probe gain {gain['mean']:+.4f} [{gain['lo']:+.4f}, {gain['hi']:+.4f}]"
         )
-        print(f"ratio oracle_gain_{name}_over_{named[0][0]} {mean_gain / reference_gain:.3f}")
+        ratio = mean_gain / reference_gain if reference_gain else math.nan
+        print(f"ratio oracle_gain_{name}_over_{named[0][0]} {ratio:.3f}")
     return 0
 
 
