@@ -72,3 +72,20 @@ def test_masked_targets_do_not_leak_into_the_loss():
     loss = pred.train(buf, steps=3)
     assert torch.isfinite(torch.tensor(loss))
     assert torch.isfinite(pred.predict(f)).all()
+
+
+def test_an_inf_error_neither_reaches_the_loss_nor_the_weights():
+    f, e = synthetic(64, seed=5)
+    e[3, 1] = float("inf")
+    pred = OnlinePredictor(PredictorConfig(), 10, 8, 2, seed=0)
+    buf = ReplayBuffer(256, 10, 8, 2)
+    buf.add(f, e)
+    assert torch.isfinite(torch.tensor(pred.train(buf, steps=5)))
+    assert all(torch.isfinite(p).all() for p in pred.model.parameters())
+
+
+def test_a_warm_up_the_buffer_cannot_hold_is_refused():
+    import pytest
+
+    with pytest.raises(ValueError, match="exceeds capacity"):
+        PredictorConfig(capacity=8, warmup=16)

@@ -55,9 +55,12 @@ class ReplayBuffer:
                 f"dynamics {features.dynamics.shape[1]} vs {self.dynamics.shape[1]}, "
                 f"motion {features.motion.shape[1]} vs {self.motion.shape[1]}"
             )
+        targets = torch.where(torch.isinf(targets), torch.nan, targets)  # inf: not a measurement
         observed = torch.isfinite(targets)
         if not observed.any(dim=1).all():
             raise ValueError("every buffer row needs at least one observed (finite) error")
+        if not (features.dynamics.isfinite().all() and features.motion.isfinite().all()):
+            raise ValueError("buffer rows need finite features (a candidate imagined NaN or inf)")
         self.dynamics = torch.cat([self.dynamics, features.dynamics.float()])[-self.capacity :]
         self.motion = torch.cat([self.motion, features.motion.float()])[-self.capacity :]
         self.targets = torch.cat([self.targets, targets])[-self.capacity :]

@@ -38,15 +38,35 @@ def step_labels(
         trailing: as in `frame_errors`.
     """
     if config.label_all_candidates:
-        return features, errors
+        return usable_rows(features, errors)
     if config.target == "demo-progress":
         if progress is None:
             raise ValueError("target demo-progress labels with a progress head; none was given")
         head, task, last_real, real = progress
         start = float(head.score(last_real.unsqueeze(0), task)[0])
         gains = progress_labels(head.score(real, task), start, errors.shape[1], trailing)
-        return features.select(chosen), gains.unsqueeze(0)
-    return features.select(chosen), errors[chosen].unsqueeze(0)
+        return usable_rows(features.select(chosen), gains.unsqueeze(0))
+    return usable_rows(features.select(chosen), errors[chosen].unsqueeze(0))
+
+
+def usable_rows(features: Features, labels: Tensor) -> tuple[Features, Tensor]:
+    """The rows a buffer can learn from: finite features and at least one finite label (a
+    candidate that imagined NaN, or whose frames all came after the episode's end, teaches
+    nothing and would turn the predictor's weights into NaN); inf labels become NaN.
+
+    Args:
+        features: B candidates' features.
+        labels: [B, K] their labels.
+    Returns:
+        (features [B'], labels [B', K]), B' <= B."""
+    labels = torch.where(torch.isinf(labels), torch.nan, labels)
+    keep = (
+        features.dynamics.isfinite().all(dim=1)
+        & features.motion.isfinite().all(dim=1)
+        & labels.isfinite().any(dim=1)
+    )
+    index = torch.nonzero(keep).flatten().tolist()
+    return features.select(index), labels[keep]
 
 
 def progress_labels(progress: Tensor, start: float, frames: int, trailing: bool = False) -> Tensor:

@@ -63,6 +63,11 @@ class PredictorConfig:
                 raise ValueError(f"PredictorConfig.{name} must be >= 1, got {getattr(self, name)}")
         if self.train_steps < 0 or self.warmup < 0:
             raise ValueError("PredictorConfig.train_steps and warmup must be >= 0")
+        if self.warmup > self.capacity:
+            raise ValueError(
+                f"PredictorConfig.warmup ({self.warmup}) exceeds capacity ({self.capacity}): "
+                "the buffer would never hold enough rows to warm up"
+            )
         if self.target not in PREDICTOR_TARGETS:
             raise ValueError(
                 f"PredictorConfig.target must be one of {', '.join(PREDICTOR_TARGETS)}, "
@@ -176,11 +181,11 @@ class OnlinePredictor:
             targets = buffer.targets[idx]
             mask = torch.isfinite(targets)
             y = (
-                (torch.nan_to_num(targets) - self.model.target_mean.double())
+                (torch.where(mask, targets, 0.0) - self.model.target_mean.double())
                 / self.model.target_std.double()
             ).float()
             pred = self.model.forward_normalized(buffer.dynamics[idx], buffer.motion[idx])
-            loss = ((pred - y) ** 2 * mask).sum() / mask.sum()
+            loss = torch.where(mask, (pred - y) ** 2, 0.0).sum() / mask.sum()
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
