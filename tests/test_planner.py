@@ -618,3 +618,21 @@ def test_an_eps_that_could_flip_a_ranking_or_divide_by_zero_is_refused(field, va
     with pytest.raises(ValueError, match=field):
         PlannerConfig(**{field: value})
     PlannerConfig(z_eps=1e-3, backward_eps=1e-6, effort_eps=1e-6, progress_weight=0.0)
+
+
+def test_a_refused_observation_sent_again_counts_its_label_and_its_error_once():
+    model, cfg = make(predictor=PredictorConfig(warmup=2, train_steps=1))
+    planners = [Planner(model, cfg), Planner(model, cfg)]
+    records = []
+    for i, planner in enumerate(planners):
+        world = LinearWorld(model, seed=3)
+        planner.reset("t", seed=1)
+        decision = planner.act(Observation(frames=world.initial_frames()))
+        real = world.execute(torch.as_tensor(decision.actions))
+        if i == 1:  # proprioception for fewer frames than it sent: refused
+            with pytest.raises(ValueError, match="states"):
+                planner.observe(Observation(frames=real, state=np.zeros((len(real) - 1, 4))))
+        records.append(planner.observe(Observation(frames=real)))
+    assert planners[1].state is not None and planners[0].state is not None
+    assert len(planners[1].state.buffer) == len(planners[0].state.buffer) == 1
+    assert records[1].next_lam == records[0].next_lam

@@ -426,28 +426,30 @@ class Planner:
         errors = frame_errors(video, latents.detach(), trailing)  # [N, K]
         mine = errors[record.chosen]
         b = float(torch.nanmean(mine))
-        next_lam = self._fusion.update(b)
-        timings = record.timings
-        timings["audit"] = time.perf_counter() - t0
-
+        audit_seconds = time.perf_counter() - t0
         assert self.state is not None
-        if self.config.train_predictor:  # inline: trained here; deferred: after the next act
+        rows = None
+        if self.config.train_predictor:
             progress = None
             if self.progress_head is not None and self._last_real is not None:
                 progress = (self.progress_head, self.state.task, self._last_real, latents.detach())
-            labelled, labels = step_labels(
+            rows = step_labels(
                 self.config.predictor, pending.features, errors, record.chosen, progress, trailing
             )
-            self._training.append((record, self._updater.label(self.state, labelled, labels)))
-            self._collect()
-
+        # every check (and the backbone's commit) before the online state changes: an
+        # observation refused here can be sent again without its label or its error counting twice
         self._commit_latents(latents, cache, observation, executed)
         self._pending = None
         self._step += 1
+        next_lam = self._fusion.update(b)
+        record.timings["audit"] = audit_seconds
         record.frame_errors = _list(mine)
         record.all_frame_errors = [_list(row) for row in errors]  # type: ignore[misc]
         record.backward_error = b
         record.next_lam = next_lam
+        if rows is not None and rows[0].n:  # inline: trained here; deferred: after the next act
+            self._training.append((record, self._updater.label(self.state, *rows)))
+            self._collect()
         return record
 
     def settle(self) -> None:
