@@ -99,6 +99,23 @@ def test_a_saved_state_of_other_predictor_settings_is_refused_not_silently_kept(
     assert same.get("reach").config.warmup == 10 and same.get("reach").warm
 
 
+def test_a_saved_state_of_another_backbone_is_refused_not_mixed_with_this_ones(tmp_path):
+    old, new = "a" * 64, "b" * 64
+    store = TaskStateStore(
+        PredictorConfig(warmup=10), DIMS, directory=tmp_path, backbone_sha256=old
+    )
+    store.get("reach").learn(*synthetic(12, seed=0))
+    store.save()
+    assert persist.read_header(store.path("reach"))["backbone_sha256"] == old
+    retrained = TaskStateStore(
+        PredictorConfig(warmup=10), DIMS, directory=tmp_path, backbone_sha256=new
+    )
+    with pytest.raises(ValueError, match="another state directory"):
+        retrained.get("reach")
+    same = TaskStateStore(PredictorConfig(warmup=10), DIMS, directory=tmp_path, backbone_sha256=old)
+    assert same.get("reach").warm and same.get("reach").backbone_sha256 == old
+
+
 def test_task_filenames_are_distinct_and_safe():
     names = {task_filename(t) for t in ["a/b", "a_b", "a b", "A/B"]}
     assert len(names) == 4

@@ -87,7 +87,11 @@ class GroupRunner:
         self.env_scene = sweep.env_scene(group.task, group.scene)
         config = group.planner_config(sweep)
         store = TaskStateStore(
-            config.predictor, feature_dims(self.wam.spec), directory=state_dir, seed=config.seed
+            config.predictor,
+            feature_dims(self.wam.spec),
+            directory=state_dir,
+            seed=config.seed,
+            backbone_sha256=getattr(self.wam, "weights_sha256", None),
         )
         self.planner = Planner(self.wam, config, store=store)
         self.hook = BranchHindsight(self.env, self.wam) if group.branches(sweep) else None

@@ -89,6 +89,7 @@ def save_state(state: TaskState, path: str | Path) -> None:
             "updates": state.predictor.updates,
             "added": state.buffer.added,
             "episodes": state.episodes,
+            **({"backbone_sha256": state.backbone_sha256} if state.backbone_sha256 else {}),
         }
     atomic_save_safetensors(tensors, {"wcd": json.dumps(header)}, Path(path))
 
@@ -178,6 +179,8 @@ def _from_file(path: Path, header: dict[str, Any], dims: tuple[int, int, int]) -
     predictor.updates = int(header["updates"])
     state.buffer.load_tensors(_prefixed(tensors, "buffer."), int(header["added"]))
     state.episodes = int(header["episodes"])
+    digest = header.get("backbone_sha256")
+    state.backbone_sha256 = None if digest is None else str(digest)
     return state
 
 

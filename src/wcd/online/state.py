@@ -78,6 +78,9 @@ class TaskState:
         self.buffer = ReplayBuffer(config.capacity, dynamics_dim, motion_dim, frames)
         self.episodes = 0
         """Episodes of this task started with this state."""
+        self.backbone_sha256: str | None = None
+        """The weights digest of the backbone whose features it learned (set by its store; None:
+        not known, as in files saved before it was recorded)."""
         self.lock = threading.Lock()
 
     @property

@@ -60,6 +60,9 @@ class TaskStateStore:
         directory: where task files live (None: memory only).
         seed: seeds new states.
         max_tasks: the most states kept in memory (>= 1).
+        backbone_sha256: the weights digest of the backbone whose features the predictors
+            learn; a saved state that names other weights is refused (two trainings of one
+            architecture share the feature sizes, not what the features mean).
     """
 
     def __init__(
@@ -69,9 +72,11 @@ class TaskStateStore:
         directory: str | Path | None = None,
         seed: int = 0,
         max_tasks: int = DEFAULT_MAX_TASKS,
+        backbone_sha256: str | None = None,
     ) -> None:
         if max_tasks < 1:
             raise ValueError(f"max_tasks must be >= 1, got {max_tasks}")
+        self.backbone_sha256 = backbone_sha256
         self.config = config
         self.dims = dims
         self.directory = None if directory is None else Path(directory)
@@ -112,6 +117,7 @@ class TaskStateStore:
             state = self._load(task) if self.directory is not None else None
             if state is None:
                 state = TaskState(task, self.config, *self.dims, seed=self.seed)
+            state.backbone_sha256 = state.backbone_sha256 or self.backbone_sha256
             self._states[task] = state
             self._evict(keep=task)
             return state
@@ -160,6 +166,12 @@ class TaskStateStore:
         if state.task != task:  # a copied or renamed file: the header decides
             self._move_aside(path, "corrupt", f"{path} holds task {short_task(state.task)}")
             return None
+        if self.backbone_sha256 and state.backbone_sha256 not in (None, self.backbone_sha256):
+            raise ValueError(
+                f"{path}: a predictor trained on the features of the backbone with weights sha256 "
+                f"{state.backbone_sha256[:12]}...; this backbone's are {self.backbone_sha256[:12]}"
+                "... (use another state directory)"
+            )
         if state.config.target != self.config.target:
             # its buffer holds labels of another kind: training on both would mix them
             raise ValueError(

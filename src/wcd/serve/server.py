@@ -135,6 +135,7 @@ class PolicyServer:
             seed=self.planner_config.seed,
             max_files=self.config.max_task_files,
             max_bytes=self.config.max_task_bytes,
+            backbone_sha256=getattr(model, "weights_sha256", None),
         )
         # every connection builds a session from these settings: one built now refuses a
         # setting no connection could be served with (image keys that cannot split the frame)

@@ -35,7 +35,7 @@ class BudgetedTaskStore(TaskStateStore):
     """A `TaskStateStore` that refuses new tasks beyond a budget of files and bytes on disk.
 
     Args:
-        config, dims, directory, seed: as `TaskStateStore`'s.
+        config, dims, directory, seed, backbone_sha256: as `TaskStateStore`'s.
         max_files: most task files (0: no bound), counting new tasks in memory not saved yet.
         max_bytes: most bytes of task files on disk (0: no bound). A task already admitted
             still grows its file with its buffer, so the folder can exceed this by that growth.
@@ -49,8 +49,11 @@ class BudgetedTaskStore(TaskStateStore):
         seed: int,
         max_files: int,
         max_bytes: int,
+        backbone_sha256: str | None = None,
     ) -> None:
-        super().__init__(config, dims, directory=directory, seed=seed)
+        super().__init__(
+            config, dims, directory=directory, seed=seed, backbone_sha256=backbone_sha256
+        )
         self.max_files = max_files
         self.max_bytes = max_bytes
 
