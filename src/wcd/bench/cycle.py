@@ -131,8 +131,9 @@ def wcd(
         if update is None
         else planner_config("wcd", n, predictor_update=update)
     )
-    if not warm:  # a warm-up the benchmark never reaches: every cycle is pre-warm
-        cfg = replace(cfg, predictor=replace(PredictorConfig(), warmup=10**9))
+    if not warm:  # a warm-up the benchmark never reaches (a full buffer): every cycle is pre-warm
+        default = PredictorConfig()
+        cfg = replace(cfg, predictor=replace(default, warmup=default.capacity))
     if surprisal is not None:
         cfg = replace(cfg, surprisal=surprisal)
     return cfg
