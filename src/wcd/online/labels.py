@@ -52,14 +52,14 @@ def step_labels(
 def usable_rows(features: Features, labels: Tensor) -> tuple[Features, Tensor]:
     """The rows a buffer can learn from: finite features and at least one finite label (a
     candidate that imagined NaN, or whose frames all came after the episode's end, teaches
-    nothing and would turn the predictor's weights into NaN); inf labels become NaN.
+    nothing and would turn the predictor's weights into NaN). The buffer reads an inf label as
+    unobserved (`ReplayBuffer.add`).
 
     Args:
         features: B candidates' features.
         labels: [B, K] their labels.
     Returns:
         (features [B'], labels [B', K]), B' <= B."""
-    labels = torch.where(torch.isinf(labels), torch.nan, labels)
     keep = (
         features.dynamics.isfinite().all(dim=1)
         & features.motion.isfinite().all(dim=1)

@@ -46,8 +46,8 @@ def motion_normalized_hindsight(state: State) -> np.ndarray:
 
 def moving_hindsight(state: State, quantile: float = 0.75) -> np.ndarray:
     """(privileged) The hindsight error over the latent cells that really changed most (the top
-    quarter of |real - last real| over each branch's whole chunk, its key frames pooled), so that the static background, which
-    every candidate predicts alike, does not dominate it."""
+    quarter of |real - last real| over each branch's whole chunk, its key frames pooled), so
+    that the static background, which every candidate predicts alike, does not dominate it."""
     video, real = state.array("video"), state.array("real")
     change = np.abs(real - state.array("last_real")).reshape(len(video), -1)
     ended = ~np.isfinite(change).any(axis=1)
