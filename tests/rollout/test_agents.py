@@ -55,3 +55,60 @@ def test_forked_base_agents_each_commit_the_held_first_frame_actions() -> None:
     a, b = base.fork(), base.fork()
     for agent in (a, b, base):
         np.testing.assert_array_equal(agent.held.executed(executed), chunk)
+
+
+@pytest.mark.integration
+def test_the_backbone_is_rendered_as_its_training_frames_were() -> None:
+    """A backbone trained on multisampled frames without the goal sphere (LeRobot's view) is
+    observed that way, not with the environment's fast defaults."""
+    import numpy as np
+
+    from wcd.envs import MetaWorldEnv
+
+    torch.manual_seed(0)
+    net = TinyWAMNet(TinyWAMConfig(tasks=("reach",)))
+    wam = TinyWAM(net, camera="corner4", rendering={"fast_render": False, "goal_marker": False})
+    env = make_env(wam, "reach")
+    assert (env.config.fast_render, env.config.goal_marker) == (False, False)
+    obs, _ = env.reset(seed=0)
+    same = MetaWorldEnv("reach", camera="corner4", fast_render=False, goal_marker=False)
+    np.testing.assert_array_equal(obs["image"], same.reset(seed=0)[0]["image"])
+    default, _ = make_env(TinyWAM(net, camera="corner4"), "reach").reset(seed=0)
+    assert np.abs(default["image"].astype(int) - obs["image"]).mean() > 1.0  # another view
+    # an explicit option still wins
+    assert make_env(wam, "reach", fast_render=True).config.fast_render is True
+
+
+@pytest.mark.integration
+def test_collected_rendering_travels_through_training_to_the_episode_runner(
+    tmp_path, capsys
+) -> None:
+    """`wcd collect` with LeRobot's rendering, `wcd train`, `load_model`: `make_env` renders
+    the collection's settings."""
+    import json
+
+    from wcd.cli import main
+    from wcd.data.reader import DemoDataset
+    from wcd.wam.tiny.checkpoint import load_model
+
+    data, run = tmp_path / "ds", tmp_path / "run"
+    collect = ["collect", "--root", str(data), "--collect.tasks", "reach"]
+    collect += ["--collect.episodes", "2", "--collect.env.fast_render", "false"]
+    collect += ["--collect.env.goal_marker_size", "0.05", "--workers", "0", "--no_progress"]
+    assert main(collect) == 0
+    expected = {
+        "fast_render": False,
+        "goal_marker": True,
+        "goal_marker_size": 0.05,
+        "goal_marker_rgba": (0.1, 0.9, 0.1, 1.0),
+    }
+    assert DemoDataset(data).rendering == expected
+    train = ["train", "--data", str(data), "--out", str(run), "--train.ae_steps", "2"]
+    train += ["--train.wam_steps", "2", "--no_progress"]
+    assert main(train) == 0
+    saved = json.loads((run / "config.json").read_text())["dataset"]["rendering"]
+    assert saved["fast_render"] is False and saved["goal_marker_size"] == 0.05
+    wam = load_model(run)
+    assert dict(wam.spec.rendering) == expected
+    env = make_env(wam, "reach")
+    assert (env.config.fast_render, env.config.goal_marker_size) == (False, 0.05)

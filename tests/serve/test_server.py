@@ -56,6 +56,7 @@ def test_handshake_metadata_and_healthz(wam) -> None:
             assert meta["observation"]["image"] == {"shape": [64, 64, 3], "dtype": "|u1"}
             assert meta["observation"]["state"]["shape"] == [4]
             assert meta["camera"] == wam.spec.camera == "workspace"  # the reference's
+            assert meta["rendering"] == {}  # collected with the environment's defaults
             again = client.request({"type": "metadata"})
             assert again["backbone"] == meta["backbone"]
         with urllib.request.urlopen(f"http://127.0.0.1:{srv.port}/healthz", timeout=10) as r:

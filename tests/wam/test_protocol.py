@@ -43,6 +43,9 @@ def test_spec_takes_declared_facts_and_refuses_bad_ones() -> None:
         spec(frames_per_latent=0)
     with pytest.raises(ValueError, match="frame_dtype"):
         spec(frame_dtype="no-such-dtype")
+    assert spec(rendering=(("fast_render", False),)).rendering == (("fast_render", False),)
+    with pytest.raises(ValueError, match="unknown rendering settings 'shadows'"):
+        spec(rendering=(("shadows", False),))
 
 
 class Transform:

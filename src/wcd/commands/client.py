@@ -17,6 +17,7 @@ import statistics
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from wcd.base.rendering import rendering_options
 from wcd.cli import UserError, episode_seeds, parsed_config, step_budget
 from wcd.config import add_config_args
 
@@ -52,10 +53,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def env_options(metadata: dict[str, Any], image_key: str = "image") -> dict[str, Any]:
     """The `wcd.envs.EnvConfig` fields that render what the server's backbone was trained on:
-    the camera it announces and the size of its image (none where it announces any size)."""
+    the camera it announces, its rendering settings (`wcd.base.rendering`) and the size of its
+    image (none where it announces any size). Raises ValueError for a damaged rendering record."""
     options: dict[str, Any] = {}
     if isinstance(metadata.get("camera"), str):
         options["camera"] = metadata["camera"]
+    rendering = metadata.get("rendering") or {}
+    if not isinstance(rendering, dict):
+        raise ValueError(f"the server's rendering settings are no map: {rendering!r}")
+    options.update(rendering_options(rendering))
     shape = metadata.get("observation", {}).get(image_key, {}).get("shape")
     if isinstance(shape, list) and len(shape) == 3 and all(int(d) > 0 for d in shape[:2]):
         options["height"], options["width"] = int(shape[0]), int(shape[1])

@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         action_dim=int(demos.actions[0].shape[1]),
     )
     try:
-        meta = {"dataset": {"root": str(opts.data), **dataset.wcd}}
+        meta = {"dataset": {"root": str(opts.data), **dataset.wcd, "rendering": dataset.rendering}}
         train(
             demos,
             cfg,

@@ -37,6 +37,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from wcd.base.rendering import RENDERING_FIELDS, rendering_options
 from wcd.data import format as fmt
 from wcd.data import frames as frm
 from wcd.data.config import IMAGE_DEFAULT, IMAGES_PREFIX, DataConfig
@@ -87,6 +88,23 @@ def wcd_metadata(root: Path, info: dict[str, Any]) -> dict[str, Any]:
     return dict(legacy) if isinstance(legacy, dict) else {}
 
 
+def collected_rendering(root: Path) -> dict[str, Any]:
+    """The rendering settings beside the camera (`wcd.base.rendering`) that ``wcd collect``
+    rendered `root`'s frames with, from meta/wcd_collect.json; {} for a dataset wcd did not
+    collect (nothing known: a runner renders its defaults)."""
+    path = root / fmt.COLLECT_CONFIG
+    if not path.exists():
+        return {}
+    env = fmt.read_json(path).get("env")
+    if not isinstance(env, dict):
+        raise fmt.DatasetError(f"{path} holds no env record")
+    # a field the collection predates is left out: a runner renders its default, as then
+    try:
+        return rendering_options({k: env[k] for k in RENDERING_FIELDS if k in env})
+    except ValueError as exc:
+        raise fmt.DatasetError(f"{path}: {exc}") from None
+
+
 class DemoDataset:
     """Random access to the episodes of a dataset folder (see the module docstring)."""
 
@@ -109,6 +127,7 @@ class DemoDataset:
         self.features: dict[str, dict[str, Any]] = features
         self.wcd = wcd_metadata(self.root, self.info)
         self.camera: str | None = self.wcd.get("camera")
+        self.rendering = collected_rendering(self.root)
         self.image_key = self._image_key()
         feat = features[self.image_key]
         if feat.get("dtype") not in ("image", "video"):

@@ -43,14 +43,17 @@ def chunk_geometry(model: WorldActionModel) -> tuple[int, int, int]:
 
 def make_env(model: WorldActionModel, task: str, **overrides: Any) -> MetaWorldEnv:
     """A `wcd.envs.MetaWorldEnv` for `task` that renders what `model` was trained on: the
-    camera its spec names, if any, and, for a backbone that encodes the camera image as it comes
-    (an RGB `frame_shape`, no `ObservationComposer`), frames of that size."""
+    camera its spec names, if any, with its spec's `rendering` settings, and, for a backbone
+    that encodes the camera image as it comes (an RGB `frame_shape`, no `ObservationComposer`),
+    frames of that size."""
     from wcd.envs import MetaWorldEnv
     from wcd.wam.protocol import ObservationComposer
 
     spec = model.spec
     if spec.camera is not None:
         overrides.setdefault("camera", spec.camera)
+    for name, value in spec.rendering:  # e.g. the multisampled view of LeRobot's environment
+        overrides.setdefault(name, value)
     shape = tuple(spec.frame_shape)
     if len(shape) == 3 and shape[2] == 3 and not isinstance(model, ObservationComposer):
         overrides.setdefault("height", int(shape[0]))

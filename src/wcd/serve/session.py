@@ -113,6 +113,8 @@ class Session:
             "latent_shape": list(spec.latent_shape),
             # the camera its frames came from (None: unknown), so a client can render that view
             "camera": spec.camera,
+            # how its frames were rendered beside the camera (wcd.base.rendering; {}: defaults)
+            "rendering": dict(spec.rendering),
             "observation": obs,
             "n_candidates": cfg.n_candidates,
             "selector": cfg.selector,

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from wcd.base.rendering import rendering_options
 from wcd.flow import FlowSchedule, FlowTrace
 
 Cache = Any
@@ -66,6 +67,10 @@ class WAMSpec:
     camera: str | None = None
     """The camera the backbone's training frames came from (e.g. a Meta-World camera name);
     episode runners render observations with it. None: unknown, the runner's own default."""
+    rendering: tuple[tuple[str, Any], ...] = ()
+    """How those frames were rendered beside the camera: (name, value) pairs of
+    `wcd.base.rendering.RENDERING_FIELDS` (e.g. ``("fast_render", False)``); episode runners
+    render observations with them. Empty: the runner's own defaults."""
     imagines_ahead: bool = False
     """Whether an imagined chunk and its actions may be committed to a copy of the cache like
     real observations without proprioception (the backbone keeps the last), so that the next
@@ -78,6 +83,7 @@ class WAMSpec:
     def __post_init__(self) -> None:
         if self.frames_per_latent < 1:
             raise ValueError(f"frames_per_latent must be >= 1, got {self.frames_per_latent}")
+        rendering_options(dict(self.rendering))  # a wrong name or value fails here
         if self.frame_dtype is not None:
             try:
                 np.dtype(self.frame_dtype)

@@ -92,3 +92,16 @@ def test_a_shipped_checkpoint_is_named_and_a_folder_of_that_name_wins(
     assert checkpoint.checkpoint_dir(tmp_path / "run") == tmp_path / "run"
     with pytest.raises(FileNotFoundError, match="by name: mt10-workspace, mt10, mt50"):
         load_model(tmp_path / "run")
+
+
+def test_the_collections_rendering_is_loaded_and_a_damaged_one_refused(tmp_path) -> None:
+    rendering = {"fast_render": False, "goal_marker": False}
+    save_model(
+        _net(0), tmp_path / "m", extra={"dataset": {"camera": "corner4", "rendering": rendering}}
+    )
+    wam = load_model(tmp_path / "m")
+    assert dict(wam.spec.rendering) == rendering and wam.spec.camera == "corner4"
+    assert load_model(checkpoint.REFERENCE).spec.rendering == ()  # collected with the defaults
+    save_model(_net(0), tmp_path / "bad", extra={"dataset": {"rendering": {"fast_render": "no"}}})
+    with pytest.raises(ValueError, match=r"config\.json: rendering setting fast_render"):
+        load_model(tmp_path / "bad")

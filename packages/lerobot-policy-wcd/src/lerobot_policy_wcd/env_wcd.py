@@ -45,6 +45,13 @@ class WCDMetaWorldEnv(EnvConfig):
     checkpoint on corner3; ``config.json``'s ``dataset.camera`` says)."""
     size: int = 64
     """Rendered frame size, pixels (square)."""
+    fast_render: bool = True
+    """No multisampling, shadows or reflections (wcd's default). A backbone collected with
+    ``--collect.env.fast_render false`` (``config.json``'s ``dataset.rendering`` says) wants
+    false."""
+    goal_marker: bool = True
+    """Draw site-only goals as a sphere (wcd's default); false for a backbone collected
+    without it, such as one trained for LeRobot's own ``--env.type=metaworld`` view."""
     max_steps: int = 300
     """Step budget of an episode."""
     fps: int = 80
@@ -93,19 +100,35 @@ class WCDMetaWorldEnv(EnvConfig):
         )
         envs: dict[int, gym.vector.VectorEnv] = {}
         for index, (task, scene) in enumerate(self.scenes().items()):
-            make = _maker(task, scene, self.camera, self.size, self.max_steps)
+            make = _maker(task, scene, self)
             envs[index] = vector([make] * n_envs, autoreset_mode=AutoresetMode.SAME_STEP)
         return {SUITE: envs}
 
 
-def _maker(task: str, scene: str, camera: str, size: int, max_steps: int) -> Any:
+def _maker(task: str, scene: str, config: WCDMetaWorldEnv) -> Any:
     def make() -> gym.Env:
-        return LeRobotMetaWorldEnv(task, scene, camera, size, max_steps)
+        return LeRobotMetaWorldEnv(
+            task,
+            scene,
+            config.camera,
+            config.size,
+            config.max_steps,
+            fast_render=config.fast_render,
+            goal_marker=config.goal_marker,
+        )
 
     return make
 
 
-def LeRobotMetaWorldEnv(task: str, scene: str, camera: str, size: int, max_steps: int) -> gym.Env:
+def LeRobotMetaWorldEnv(
+    task: str,
+    scene: str,
+    camera: str,
+    size: int,
+    max_steps: int,
+    fast_render: bool = True,
+    goal_marker: bool = True,
+) -> gym.Env:
     """wcd's `MetaWorldEnv` with what LeRobot's rollout reads: ``_max_episode_steps``,
     ``task_description``, the episode's scene at every reset."""
     from wcd.base.scenes import scene_strength
@@ -127,6 +150,8 @@ def LeRobotMetaWorldEnv(task: str, scene: str, camera: str, size: int, max_steps
         width=size,
         height=size,
         max_steps=max_steps,
+        fast_render=fast_render,
+        goal_marker=goal_marker,
         observation_names="lerobot",
         strongest=max(1.0, scene_strength(scene)),
     )

@@ -6,13 +6,15 @@ causal cache (`TinyCache`), encoding, the two velocity fields and committing rea
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor
 
+from wcd.base.rendering import rendering_options
 from wcd.flow import FlowSchedule
 from wcd.wam.protocol import CacheStacking, WAMSpec
 from wcd.wam.tiny.model import TinyWAMNet
@@ -57,6 +59,8 @@ class TinyWAM(CacheStacking):
         net: the trained network (put in eval mode; its weights are never changed here).
         name: the name in `spec` and logs.
         camera: the camera its training frames came from (`spec.camera`; None if unknown).
+        rendering: how they were rendered beside the camera (`spec.rendering`; the settings
+            of `wcd.base.rendering`, e.g. ``{"fast_render": False}``; None: the defaults).
         weights_sha256: the sha256 of the weights file it was loaded from (None: not loaded
             from a file). Heads trained on its latents record it, and are refused by a
             backbone with other weights (`wcd.scores.demo_progress.check_progress_head`).
@@ -72,6 +76,7 @@ class TinyWAM(CacheStacking):
         name: str = "tiny-wam",
         camera: str | None = None,
         weights_sha256: str | None = None,
+        rendering: Mapping[str, Any] | None = None,
     ) -> None:
         self.net = net.eval()
         self.weights_sha256 = weights_sha256
@@ -91,6 +96,7 @@ class TinyWAM(CacheStacking):
             frame_dtype="uint8",
             frames_per_latent=1,
             camera=camera,
+            rendering=tuple(rendering_options(rendering or {}).items()),
             # commit keeps the last proprioception when given none
             imagines_ahead=True,
         )

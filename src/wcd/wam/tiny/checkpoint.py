@@ -52,6 +52,7 @@ from wcd.base.atomic import (
     atomic_write_with,
     remove_stale_temporaries,
 )
+from wcd.base.rendering import rendering_options
 from wcd.config import from_dict, to_dict
 from wcd.wam.tiny.backbone import TinyWAM
 from wcd.wam.tiny.model import TinyWAMConfig, TinyWAMNet
@@ -184,12 +185,17 @@ def load_model(directory: str | Path | None = None) -> TinyWAM:
     `REFERENCES`, e.g. ``"mt50"``: that shipped checkpoint)."""
     directory = weights_file(directory).parent
     _, meta = load_config(directory)
-    camera = meta.get("dataset", {}).get("camera")
+    dataset = meta.get("dataset", {})
+    try:
+        rendering = rendering_options(dataset.get("rendering") or {})
+    except ValueError as exc:  # a damaged record: name the file
+        raise ValueError(f"{directory / CONFIG_FILE}: {exc}") from None
     return TinyWAM(
         load_net(directory),
         name=f"tiny-wam:{directory.name}",
-        camera=camera,
+        camera=dataset.get("camera"),
         weights_sha256=weights_digest(directory),
+        rendering=rendering,
     )
 
 
