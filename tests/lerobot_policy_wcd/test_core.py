@@ -46,6 +46,18 @@ def test_tasks_resolve_from_names_instructions_and_descriptions() -> None:
         resolve("Stack the blocks.")
 
 
+def test_a_description_several_tasks_share_names_the_one_the_backbone_knows() -> None:
+    """LeRobot 0.6.1 describes push-v3 and push-back-v3 alike ("Push the puck to a goal"), and
+    lists push-back first."""
+    shared = {"push-back-v3": "Push the puck to a goal", "push-v3": "Push the puck to a goal"}
+    assert task_resolver(("reach", "push"), shared)("Push the puck to a goal") == "push"
+    assert task_resolver(("push-back",), shared)("push the puck to a goal") == "push-back"
+    with pytest.raises(ValueError, match="describes several of the backbone's tasks"):
+        task_resolver(("push", "push-back"), shared)("Push the puck to a goal")
+    with pytest.raises(ValueError, match="none of the backbone's tasks"):
+        task_resolver(("reach",), shared)("Push the puck to a goal")
+
+
 def test_frames_come_back_exact_and_other_sizes_are_resized_or_refused() -> None:
     rng = np.random.default_rng(0)
     image = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)

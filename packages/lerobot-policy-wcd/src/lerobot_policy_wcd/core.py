@@ -39,24 +39,34 @@ def task_resolver(
     known: tuple[str, ...], descriptions: Mapping[str, str] | None = None
 ) -> Callable[[str], str]:
     """A map from what LeRobot's batch says (a task name, ``name-v3``, wcd's instruction, or a
-    description of `descriptions`: Meta-World name -> text) to a task the backbone knows."""
+    description of `descriptions`: Meta-World name -> text) to a task the backbone knows. A text
+    several tasks share (LeRobot 0.6 describes push and push-back alike) names the one of them
+    the backbone knows; where it knows several, the text is refused as ambiguous."""
     from wcd.envs.tasks import INSTRUCTIONS
 
-    by_text = {text.strip().lower(): name for name, text in INSTRUCTIONS.items()}
-    for name, text in (descriptions or {}).items():
-        by_text.setdefault(text.strip().lower(), name.removesuffix("-v3"))
+    by_text: dict[str, list[str]] = {}
+    for name, text in (*INSTRUCTIONS.items(), *(descriptions or {}).items()):
+        names = by_text.setdefault(text.strip().lower(), [])
+        if name.removesuffix("-v3") not in names:
+            names.append(name.removesuffix("-v3"))
 
     def resolve(said: str) -> str:
         text = said.strip()
         name = text.lower().removesuffix("-v3")
-        if name not in known:
-            name = by_text.get(text.lower(), name)
-        if name not in known:
+        if name in known:
+            return name
+        candidates = [n for n in by_text.get(text.lower(), []) if n in known]
+        if len(candidates) > 1:
+            raise ValueError(
+                f"the batch's task {said!r} describes several of the backbone's tasks "
+                f"({', '.join(candidates)}); send the task's name instead"
+            )
+        if not candidates:
             raise ValueError(
                 f"the batch's task {said!r} is none of the backbone's tasks "
                 f"({', '.join(known)}) nor one of their instructions"
             )
-        return name
+        return candidates[0]
 
     return resolve
 
