@@ -3,7 +3,8 @@ multisampled and without the goal sphere, wcd renders LeRobot's view of the same
 backbone collected that way sees in LeRobot's environment what it was trained on. Not every
 pixel: wcd's model also holds its hidden distractor bodies (parked below the floor), which widen
 the model's extent and with it the shadow map, so shadow edges differ on well under 1 % of the
-pixels. Needs LeRobot 0.6 (Python >= 3.12; `scripts/check_lerobot_eval.sh` runs it); skipped
+pixels of these three tasks (drawer-open, peg-insert-side and window-open differ on 8-14 %,
+unexplained: docs/lerobot.md). Needs LeRobot 0.6 (Python >= 3.12; `scripts/check_lerobot_eval.sh` runs it); skipped
 without it."""
 
 from __future__ import annotations
