@@ -107,28 +107,12 @@ class WCDMetaWorldEnv(EnvConfig):
 
 def _maker(task: str, scene: str, config: WCDMetaWorldEnv) -> Any:
     def make() -> gym.Env:
-        return LeRobotMetaWorldEnv(
-            task,
-            scene,
-            config.camera,
-            config.size,
-            config.max_steps,
-            fast_render=config.fast_render,
-            goal_marker=config.goal_marker,
-        )
+        return LeRobotMetaWorldEnv(task, scene, config)
 
     return make
 
 
-def LeRobotMetaWorldEnv(
-    task: str,
-    scene: str,
-    camera: str,
-    size: int,
-    max_steps: int,
-    fast_render: bool = True,
-    goal_marker: bool = True,
-) -> gym.Env:
+def LeRobotMetaWorldEnv(task: str, scene: str, config: WCDMetaWorldEnv) -> gym.Env:
     """wcd's `MetaWorldEnv` with what LeRobot's rollout reads: ``_max_episode_steps``,
     ``task_description``, the episode's scene at every reset."""
     from wcd.base.scenes import scene_strength
@@ -136,7 +120,7 @@ def LeRobotMetaWorldEnv(
     from wcd.envs import MetaWorldEnv
 
     class _Env(MetaWorldEnv):
-        _max_episode_steps = max_steps
+        _max_episode_steps = config.max_steps
 
         @property
         def task_description(self) -> str:
@@ -145,14 +129,14 @@ def LeRobotMetaWorldEnv(
         def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
             return super().reset(seed=seed, options={**(options or {}), "scene": scene})
 
-    config = WCDEnvConfig(
-        camera=camera,
-        width=size,
-        height=size,
-        max_steps=max_steps,
-        fast_render=fast_render,
-        goal_marker=goal_marker,
+    env_config = WCDEnvConfig(
+        camera=config.camera,
+        width=config.size,
+        height=config.size,
+        max_steps=config.max_steps,
+        fast_render=config.fast_render,
+        goal_marker=config.goal_marker,
         observation_names="lerobot",
         strongest=max(1.0, scene_strength(scene)),
     )
-    return _Env(task, config=config, render_mode="rgb_array")
+    return _Env(task, config=env_config, render_mode="rgb_array")
